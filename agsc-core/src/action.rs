@@ -1,6 +1,7 @@
 //! The action codec (ENV.md §2.4, §2.5).
 //!
-//! **UAV**: the policy emits `a ∈ [0,1]²` (f32). `a` is clipped to `[0,1]` (a non-finite component
+//! **UAV**: the policy emits `a ∈ [0,1]²` (an `f32` policy output widens exactly to the `f64` taken
+//! here; replay files carry full `f64` actions). `a` is clipped to `[0,1]` (a non-finite component
 //! becomes 0, i.e. a safe hover), then heading angle `θ = a0·2π`, speed `v = a1·v_max`, and the
 //! requested displacement over the slot is `r = v·τ_move`, `(dx, dy) = (r·cos θ, r·sin θ)`.
 //! `θ = 0` points to +x (south), `θ = π/2` to +y (east). If the target point leaves
@@ -56,7 +57,7 @@ pub struct UavMove {
 
 /// Clips one action component to `[0, 1]`; NaN becomes 0.
 #[inline]
-pub fn clip_unit(a: f32) -> f32 {
+pub fn clip_unit(a: f64) -> f64 {
     if a >= 1.0 {
         1.0
     } else if a > 0.0 {
@@ -87,16 +88,16 @@ pub fn stored_heading(dx: f64, dy: f64) -> f64 {
 
 /// Requested displacement of a UAV action, before the boundary rule.
 #[inline]
-pub fn uav_displacement(lim: &UavLimits, a: [f32; 2]) -> (f64, f64) {
-    let a0 = clip_unit(a[0]) as f64;
-    let a1 = clip_unit(a[1]) as f64;
+pub fn uav_displacement(lim: &UavLimits, a: [f64; 2]) -> (f64, f64) {
+    let a0 = clip_unit(a[0]);
+    let a1 = clip_unit(a[1]);
     let theta = a0 * 2.0 * PI;
     let r = a1 * lim.speed_max * lim.tau_move;
     (r * libm::cos(theta), r * libm::sin(theta))
 }
 
 /// Applies a UAV action at position `(x, y)`.
-pub fn uav_move(lim: &UavLimits, x: f64, y: f64, a: [f32; 2]) -> UavMove {
+pub fn uav_move(lim: &UavLimits, x: f64, y: f64, a: [f64; 2]) -> UavMove {
     let (mut dx, mut dy) = uav_displacement(lim, a);
     let (tx, ty) = (x + dx, y + dy);
     let inside = tx >= 0.0 && tx <= lim.max_x && ty >= 0.0 && ty <= lim.max_y;
@@ -115,7 +116,7 @@ pub fn uav_move(lim: &UavLimits, x: f64, y: f64, a: [f32; 2]) -> UavMove {
 
 /// The commanded velocity of a UAV action over the slot in the campus frame (vx southward, vy
 /// eastward), m/s, before the boundary rule: `(v·cos θ, v·sin θ)` with `v = a1·v_max`.
-pub fn uav_velocity(lim: &UavLimits, a: [f32; 2]) -> (f64, f64) {
+pub fn uav_velocity(lim: &UavLimits, a: [f64; 2]) -> (f64, f64) {
     let (dx, dy) = uav_displacement(lim, a);
     (dx / lim.tau_move, dy / lim.tau_move)
 }
@@ -225,10 +226,10 @@ mod tests {
     fn clipping_and_nan() {
         assert_eq!(clip_unit(-0.5), 0.0);
         assert_eq!(clip_unit(1.5), 1.0);
-        assert_eq!(clip_unit(f32::NAN), 0.0);
-        let m = uav_move(&LIM, 600.0, 800.0, [f32::NAN, f32::INFINITY]);
+        assert_eq!(clip_unit(f64::NAN), 0.0);
+        let m = uav_move(&LIM, 600.0, 800.0, [f64::NAN, f64::INFINITY]);
         assert_eq!((m.dx, m.dy), (200.0, 0.0));
-        let m = uav_move(&LIM, 600.0, 800.0, [0.3, f32::NAN]);
+        let m = uav_move(&LIM, 600.0, 800.0, [0.3, f64::NAN]);
         assert_eq!((m.dx, m.dy, m.speed), (0.0, 0.0, 0.0));
     }
 

@@ -1,1 +1,16 @@
+//! # agsc-train
+//!
+//! The host side of agsc:
+//!
+//! * [`data`] — parsers for the campus datasets (PoIs CSV, road graphml, road-distance JSON).
+//! * [`sim`] — the environment, exact to the authors' code in the `reference` profile.
+//! * [`scenario`] — building environments from a campus and a profile; `agsc info`.
+//! * [`bench`] — throughput measurements.
+//!
+//! The `agsc` binary (`src/main.rs`) is the command line over these.
+
+
+pub mod bench;
 pub mod data;
+pub mod scenario;
+pub mod sim;

@@ -1,1 +1,221 @@
-fn main() {}
+//! `agsc` — the command line of the agsc trainer and simulator.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use agsc_train::bench;
+use agsc_core::{Campus, Profile};
+use agsc_train::scenario::load_env;
+use agsc_train::sim::replay;
+
+/// Train and fly multi-agent air-ground crowdsourcing policies (h/i-MADRL).
+#[derive(Parser, Debug)]
+#[command(name = "agsc", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print the scenario summary of a campus.
+    Info {
+        #[command(flatten)]
+        scenario: ScenarioOpts,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay an action file and print the final metrics.
+    Replay {
+        #[command(flatten)]
+        scenario: ScenarioOpts,
+        /// Action file (header `t,uav1_heading,uav1_speed,…,ugv1_choice,…`).
+        #[arg(long)]
+        actions: PathBuf,
+        /// Print exactly one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Measure throughput.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchWhat {
+    /// Environment steps per second (one step = every agent acts and every observation is built).
+    Env {
+        #[command(flatten)]
+        scenario: ScenarioOpts,
+        /// Steps per thread to time.
+        #[arg(long, default_value_t = 200_000)]
+        steps: u64,
+        /// Worker threads for the parallel measurement (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct ScenarioOpts {
+    /// Campus dataset.
+    #[arg(long, value_enum, default_value_t = CampusOpt::Purdue)]
+    campus: CampusOpt,
+    /// Rule set: `reference` (the authors' code, default) or `paper` (the paper's equations).
+    #[arg(long, value_enum, default_value_t = ProfileOpt::Reference)]
+    profile: ProfileOpt,
+    /// Read the campus files from this directory instead of the built-in copy of data/<campus>.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum CampusOpt {
+    Purdue,
+    Ncsu,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum ProfileOpt {
+    Reference,
+    Paper,
+}
+
+impl ScenarioOpts {
+    fn campus(&self) -> Campus {
+        match self.campus {
+            CampusOpt::Purdue => Campus::Purdue,
+            CampusOpt::Ncsu => Campus::Ncsu,
+        }
+    }
+    fn profile(&self) -> Profile {
+        match self.profile {
+            ProfileOpt::Reference => Profile::Reference,
+            ProfileOpt::Paper => Profile::Paper,
+        }
+    }
+    fn env(&self) -> Result<agsc_train::sim::Env> {
+        Ok(load_env(
+            self.campus(),
+            self.profile(),
+            self.data_dir.as_deref(),
+        )?)
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info { scenario, json } => {
+            let env = scenario.env()?;
+            let summary = agsc_train::scenario::summary(&env);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&summary)?);
+            } else {
+                print!("{}", agsc_train::scenario::summary_text(&summary));
+            }
+        }
+        Command::Replay {
+            scenario,
+            actions,
+            json,
+        } => {
+            let mut env = scenario.env()?;
+            let sc = *env.scenario();
+            let file =
+                replay::read_action_file(&actions, sc.num_uav, sc.num_ugv, sc.num_slots)?;
+            let out = replay::replay(&mut env, &file, &actions)?;
+            let m = out.metrics;
+            if json {
+                let obj = serde_json::json!({
+                    "campus": sc.campus.name(),
+                    "psi": m.psi,
+                    "sigma": m.sigma,
+                    "xi": m.xi,
+                    "kappa": m.kappa,
+                    "lambda": m.lambda,
+                    "returns": out.returns,
+                });
+                println!("{obj}");
+            } else {
+                println!("campus  {} ({} profile)", sc.campus.name(), sc.profile.name());
+                println!("actions {}", actions.display());
+                println!("psi     {:.10}  (data collection ratio)", m.psi);
+                println!("sigma   {:.10}  (data loss ratio)", m.sigma);
+                println!("xi      {:.10}  (energy consumption ratio)", m.xi);
+                println!("kappa   {:.10}  (fairness)", m.kappa);
+                println!("lambda  {:.10}  (efficiency)", m.lambda);
+                let names = agsc_train::scenario::agent_names(&sc);
+                for (n, r) in names.iter().zip(&out.returns) {
+                    println!("return  {n:<6} {r:.10}");
+                }
+            }
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Env {
+                    scenario,
+                    steps,
+                    threads,
+                    json,
+                },
+        } => {
+            let env = scenario.env()?;
+            let threads = threads.unwrap_or_else(|| {
+                std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1)
+            });
+            let single = bench::env_steps_per_second(&env, steps, 1)
+                .context("single-thread measurement")?;
+            let multi = bench::env_steps_per_second(&env, steps, threads)
+                .context("multi-thread measurement")?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "campus": env.scenario().campus.name(),
+                        "steps_per_thread": steps,
+                        "single_thread_steps_per_s": single.steps_per_second,
+                        "threads": threads,
+                        "multi_thread_steps_per_s": multi.steps_per_second,
+                    })
+                );
+            } else {
+                println!(
+                    "campus {}: {} steps per thread, random valid actions",
+                    env.scenario().campus.name(),
+                    steps
+                );
+                println!(
+                    "1 thread:   {:>12.0} steps/s ({:.3} s)",
+                    single.steps_per_second, single.seconds
+                );
+                println!(
+                    "{threads} threads:  {:>12.0} steps/s ({:.3} s)",
+                    multi.steps_per_second, multi.seconds
+                );
+            }
+        }
+    }
+    Ok(())
+}

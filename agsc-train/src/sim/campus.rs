@@ -1,0 +1,240 @@
+//! A campus prepared for simulation: PoIs, road-grid nodes in campus metres, candidate lists, the
+//! UGV start node and (for the paper profile's road-following UGVs) the road graph.
+
+use std::path::{Path, PathBuf};
+
+use agsc_core::action::Candidate;
+use agsc_core::frame::{haversine_m, CampusFrame};
+use agsc_core::Campus;
+
+use crate::data::{self, CampusFiles, DataError, RoadGraph};
+
+/// Why a campus could not be prepared.
+#[derive(Debug, thiserror::Error)]
+pub enum CampusError {
+    /// A data file is missing or malformed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The start node (nearest road node to the area centre) is not a node of the road grid.
+    #[error("start node {osm_id} (nearest road node to the area centre) is not in the road-grid table {path}")]
+    StartNotInGrid {
+        /// OSM id of the start node.
+        osm_id: u64,
+        /// The grid table file.
+        path: PathBuf,
+    },
+    /// The road graph has no nodes.
+    #[error("road graph {0} has no nodes")]
+    EmptyGraph(PathBuf),
+    /// A road-grid node has no coordinates in the road graph.
+    #[error("road-grid node {osm_id} of {path} is not a node of the road graph")]
+    GridNodeNotInGraph {
+        /// OSM id.
+        osm_id: u64,
+        /// The grid table file.
+        path: PathBuf,
+    },
+    /// Fewer PoIs in the file than the scenario needs.
+    #[error("{path} has {got} PoIs, the scenario needs {need}")]
+    TooFewPois {
+        /// The PoI file.
+        path: PathBuf,
+        /// PoIs in the file.
+        got: usize,
+        /// PoIs the scenario asks for.
+        need: usize,
+    },
+}
+
+/// One road-grid node.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridNode {
+    /// OpenStreetMap id.
+    pub osm_id: u64,
+    /// Index in the road graph's node list.
+    pub graph_index: usize,
+    /// Campus x, m.
+    pub x: f64,
+    /// Campus y, m.
+    pub y: f64,
+}
+
+/// The static data of one campus, shared (read-only) by every environment copy.
+#[derive(Clone, Debug)]
+pub struct CampusData {
+    /// Which campus.
+    pub campus: Campus,
+    /// Its frame.
+    pub frame: CampusFrame,
+    /// All PoIs of the file, campus metres (x, y), in id order.
+    pub pois: Vec<[f64; 2]>,
+    /// Road-grid nodes in the order of the distance table.
+    pub grid: Vec<GridNode>,
+    /// Candidate lists: `candidates[node·k .. node·k + k]`, road length ascending, `+∞` = masked.
+    /// Index 0 is the node itself (length 0, "stay").
+    pub candidates: Vec<Candidate>,
+    /// Candidates per node K.
+    pub k: usize,
+    /// Grid index of the UGV start node.
+    pub start_node: usize,
+    /// The full road graph (used by the paper profile's road-following UGVs).
+    pub graph: RoadGraph,
+    /// Directed road distances between grid nodes, row-major `[src·n + dst]`.
+    pub grid_dist: Vec<f64>,
+}
+
+/// The three files of a campus compiled into the binary, so `agsc` works from any directory.
+fn builtin_texts(campus: Campus) -> [(&'static str, &'static str); 3] {
+    match campus {
+        Campus::Purdue => [
+            (
+                "data/purdue/human.csv",
+                include_str!("../../../data/purdue/human.csv"),
+            ),
+            (
+                "data/purdue/map.graphml",
+                include_str!("../../../data/purdue/map.graphml"),
+            ),
+            (
+                "data/purdue/pair_dis_dict_grid200.json",
+                include_str!("../../../data/purdue/pair_dis_dict_grid200.json"),
+            ),
+        ],
+        Campus::Ncsu => [
+            (
+                "data/ncsu/human.csv",
+                include_str!("../../../data/ncsu/human.csv"),
+            ),
+            (
+                "data/ncsu/map.graphml",
+                include_str!("../../../data/ncsu/map.graphml"),
+            ),
+            (
+                "data/ncsu/pair_dis_dict_grid200.json",
+                include_str!("../../../data/ncsu/pair_dis_dict_grid200.json"),
+            ),
+        ],
+    }
+}
+
+impl CampusData {
+    /// The campus from the data compiled into the binary (copies of `data/<campus>/`).
+    pub fn builtin(campus: Campus, k: usize) -> Result<CampusData, CampusError> {
+        let [(pp, pt), (gp, gt), (tp, tt)] = builtin_texts(campus);
+        let files = CampusFiles {
+            pois: data::parse_pois(pt, Path::new(pp))?,
+            graph: data::parse_graphml(gt, Path::new(gp))?,
+            grid: data::parse_grid_table(tt, Path::new(tp))?,
+        };
+        CampusData::from_files(campus, files, Path::new(tp), k)
+    }
+
+    /// The campus from a directory holding `human.csv`, `map.graphml` and
+    /// `pair_dis_dict_grid200.json`.
+    pub fn from_dir(campus: Campus, dir: &Path, k: usize) -> Result<CampusData, CampusError> {
+        let files = data::load_campus_dir(dir)?;
+        CampusData::from_files(campus, files, &dir.join("pair_dis_dict_grid200.json"), k)
+    }
+
+    /// Prepares parsed files. `grid_path` only names the table in errors.
+    pub fn from_files(
+        campus: Campus,
+        files: CampusFiles,
+        grid_path: &Path,
+        k: usize,
+    ) -> Result<CampusData, CampusError> {
+        let frame = campus.frame();
+        let graph = files.graph;
+        if graph.nodes.is_empty() {
+            return Err(CampusError::EmptyGraph(grid_path.with_file_name("map.graphml")));
+        }
+        let mut grid = Vec::with_capacity(files.grid.len());
+        for &osm_id in &files.grid.ids {
+            let gi = graph
+                .index_of(osm_id)
+                .ok_or_else(|| CampusError::GridNodeNotInGraph {
+                    osm_id,
+                    path: grid_path.to_path_buf(),
+                })?;
+            let node = &graph.nodes[gi];
+            let (x, y) = frame.lonlat_to_xy(node.lon, node.lat);
+            grid.push(GridNode {
+                osm_id,
+                graph_index: gi,
+                x,
+                y,
+            });
+        }
+        let n = grid.len();
+        let mut candidates = Vec::with_capacity(n * k);
+        for src in 0..n {
+            let list = files.grid.candidates(src, k);
+            for slot in 0..k {
+                // A node with fewer than K table entries (tiny grids) pads with masked "stay".
+                let (node, length) = list.get(slot).copied().unwrap_or((src, f64::INFINITY));
+                candidates.push(Candidate {
+                    node: node as u32,
+                    length,
+                });
+            }
+        }
+        let mut grid_dist = Vec::with_capacity(n * n);
+        for s in 0..n {
+            for d in 0..n {
+                grid_dist.push(files.grid.dist(s, d));
+            }
+        }
+        let start_osm = nearest_node(&graph, &frame, frame.max_x() / 2.0, frame.max_y() / 2.0);
+        let start_node = files
+            .grid
+            .index_of(start_osm)
+            .ok_or_else(|| CampusError::StartNotInGrid {
+                osm_id: start_osm,
+                path: grid_path.to_path_buf(),
+            })?;
+        Ok(CampusData {
+            campus,
+            frame,
+            pois: files.pois.iter().map(|p| [p.x, p.y]).collect(),
+            grid,
+            candidates,
+            k,
+            start_node,
+            graph,
+            grid_dist,
+        })
+    }
+
+    /// Candidate list of grid node `node`.
+    #[inline]
+    pub fn candidates_of(&self, node: usize) -> &[Candidate] {
+        &self.candidates[node * self.k..(node + 1) * self.k]
+    }
+
+    /// Checks that the file has at least `need` PoIs.
+    pub fn check_pois(&self, need: usize) -> Result<(), CampusError> {
+        if self.pois.len() < need {
+            return Err(CampusError::TooFewPois {
+                path: PathBuf::from(format!("data/{}/human.csv", self.campus.name())),
+                got: self.pois.len(),
+                need,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// OSM id of the road node nearest (great-circle distance, over **all** graph nodes) to campus
+/// point (x, y). This is osmnx `nearest_nodes` on an unprojected graph (ENV.md §2.4, §11.13).
+/// Ties go to the first node in file order.
+pub fn nearest_node(graph: &RoadGraph, frame: &CampusFrame, x: f64, y: f64) -> u64 {
+    let (lon, lat) = frame.xy_to_lonlat(x, y);
+    let mut best = (f64::INFINITY, graph.nodes[0].osm_id);
+    for n in &graph.nodes {
+        let d = haversine_m(lon, lat, n.lon, n.lat);
+        if d < best.0 {
+            best = (d, n.osm_id);
+        }
+    }
+    best.1
+}

@@ -1,0 +1,884 @@
+//! The multi-agent environment, exact to the authors' code in the `reference` profile.
+//!
+//! One [`Env`] is one episode of `T` slots. The step order is ENV.md §4 exactly:
+//! actions → moves and energy (UAVs, then UGVs) → AG-NOMA collection on the post-move positions →
+//! done → observations and masks → neighbour reward streams.
+//!
+//! Quirk decisions (reference profile, ENV.md §11), all reproduced as the code runs:
+//! * UGV range is not enforced: any of the K nearest grid nodes, teleport (§11.1); UGV energy uses
+//!   the rotor formula at `v = L/τ` with L the road length.
+//! * Only UGVs picked as a relay collect; a UGV picked by two UAVs processes its Z PoIs twice (§11.2).
+//! * i = j is allowed (§11.3); no access range: the Z nearest PoIs are always accessed (§11.4).
+//! * Collected amount per event is capacity × 1 s (§11.5).
+//! * Stored heading is −(action angle) mod 2π, 0 when not moving (§11.7); an out-of-area UAV move
+//!   is cancelled, hover energy still paid (§11.8); energy never limits (§11.9).
+//! * Ties: access lists rank by (max(1, d), PoI index) — a stable order; the reference's unstable
+//!   argsort can only differ among `+∞` (drained) entries, which matters only when fewer than Z
+//!   PoIs still hold data (§11.15). Relay ties go to the lower UGV index.
+//! * Zero-data detection uses exact `== 0` (§11.16).
+//! * `uav_util_factor` is reported as computed and may be NaN or ∞ (§11.17).
+//! * SINR, capacities and UAV actions are `f64` (a policy's `f32` output widens exactly), as in
+//!   the authors' NumPy-1.x setup (§11.18).
+//! * Choosing a masked or out-of-range UGV action is an error ([`StepError`]) and leaves the
+//!   environment unchanged (the reference asserts and crashes).
+
+use std::sync::Arc;
+
+use agsc_core::action::{self, Candidate, UavLimits};
+use agsc_core::channel::{self, LinkGeometry, NomaLink};
+use agsc_core::energy;
+use agsc_core::metrics::{self, AgentTotals, MetricDims, Metrics};
+use agsc_core::obs::{self, ObsParams, PoiState, VehicleState, WorldView};
+use agsc_core::params::ScenarioError;
+use agsc_core::Scenario;
+
+use super::campus::{CampusData, CampusError};
+use super::road::{Router, Trip};
+
+/// Why an environment could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// Invalid scenario parameters.
+    #[error("{0}")]
+    Scenario(#[from] ScenarioError),
+    /// The campus data does not fit the scenario.
+    #[error(transparent)]
+    Campus(#[from] CampusError),
+    /// The scenario's campus differs from the data's.
+    #[error("scenario is for campus {scenario}, the data is for {data}")]
+    CampusMismatch {
+        /// Scenario campus.
+        scenario: &'static str,
+        /// Data campus.
+        data: &'static str,
+    },
+    /// More subchannels than PoIs.
+    #[error("{subchannels} subchannels need at least as many PoIs, the scenario has {pois}")]
+    TooManySubchannels {
+        /// Subchannels Z.
+        subchannels: usize,
+        /// PoIs I.
+        pois: usize,
+    },
+    /// The candidate lists were prepared for another K.
+    #[error("campus data has {data} candidates per node, the scenario wants {scenario}")]
+    CandidateCount {
+        /// K of the data.
+        data: usize,
+        /// K of the scenario.
+        scenario: usize,
+    },
+}
+
+/// Why a step was refused. The environment is unchanged.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum StepError {
+    /// Wrong number of UAV or UGV actions.
+    #[error("expected {expected} {what} actions, got {got}")]
+    ActionCount {
+        /// `UAV` or `UGV`.
+        what: &'static str,
+        /// Expected count.
+        expected: usize,
+        /// Given count.
+        got: usize,
+    },
+    /// A UGV choice is masked or out of range.
+    #[error("ugv{} choice: {source}", .ugv + 1)]
+    Ugv {
+        /// 0-based UGV index.
+        ugv: usize,
+        /// What is wrong with it.
+        source: action::ActionError,
+    },
+    /// The episode is over; call `reset`.
+    #[error("the episode is over after {0} slots; reset first")]
+    EpisodeOver(usize),
+}
+
+/// One collection event pair, recorded when tracing is on (tests and debugging).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CollectEvent {
+    /// UAV index.
+    pub u: usize,
+    /// Its relay UGV index.
+    pub g: usize,
+    /// Subchannel.
+    pub z: usize,
+    /// PoI of the UAV.
+    pub i: usize,
+    /// PoI of the UGV (`usize::MAX` if none could be assigned).
+    pub j: usize,
+    /// SINRs and rates.
+    pub link: NomaLink,
+    /// UAV event succeeded.
+    pub ok_i: bool,
+    /// UGV event succeeded.
+    pub ok_j: bool,
+    /// UAV amount, bits.
+    pub ti: f64,
+    /// UGV amount, bits.
+    pub tj: f64,
+}
+
+/// End-of-episode information per agent (ENV.md §8).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FinalInfo {
+    /// `loss_count/(T·Z·2)` per agent.
+    pub loss_ratio: Vec<f64>,
+    /// Collected bits / ΣD0 per agent.
+    pub collect_data_ratio: Vec<f64>,
+    /// Σ_t e/E0 per agent.
+    pub energy_consumption_ratio: Vec<f64>,
+    /// κ as coded (same for all agents).
+    pub fairness: f64,
+    /// (mean UAV history + mean UGV history)/mean UGV history; may be NaN/∞.
+    pub uav_util_factor: f64,
+    /// Fraction of slots with at least one neighbour, per agent.
+    pub have_nei_freq: Vec<f64>,
+}
+
+/// The auxiliary reward streams of the CoPO wrapper (ENV.md §8), per agent, for the last step.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct AuxRewards {
+    /// Mean reward of all neighbours (own reward if none).
+    pub nei: Vec<f64>,
+    /// Mean reward of UAV-type neighbours (own reward if none).
+    pub uav: Vec<f64>,
+    /// Mean reward of UGV-type neighbours (own reward if none).
+    pub car: Vec<f64>,
+    /// Mean reward of all agents.
+    pub global: f64,
+}
+
+/// A multi-agent air-ground crowdsourcing environment.
+#[derive(Clone, Debug)]
+pub struct Env {
+    sc: Scenario,
+    campus: Arc<CampusData>,
+    obs_params: ObsParams,
+    limits: UavLimits,
+    seed: u64,
+    t: usize,
+    uavs: Vec<VehicleState>,
+    ugvs: Vec<VehicleState>,
+    ugv_node: Vec<usize>,
+    trips: Vec<Option<Trip>>,
+    router: Option<Router>,
+    pois: Vec<PoiState>,
+    drained: Vec<bool>,
+    totals: Vec<AgentTotals>,
+    rewards: Vec<f64>,
+    returns: Vec<f64>,
+    aux: AuxRewards,
+    nei: Vec<bool>,
+    nei_steps: Vec<u32>,
+    uav_hist_sum: f64,
+    ugv_hist_sum: f64,
+    obs: Vec<f32>,
+    masks: Vec<bool>,
+    // scratch
+    dist: Vec<f64>,
+    access: Vec<usize>,
+    relay: Vec<usize>,
+    rank_keys: Vec<f64>,
+    used_j: Vec<usize>,
+    trace: Option<Vec<CollectEvent>>,
+}
+
+impl Env {
+    /// Builds an environment and resets it with seed 0.
+    pub fn new(sc: Scenario, campus: Arc<CampusData>) -> Result<Env, SimError> {
+        sc.validate()?;
+        if sc.campus != campus.campus {
+            return Err(SimError::CampusMismatch {
+                scenario: sc.campus.name(),
+                data: campus.campus.name(),
+            });
+        }
+        campus.check_pois(sc.num_poi)?;
+        if sc.num_subchannel > sc.num_poi {
+            return Err(SimError::TooManySubchannels {
+                subchannels: sc.num_subchannel,
+                pois: sc.num_poi,
+            });
+        }
+        if campus.k != sc.ugv_actions {
+            return Err(SimError::CandidateCount {
+                data: campus.k,
+                scenario: sc.ugv_actions,
+            });
+        }
+        let k = sc.num_agents();
+        let dim = sc.obs_dim();
+        let router = sc
+            .switches
+            .ugv_range_limit
+            .then(|| Router::new(&campus.graph, &campus.frame));
+        let mut env = Env {
+            obs_params: ObsParams::of(&sc),
+            limits: UavLimits::of(&sc),
+            seed: 0,
+            t: 0,
+            uavs: vec![VehicleState::default(); sc.num_uav],
+            ugvs: vec![VehicleState::default(); sc.num_ugv],
+            ugv_node: vec![0; sc.num_ugv],
+            trips: vec![None; sc.num_ugv],
+            router,
+            pois: vec![PoiState::default(); sc.num_poi],
+            drained: vec![false; sc.num_poi],
+            totals: vec![AgentTotals::default(); k],
+            rewards: vec![0.0; k],
+            returns: vec![0.0; k],
+            aux: AuxRewards {
+                nei: vec![0.0; k],
+                uav: vec![0.0; k],
+                car: vec![0.0; k],
+                global: 0.0,
+            },
+            nei: vec![false; k * k],
+            nei_steps: vec![0; k],
+            uav_hist_sum: 0.0,
+            ugv_hist_sum: 0.0,
+            obs: vec![0.0; k * dim],
+            masks: vec![false; sc.num_ugv * sc.ugv_actions],
+            dist: vec![0.0; k * sc.num_poi],
+            access: vec![0; k * (sc.num_subchannel + 1)],
+            relay: vec![0; sc.num_uav],
+            rank_keys: vec![0.0; sc.num_subchannel + 1],
+            used_j: vec![usize::MAX; sc.num_subchannel],
+            trace: None,
+            sc,
+            campus,
+        };
+        env.reset(0);
+        Ok(env)
+    }
+
+    /// Starts a new episode. The reference dynamics are deterministic; the seed only keys the
+    /// paper profile's fading draws.
+    pub fn reset(&mut self, seed: u64) {
+        let sc = &self.sc;
+        self.seed = seed;
+        self.t = 0;
+        let (sx, sy) = sc.uav_start();
+        for u in &mut self.uavs {
+            *u = VehicleState {
+                x: sx,
+                y: sy,
+                z: sc.uav_height(),
+                heading: 0.0,
+                energy: sc.uav_energy0,
+            };
+        }
+        let start = self.campus.grid[self.campus.start_node];
+        for (g, v) in self.ugvs.iter_mut().enumerate() {
+            *v = VehicleState {
+                x: start.x,
+                y: start.y,
+                z: 0.0,
+                heading: 0.0,
+                energy: sc.ugv_energy0,
+            };
+            self.ugv_node[g] = self.campus.start_node;
+            self.trips[g] = None;
+        }
+        for (p, xy) in self.pois.iter_mut().zip(&self.campus.pois) {
+            *p = PoiState {
+                x: xy[0],
+                y: xy[1],
+                data: sc.poi_data0,
+            };
+        }
+        self.drained.fill(false);
+        self.totals.fill(AgentTotals::default());
+        self.rewards.fill(0.0);
+        self.returns.fill(0.0);
+        self.nei.fill(false);
+        self.nei_steps.fill(0);
+        self.uav_hist_sum = 0.0;
+        self.ugv_hist_sum = 0.0;
+        if let Some(tr) = &mut self.trace {
+            tr.clear();
+        }
+        self.build_observations();
+        self.build_masks();
+    }
+
+    /// Records every collection event of the following steps (see [`Env::events`]).
+    pub fn set_trace(&mut self, on: bool) {
+        self.trace = on.then(Vec::new);
+    }
+
+    /// Events of the last step, if tracing is on.
+    pub fn events(&self) -> &[CollectEvent] {
+        self.trace.as_deref().unwrap_or(&[])
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.sc
+    }
+
+    /// The campus data.
+    pub fn campus(&self) -> &Arc<CampusData> {
+        &self.campus
+    }
+
+    /// Slots elapsed in this episode.
+    pub fn t(&self) -> usize {
+        self.t
+    }
+
+    /// The episode has run its T slots.
+    pub fn done(&self) -> bool {
+        self.t >= self.sc.num_slots
+    }
+
+    /// Observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_params.layout.dim()
+    }
+
+    /// All observations, agent-major.
+    ///
+    /// # Shapes
+    /// `[K · obs_dim]`, agent k at `k·obs_dim..(k+1)·obs_dim`.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// Agent `k`'s observation.
+    pub fn observation(&self, k: usize) -> &[f32] {
+        let d = self.obs_dim();
+        &self.obs[k * d..(k + 1) * d]
+    }
+
+    /// UGV `g`'s action mask for the next step (`true` = selectable).
+    pub fn mask(&self, g: usize) -> &[bool] {
+        let k = self.sc.ugv_actions;
+        &self.masks[g * k..(g + 1) * k]
+    }
+
+    /// All masks, UGV-major.
+    ///
+    /// # Shapes
+    /// `[G · K]`.
+    pub fn masks(&self) -> &[bool] {
+        &self.masks
+    }
+
+    /// Rewards of the last step, per agent.
+    pub fn rewards(&self) -> &[f64] {
+        &self.rewards
+    }
+
+    /// Episode returns so far, per agent.
+    pub fn returns(&self) -> &[f64] {
+        &self.returns
+    }
+
+    /// The neighbour reward streams of the last step.
+    pub fn aux_rewards(&self) -> &AuxRewards {
+        &self.aux
+    }
+
+    /// The neighbour matrix of the last step, `[K · K]` row-major.
+    pub fn neighbours(&self) -> &[bool] {
+        &self.nei
+    }
+
+    /// UAV states.
+    pub fn uavs(&self) -> &[VehicleState] {
+        &self.uavs
+    }
+
+    /// UGV states.
+    pub fn ugvs(&self) -> &[VehicleState] {
+        &self.ugvs
+    }
+
+    /// PoI states.
+    pub fn pois(&self) -> &[PoiState] {
+        &self.pois
+    }
+
+    /// Grid index of UGV `g`'s current node (its last node while a paper-profile trip runs).
+    pub fn ugv_node(&self, g: usize) -> usize {
+        self.ugv_node[g]
+    }
+
+    /// Candidate list UGV `g` chooses from in the next step.
+    pub fn ugv_candidates(&self, g: usize) -> &[Candidate] {
+        self.campus.candidates_of(self.ugv_node[g])
+    }
+
+    /// Per-agent totals so far.
+    pub fn totals(&self) -> &[AgentTotals] {
+        &self.totals
+    }
+
+    /// Metrics of the episode so far (final after the last step), with the scenario's definitions.
+    pub fn metrics(&self) -> Metrics {
+        self.metrics_with(self.sc.switches.metrics)
+    }
+
+    /// Metrics with explicitly chosen definitions.
+    pub fn metrics_with(&self, def: agsc_core::params::MetricDefinition) -> Metrics {
+        metrics::compute(
+            def,
+            &self.metric_dims(),
+            &self.totals,
+            self.pois.iter().map(|p| p.data),
+            self.sc.poi_data0,
+        )
+    }
+
+    fn metric_dims(&self) -> MetricDims {
+        MetricDims {
+            num_uav: self.sc.num_uav,
+            num_slots: self.sc.num_slots,
+            num_subchannel: self.sc.num_subchannel,
+        }
+    }
+
+    /// The final info, once the episode is done.
+    pub fn final_info(&self) -> Option<FinalInfo> {
+        if !self.done() {
+            return None;
+        }
+        let dims = self.metric_dims();
+        let t = self.sc.num_slots as f64;
+        let uav_mean = self.uav_hist_sum / t;
+        let ugv_mean = self.ugv_hist_sum / t;
+        Some(FinalInfo {
+            loss_ratio: self
+                .totals
+                .iter()
+                .map(|a| metrics::coded_loss_ratio(a.loss_count, &dims))
+                .collect(),
+            collect_data_ratio: self.totals.iter().map(|a| a.collect_ratio).collect(),
+            energy_consumption_ratio: self.totals.iter().map(|a| a.energy_ratio).collect(),
+            fairness: metrics::fairness(self.pois.iter().map(|p| p.data), self.sc.poi_data0, 0.01),
+            uav_util_factor: (uav_mean + ugv_mean) / ugv_mean,
+            have_nei_freq: self.nei_steps.iter().map(|&c| c as f64 / t).collect(),
+        })
+    }
+
+    /// Advances one slot. `uav[u]` is UAV u's raw action in `[0,1]²` (clipped), `ugv[g]` UGV g's
+    /// candidate index. Returns `done`.
+    pub fn step(&mut self, uav: &[[f64; 2]], ugv: &[usize]) -> Result<bool, StepError> {
+        self.check_actions(uav, ugv)?;
+        let sc = self.sc;
+        let nu = sc.num_uav;
+        self.t += 1;
+        self.rewards.fill(0.0);
+        self.nei.fill(false);
+        if let Some(tr) = &mut self.trace {
+            tr.clear();
+        }
+
+        // 3. Movement and energy: UAVs first, then UGVs.
+        for (u, a) in uav.iter().enumerate() {
+            let v = &mut self.uavs[u];
+            let m = action::uav_move(&self.limits, v.x, v.y, *a);
+            v.x += m.dx;
+            v.y += m.dy;
+            v.heading = m.heading;
+            let e = energy::slot_energy(&sc.energy, sc.tau_move, m.speed);
+            v.energy -= e;
+            self.totals[u].energy_ratio += e / sc.uav_energy0;
+            self.rewards[u] -= sc.energy_weight * e / sc.uav_energy0;
+        }
+        for (g, &choice) in ugv.iter().enumerate() {
+            let (dx, dy, speed) = self.move_ugv(g, choice);
+            let v = &mut self.ugvs[g];
+            v.heading = action::stored_heading(dx, dy);
+            let e = energy::slot_energy(&sc.energy, sc.tau_move, speed);
+            v.energy -= e;
+            self.totals[nu + g].energy_ratio += e / sc.ugv_energy0;
+            self.rewards[nu + g] -= sc.energy_weight * e / sc.ugv_energy0;
+        }
+
+        // 4. Collection on the post-move positions.
+        self.collect();
+
+        // 6. Observations and masks for the next step.
+        self.build_observations();
+        self.build_masks();
+
+        // 7. Neighbour reward streams.
+        self.aux_streams();
+        for (r, &x) in self.returns.iter_mut().zip(&self.rewards) {
+            *r += x;
+        }
+        Ok(self.done())
+    }
+
+    fn check_actions(&self, uav: &[[f64; 2]], ugv: &[usize]) -> Result<(), StepError> {
+        if self.done() {
+            return Err(StepError::EpisodeOver(self.t));
+        }
+        if uav.len() != self.sc.num_uav {
+            return Err(StepError::ActionCount {
+                what: "UAV",
+                expected: self.sc.num_uav,
+                got: uav.len(),
+            });
+        }
+        if ugv.len() != self.sc.num_ugv {
+            return Err(StepError::ActionCount {
+                what: "UGV",
+                expected: self.sc.num_ugv,
+                got: ugv.len(),
+            });
+        }
+        for (g, &c) in ugv.iter().enumerate() {
+            let k = self.sc.ugv_actions;
+            if c >= k {
+                return Err(StepError::Ugv {
+                    ugv: g,
+                    source: action::ActionError::OutOfRange { choice: c, n: k },
+                });
+            }
+            if !self.mask(g)[c] {
+                return Err(StepError::Ugv {
+                    ugv: g,
+                    source: action::ActionError::Masked { choice: c },
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Moves UGV g; returns the straight-line displacement and the speed for the energy model.
+    fn move_ugv(&mut self, g: usize, choice: usize) -> (f64, f64, f64) {
+        let sc = &self.sc;
+        let old = self.ugvs[g];
+        if !sc.switches.ugv_range_limit {
+            let c = self.campus.candidates_of(self.ugv_node[g])[choice];
+            let node = self.campus.grid[c.node as usize];
+            self.ugv_node[g] = c.node as usize;
+            self.ugvs[g].x = node.x;
+            self.ugvs[g].y = node.y;
+            return (node.x - old.x, node.y - old.y, c.length / sc.tau_move);
+        }
+        // Paper profile: road-following trips of at most τ·v_max per slot.
+        if self.trips[g].is_none() && choice != 0 {
+            let c = self.campus.candidates_of(self.ugv_node[g])[choice];
+            let from = self.campus.grid[self.ugv_node[g]].graph_index;
+            let to = self.campus.grid[c.node as usize].graph_index;
+            if let Some(router) = &mut self.router {
+                self.trips[g] = router.trip(from, to, c.node as usize, [old.x, old.y]);
+            }
+        }
+        let Some(trip) = &mut self.trips[g] else {
+            return (0.0, 0.0, 0.0);
+        };
+        let (p, driven, arrived) = trip.advance(sc.ugv_step_max());
+        if arrived {
+            let dst = trip.dst;
+            let node = self.campus.grid[dst];
+            self.ugv_node[g] = dst;
+            self.trips[g] = None;
+            self.ugvs[g].x = node.x;
+            self.ugvs[g].y = node.y;
+        } else {
+            self.ugvs[g].x = p[0];
+            self.ugvs[g].y = p[1];
+        }
+        let v = self.ugvs[g];
+        (v.x - old.x, v.y - old.y, driven / sc.tau_move)
+    }
+
+    fn vehicle_pos(&self, k: usize) -> [f64; 3] {
+        let v = if k < self.sc.num_uav {
+            &self.uavs[k]
+        } else {
+            &self.ugvs[k - self.sc.num_uav]
+        };
+        [v.x, v.y, v.z]
+    }
+
+    /// Fills `dist[k·I + i]` with the 3-D distance of vehicle k to PoI i.
+    fn vehicle_poi_distances(&mut self) {
+        let np = self.sc.num_poi;
+        for k in 0..self.sc.num_agents() {
+            let p = self.vehicle_pos(k);
+            let row = &mut self.dist[k * np..(k + 1) * np];
+            for (d, poi) in row.iter_mut().zip(&self.pois) {
+                *d = channel::dist3(p, [poi.x, poi.y, 0.0]);
+            }
+        }
+    }
+
+    /// The `n` best PoIs for vehicle k by (max(1, d), index), drained PoIs at +∞, into
+    /// `access[k·(Z+1) ..]`. Insertion into a short sorted list; strict `<` keeps index order on
+    /// ties, so this is a stable partial argsort.
+    fn rank_access(&mut self, k: usize, n: usize) {
+        let np = self.sc.num_poi;
+        let stride = self.sc.num_subchannel + 1;
+        let row = &self.dist[k * np..(k + 1) * np];
+        let out = &mut self.access[k * stride..k * stride + n];
+        let keys = &mut self.rank_keys[..n];
+        let drained = &self.drained;
+        let mut filled = 0usize;
+        for (i, &d) in row.iter().enumerate() {
+            let key = if drained[i] { f64::INFINITY } else { d.max(1.0) };
+            if filled == n {
+                // NaN-free keys: `>=` rejects ties with the last kept entry.
+                if key >= keys[n - 1] {
+                    continue;
+                }
+            } else {
+                filled += 1;
+            }
+            let mut pos = filled - 1;
+            while pos > 0 && key < keys[pos - 1] {
+                keys[pos] = keys[pos - 1];
+                out[pos] = out[pos - 1];
+                pos -= 1;
+            }
+            keys[pos] = key;
+            out[pos] = i;
+        }
+    }
+
+    fn fading(&self, poi: usize, g: usize, z: usize) -> f64 {
+        if !self.sc.switches.g2g_fading {
+            return 1.0;
+        }
+        let key = self
+            .seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(self.t as u64)
+            .wrapping_mul(0xBF58_476D_1CE4_E5B9)
+            .wrapping_add(poi as u64)
+            .wrapping_mul(0x94D0_49BB_1331_11EB)
+            .wrapping_add(g as u64)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(z as u64);
+        // Unit-mean exponential from a uniform in (0, 1].
+        let u = ((splitmix64(key) >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
+        -u.ln()
+    }
+
+    fn collect(&mut self) {
+        let sc = self.sc;
+        let (nu, ng, z_n) = (sc.num_uav, sc.num_ugv, sc.num_subchannel);
+        let stride = z_n + 1;
+        let total0 = sc.total_data0();
+        let secs = sc.collect_seconds();
+        let distinct = sc.switches.distinct_pois_per_subchannel;
+
+        // 1. Relay pairing: nearest UGV (3-D), ties to the lower index.
+        for u in 0..nu {
+            let pu = self.vehicle_pos(u);
+            let mut best = (f64::INFINITY, 0usize);
+            for g in 0..ng {
+                let d = channel::dist3(pu, self.vehicle_pos(nu + g));
+                if d < best.0 {
+                    best = (d, g);
+                }
+            }
+            self.relay[u] = best.1;
+        }
+        // 3. Neighbour matrix.
+        let k_n = nu + ng;
+        for u in 0..nu {
+            let g = nu + self.relay[u];
+            self.nei[u * k_n + g] = true;
+            self.nei[g * k_n + u] = true;
+        }
+        for a in 0..k_n {
+            for b in (a + 1)..k_n {
+                let same_kind = (a < nu) == (b < nu);
+                if same_kind
+                    && channel::dist3(self.vehicle_pos(a), self.vehicle_pos(b)) < sc.nei_range
+                {
+                    self.nei[a * k_n + b] = true;
+                    self.nei[b * k_n + a] = true;
+                }
+            }
+        }
+        // 2. Access lists, once, before any data changes.
+        self.vehicle_poi_distances();
+        for k in 0..k_n {
+            let n = if distinct && k >= nu {
+                stride.min(sc.num_poi)
+            } else {
+                z_n
+            };
+            self.rank_access(k, n);
+        }
+
+        // 4. Events.
+        let (mut uav_sum, mut uav_n, mut ugv_sum, mut ugv_n) = (0.0, 0usize, 0.0, 0usize);
+        let np = sc.num_poi;
+        for u in 0..nu {
+            let g = self.relay[u];
+            let kg = nu + g;
+            let pu = self.vehicle_pos(u);
+            let pg = self.vehicle_pos(kg);
+            let d_ug = channel::dist3(pu, pg);
+            for z in 0..z_n {
+                let i = self.access[u * stride + z];
+                let j = if distinct {
+                    let cand = &self.access[kg * stride..kg * stride + stride.min(np)];
+                    let used = &self.used_j[..z];
+                    cand.iter()
+                        .copied()
+                        .find(|&c| c != i && !used.contains(&c))
+                        .unwrap_or(usize::MAX)
+                } else {
+                    self.access[kg * stride + z]
+                };
+                self.used_j[z] = j;
+                let jj = if j == usize::MAX { i } else { j };
+                let geo = LinkGeometry {
+                    d_iu: self.dist[u * np + i],
+                    d_ju: self.dist[u * np + jj],
+                    d_ug,
+                    d_jg: self.dist[kg * np + jj],
+                    d_ig: self.dist[kg * np + i],
+                    fading_jg: self.fading(jj, g, z),
+                    fading_ig: self.fading(i, g, z),
+                };
+                let link = channel::noma_link(&sc.channel, &geo, sc.switches.relay_direct_term);
+                // UAV event on PoI i.
+                let ti = (link.uav_rate() * secs).min(self.pois[i].data);
+                let ok_i = link.uav_sinr() >= sc.sinr_threshold;
+                self.apply_event(u, i, ti, ok_i, total0);
+                if ok_i {
+                    uav_sum += ti;
+                    uav_n += 1;
+                }
+                // UGV event on PoI j, after the UAV event (sees the updated D_j when i = j).
+                let (mut tj, mut ok_j) = (0.0, false);
+                if j != usize::MAX {
+                    tj = (link.rate_g2g * secs).min(self.pois[j].data);
+                    ok_j = link.sinr_g2g >= sc.sinr_threshold;
+                    self.apply_event(kg, j, tj, ok_j, total0);
+                    if ok_j {
+                        ugv_sum += tj;
+                        ugv_n += 1;
+                    }
+                }
+                if let Some(tr) = &mut self.trace {
+                    tr.push(CollectEvent {
+                        u,
+                        g,
+                        z,
+                        i,
+                        j,
+                        link,
+                        ok_i,
+                        ok_j,
+                        ti,
+                        tj,
+                    });
+                }
+            }
+        }
+        // 5. Per-step mean throughput histories.
+        self.uav_hist_sum += if uav_n > 0 {
+            uav_sum / uav_n as f64
+        } else {
+            0.0
+        };
+        self.ugv_hist_sum += if ugv_n > 0 {
+            ugv_sum / ugv_n as f64
+        } else {
+            0.0
+        };
+    }
+
+    #[inline]
+    fn apply_event(&mut self, agent: usize, poi: usize, amount: f64, ok: bool, total0: f64) {
+        if ok {
+            let p = &mut self.pois[poi];
+            p.data -= amount;
+            if p.data == 0.0 {
+                self.drained[poi] = true;
+            }
+            self.rewards[agent] += amount / total0;
+            self.totals[agent].collect_ratio += amount / total0;
+        } else {
+            self.rewards[agent] -= amount / total0;
+            self.totals[agent].loss_count += 1;
+        }
+    }
+
+    fn build_observations(&mut self) {
+        let dim = self.obs_dim();
+        let view = WorldView {
+            uavs: &self.uavs,
+            ugvs: &self.ugvs,
+            pois: &self.pois,
+        };
+        for (k, out) in self.obs.chunks_exact_mut(dim).enumerate() {
+            // The buffers are sized from the same layout, so this cannot fail.
+            let r = obs::build_observation(&self.obs_params, &view, k, out);
+            debug_assert!(r.is_ok());
+        }
+    }
+
+    fn build_masks(&mut self) {
+        let k = self.sc.ugv_actions;
+        for g in 0..self.sc.num_ugv {
+            let row = &mut self.masks[g * k..(g + 1) * k];
+            if self.trips[g].is_some() {
+                // Paper profile, trip under way: only 0 ("continue").
+                row.fill(false);
+                row[0] = true;
+            } else {
+                for (m, c) in row
+                    .iter_mut()
+                    .zip(self.campus.candidates_of(self.ugv_node[g]))
+                {
+                    *m = c.valid();
+                }
+            }
+        }
+    }
+
+    fn aux_streams(&mut self) {
+        let nu = self.sc.num_uav;
+        let k_n = self.sc.num_agents();
+        let global = self.rewards.iter().sum::<f64>() / k_n as f64;
+        self.aux.global = global;
+        for k in 0..k_n {
+            let (mut all, mut na, mut uavs, mut nu_, mut cars, mut nc) =
+                (0.0, 0usize, 0.0, 0usize, 0.0, 0usize);
+            for m in 0..k_n {
+                if self.nei[k * k_n + m] {
+                    let r = self.rewards[m];
+                    all += r;
+                    na += 1;
+                    if m < nu {
+                        uavs += r;
+                        nu_ += 1;
+                    } else {
+                        cars += r;
+                        nc += 1;
+                    }
+                }
+            }
+            let own = self.rewards[k];
+            self.aux.nei[k] = if na > 0 { all / na as f64 } else { own };
+            self.aux.uav[k] = if nu_ > 0 { uavs / nu_ as f64 } else { own };
+            self.aux.car[k] = if nc > 0 { cars / nc as f64 } else { own };
+            if na > 0 {
+                self.nei_steps[k] += 1;
+            }
+        }
+    }
+}
+
+#[inline]
+fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
