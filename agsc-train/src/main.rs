@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use agsc_train::bench;
 use agsc_core::{Campus, Profile};
+use agsc_train::bench;
 use agsc_train::scenario::load_env;
 use agsc_train::sim::replay;
 
@@ -141,8 +141,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let mut env = scenario.env()?;
             let sc = *env.scenario();
-            let file =
-                replay::read_action_file(&actions, sc.num_uav, sc.num_ugv, sc.num_slots)?;
+            let file = replay::read_action_file(&actions, sc.num_uav, sc.num_ugv, sc.num_slots)?;
             let out = replay::replay(&mut env, &file, &actions)?;
             let m = out.metrics;
             if json {
@@ -157,7 +156,11 @@ fn run(cli: Cli) -> Result<()> {
                 });
                 println!("{obj}");
             } else {
-                println!("campus  {} ({} profile)", sc.campus.name(), sc.profile.name());
+                println!(
+                    "campus  {} ({} profile)",
+                    sc.campus.name(),
+                    sc.profile.name()
+                );
                 println!("actions {}", actions.display());
                 println!("psi     {:.10}  (data collection ratio)", m.psi);
                 println!("sigma   {:.10}  (data loss ratio)", m.sigma);
@@ -185,8 +188,8 @@ fn run(cli: Cli) -> Result<()> {
                     .map(|n| n.get())
                     .unwrap_or(1)
             });
-            let single = bench::env_steps_per_second(&env, steps, 1)
-                .context("single-thread measurement")?;
+            let single =
+                bench::env_steps_per_second(&env, steps, 1).context("single-thread measurement")?;
             let multi = bench::env_steps_per_second(&env, steps, threads)
                 .context("multi-thread measurement")?;
             if json {

@@ -146,7 +146,9 @@ impl CampusData {
         let frame = campus.frame();
         let graph = files.graph;
         if graph.nodes.is_empty() {
-            return Err(CampusError::EmptyGraph(grid_path.with_file_name("map.graphml")));
+            return Err(CampusError::EmptyGraph(
+                grid_path.with_file_name("map.graphml"),
+            ));
         }
         let mut grid = Vec::with_capacity(files.grid.len());
         for &osm_id in &files.grid.ids {
@@ -185,13 +187,14 @@ impl CampusData {
             }
         }
         let start_osm = nearest_node(&graph, &frame, frame.max_x() / 2.0, frame.max_y() / 2.0);
-        let start_node = files
-            .grid
-            .index_of(start_osm)
-            .ok_or_else(|| CampusError::StartNotInGrid {
-                osm_id: start_osm,
-                path: grid_path.to_path_buf(),
-            })?;
+        let start_node =
+            files
+                .grid
+                .index_of(start_osm)
+                .ok_or_else(|| CampusError::StartNotInGrid {
+                    osm_id: start_osm,
+                    path: grid_path.to_path_buf(),
+                })?;
         Ok(CampusData {
             campus,
             frame,

@@ -624,7 +624,11 @@ impl Env {
         let drained = &self.drained;
         let mut filled = 0usize;
         for (i, &d) in row.iter().enumerate() {
-            let key = if drained[i] { f64::INFINITY } else { d.max(1.0) };
+            let key = if drained[i] {
+                f64::INFINITY
+            } else {
+                d.max(1.0)
+            };
             if filled == n {
                 // NaN-free keys: `>=` rejects ties with the last kept entry.
                 if key >= keys[n - 1] {

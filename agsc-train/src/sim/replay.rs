@@ -146,7 +146,10 @@ pub fn parse_action_file(
     let cols = header(num_uav, num_ugv);
     let expected = cols.join(",");
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
-    let found = lines.next().map(|(_, l)| l.trim_end_matches('\r')).unwrap_or("");
+    let found = lines
+        .next()
+        .map(|(_, l)| l.trim_end_matches('\r'))
+        .unwrap_or("");
     if found.trim() != expected {
         return Err(ReplayError::Header {
             path: path.to_path_buf(),
@@ -303,12 +306,31 @@ mod tests {
         assert!(matches!(e, ReplayError::Header { .. }), "{e}");
         let e = parse(&format!("{HEAD}\n0,0.5,abc,0.25,0.9,3,0\n")).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("line 2") && msg.contains("uav1_speed") && msg.contains("abc"), "{msg}");
-        let e = parse(&format!("{HEAD}\n0,0.5,1,0.25,0.9,3,0\n1,0.5,1,0.25,0.9,-1,0\n")).unwrap_err();
+        assert!(
+            msg.contains("line 2") && msg.contains("uav1_speed") && msg.contains("abc"),
+            "{msg}"
+        );
+        let e = parse(&format!(
+            "{HEAD}\n0,0.5,1,0.25,0.9,3,0\n1,0.5,1,0.25,0.9,-1,0\n"
+        ))
+        .unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("line 3") && msg.contains("ugv1_choice"), "{msg}");
+        assert!(
+            msg.contains("line 3") && msg.contains("ugv1_choice"),
+            "{msg}"
+        );
         let e = parse(&format!("{HEAD}\n0,0.5,1,0.25,0.9,3,0\n")).unwrap_err();
-        assert!(matches!(e, ReplayError::RowCount { expected: 2, found: 1, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ReplayError::RowCount {
+                    expected: 2,
+                    found: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         let e = parse(&format!("{HEAD}\n0,0.5,1,0.25,0.9,3\n")).unwrap_err();
         assert!(matches!(e, ReplayError::FieldCount { line: 2, .. }), "{e}");
         let e = parse(&format!("{HEAD}\n1,0.5,1,0.25,0.9,3,0\n")).unwrap_err();
