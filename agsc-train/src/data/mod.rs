@@ -7,10 +7,12 @@
 
 mod error;
 mod graphml;
+mod grid;
 mod poi;
 
 pub use error::{DataError, ValueIssue};
 pub use graphml::{parse_graphml, RoadEdge, RoadGraph, RoadNode, GRAPHML_NS};
+pub use grid::{parse_grid_table, GridTable};
 pub use poi::{parse_pois, PoiRecord, POI_HEADER};
 
 /// A canonical decimal OSM id: ASCII digits only, no sign, no leading zeros (except `"0"`), fits in
