@@ -73,7 +73,11 @@ pub fn run_random(env: &mut Env, steps: u64, seed: u64) -> Result<u64, StepError
 
 /// Steps per second of `threads` independent environments (clones of `env`), each running
 /// `steps` steps on its own thread. One step = every agent acts and every observation is built.
-pub fn env_steps_per_second(env: &Env, steps: u64, threads: usize) -> Result<BenchResult, StepError> {
+pub fn env_steps_per_second(
+    env: &Env,
+    steps: u64,
+    threads: usize,
+) -> Result<BenchResult, StepError> {
     let threads = threads.max(1);
     let start = Instant::now();
     let total = std::thread::scope(|s| {

@@ -9,7 +9,6 @@
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
-
 pub mod bench;
 pub mod data;
 pub mod scenario;

@@ -10,14 +10,22 @@ use crate::sim::{CampusData, Env, SimError};
 
 /// An environment for `campus` with the defaults of `profile`, from the built-in data or from
 /// `data_dir` (a directory with `human.csv`, `map.graphml`, `pair_dis_dict_grid200.json`).
-pub fn load_env(campus: Campus, profile: Profile, data_dir: Option<&Path>) -> Result<Env, SimError> {
+pub fn load_env(
+    campus: Campus,
+    profile: Profile,
+    data_dir: Option<&Path>,
+) -> Result<Env, SimError> {
     let sc = Scenario::new(campus, profile);
     let data = load_campus(campus, sc.ugv_actions, data_dir)?;
     Env::new(sc, Arc::new(data))
 }
 
 /// The campus data with K candidates per node.
-pub fn load_campus(campus: Campus, k: usize, data_dir: Option<&Path>) -> Result<CampusData, SimError> {
+pub fn load_campus(
+    campus: Campus,
+    k: usize,
+    data_dir: Option<&Path>,
+) -> Result<CampusData, SimError> {
     Ok(match data_dir {
         Some(dir) => CampusData::from_dir(campus, dir, k)?,
         None => CampusData::builtin(campus, k)?,

@@ -31,7 +31,14 @@ fn tmp_file(name: &str, text: &str) -> PathBuf {
 #[test]
 fn replay_json_is_one_object_with_exactly_the_keys() {
     let f = episode("ncsu-pretrained-best.csv");
-    let o = agsc(&["replay", "--campus", "ncsu", "--actions", f.to_str().unwrap(), "--json"]);
+    let o = agsc(&[
+        "replay",
+        "--campus",
+        "ncsu",
+        "--actions",
+        f.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8(o.stdout).unwrap();
     assert_eq!(out.lines().count(), 1, "{out}");
@@ -39,7 +46,10 @@ fn replay_json_is_one_object_with_exactly_the_keys() {
     let obj = v.as_object().unwrap();
     let mut keys: Vec<&str> = obj.keys().map(|k| k.as_str()).collect();
     keys.sort();
-    assert_eq!(keys, ["campus", "kappa", "lambda", "psi", "returns", "sigma", "xi"]);
+    assert_eq!(
+        keys,
+        ["campus", "kappa", "lambda", "psi", "returns", "sigma", "xi"]
+    );
     assert_eq!(obj["campus"], "ncsu");
     assert!((obj["lambda"].as_f64().unwrap() - 6.293764107417348).abs() < 1e-9);
     assert_eq!(obj["returns"].as_array().unwrap().len(), 4);
@@ -48,7 +58,13 @@ fn replay_json_is_one_object_with_exactly_the_keys() {
 #[test]
 fn replay_text_names_the_metrics() {
     let f = episode("purdue-scripted-a.csv");
-    let o = agsc(&["replay", "--campus", "purdue", "--actions", f.to_str().unwrap()]);
+    let o = agsc(&[
+        "replay",
+        "--campus",
+        "purdue",
+        "--actions",
+        f.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8(o.stdout).unwrap();
     assert!(out.contains("lambda  0.7220175707"), "{out}");
@@ -56,7 +72,14 @@ fn replay_text_names_the_metrics() {
 
 fn replay_err(text: &str, name: &str) -> String {
     let p = tmp_file(name, text);
-    let o = agsc(&["replay", "--campus", "purdue", "--actions", p.to_str().unwrap(), "--json"]);
+    let o = agsc(&[
+        "replay",
+        "--campus",
+        "purdue",
+        "--actions",
+        p.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(!o.status.success());
     assert!(o.stdout.is_empty(), "nothing on stdout on error");
     stderr(&o)
@@ -67,17 +90,26 @@ fn replay_errors_name_row_and_column() {
     let good = std::fs::read_to_string(episode("purdue-scripted-b.csv")).unwrap();
     let lines: Vec<&str> = good.lines().collect();
 
-    let e = replay_err(&good.replacen("t,uav1_heading", "t,uav_heading", 1), "hdr.csv");
+    let e = replay_err(
+        &good.replacen("t,uav1_heading", "t,uav_heading", 1),
+        "hdr.csv",
+    );
     assert!(e.contains("line 1") && e.contains("header"), "{e}");
 
     let mut bad = lines.clone();
     let row5 = bad[5].replacen(",1,", ",x1,", 1);
     bad[5] = &row5;
     let e = replay_err(&bad.join("\n"), "num.csv");
-    assert!(e.contains("line 6") && e.contains("uav1_speed") && e.contains("x1"), "{e}");
+    assert!(
+        e.contains("line 6") && e.contains("uav1_speed") && e.contains("x1"),
+        "{e}"
+    );
 
     let e = replay_err(&lines[..60].join("\n"), "short.csv");
-    assert!(e.contains("expected 100 action rows") && e.contains("found 59"), "{e}");
+    assert!(
+        e.contains("expected 100 action rows") && e.contains("found 59"),
+        "{e}"
+    );
 
     // ugv1 sits in the sink node 5030761238 from slot 2 on: only "stay" (0) is valid.
     let mut bad = lines.clone();
@@ -86,16 +118,28 @@ fn replay_errors_name_row_and_column() {
     let row = format!("{},3,{}", fields[..5].join(","), fields[6]);
     bad[3] = &row;
     let e = replay_err(&bad.join("\n"), "masked.csv");
-    assert!(e.contains("line 4") && e.contains("ugv1_choice") && e.contains("masked"), "{e}");
+    assert!(
+        e.contains("line 4") && e.contains("ugv1_choice") && e.contains("masked"),
+        "{e}"
+    );
 
     let mut bad = lines.clone();
     let fields: Vec<&str> = bad[10].split(',').collect();
     let row = format!("{},{},12", fields[..5].join(","), fields[5]);
     bad[10] = &row;
     let e = replay_err(&bad.join("\n"), "range.csv");
-    assert!(e.contains("line 11") && e.contains("ugv2_choice") && e.contains("out of range"), "{e}");
+    assert!(
+        e.contains("line 11") && e.contains("ugv2_choice") && e.contains("out of range"),
+        "{e}"
+    );
 
-    let o = agsc(&["replay", "--campus", "purdue", "--actions", "/nonexistent/a.csv"]);
+    let o = agsc(&[
+        "replay",
+        "--campus",
+        "purdue",
+        "--actions",
+        "/nonexistent/a.csv",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("/nonexistent/a.csv"));
 }
@@ -124,7 +168,10 @@ fn info_reports_the_scenario() {
     assert_eq!(v["grid_nodes"], 148);
     let o = agsc(&["info", "--campus", "purdue"]);
     let text = String::from_utf8(o.stdout).unwrap();
-    assert!(text.contains("4764229184") && text.contains("1221"), "{text}");
+    assert!(
+        text.contains("4764229184") && text.contains("1221"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -135,7 +182,11 @@ fn data_dir_errors_name_the_file() {
     for f in ["map.graphml", "pair_dis_dict_grid200.json"] {
         std::fs::copy(src.join(f), dir.join(f)).unwrap();
     }
-    std::fs::write(dir.join("human.csv"), "id,t,px,py,pz,theta\n0.0,0.0,1.0,oops,0.0,0.0\n").unwrap();
+    std::fs::write(
+        dir.join("human.csv"),
+        "id,t,px,py,pz,theta\n0.0,0.0,1.0,oops,0.0,0.0\n",
+    )
+    .unwrap();
     let o = agsc(&["info", "--data-dir", dir.to_str().unwrap()]);
     assert!(!o.status.success());
     let e = stderr(&o);

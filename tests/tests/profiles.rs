@@ -206,7 +206,7 @@ fn item_ugv_range() {
             break;
         }
         // Mid-trip only "continue" is selectable.
-        assert_eq!(e.mask(0)[0], true);
+        assert!(e.mask(0)[0]);
         assert!(e.mask(0)[1..].iter().all(|&m| !m));
         assert!(slots < 20);
     }
@@ -240,7 +240,7 @@ fn item_xi() {
     let want = (t[0].energy_ratio + t[1].energy_ratio) / 2.0
         + (t[2].energy_ratio + t[3].energy_ratio) / 2.0;
     assert_eq!(m.xi, want);
-    assert!((e.metrics().xi - 2.1875495526088210e-1).abs() < 1e-12);
+    assert!((e.metrics().xi - 0.218_754_955_260_882_1).abs() < 1e-12);
 }
 
 #[test]

@@ -45,7 +45,7 @@ struct ResetVector {
     ugv_xy: (f64, f64),
     candidates: [u64; 10],
     lengths: [f64; 10],
-    obs16: [f32; 16],
+    obs16: [f64; 16],
     uav_visible: Vec<usize>,
     car_visible: Vec<usize>,
     sums: (f64, f64),
@@ -156,7 +156,7 @@ fn reset_states() {
         // 2e-6"); we compute in f64 and round once, as the authors' NumPy-1.x setup does.
         for k in [0, 2] {
             for (a, b) in e.observation(k)[..16].iter().zip(&v.obs16) {
-                assert!((a - b).abs() <= 2e-7, "agent {k}: {a} vs {b}");
+                assert!((*a as f64 - b).abs() <= 2e-7, "agent {k}: {a} vs {b}");
             }
         }
         assert_eq!(e.observation(0), e.observation(1));

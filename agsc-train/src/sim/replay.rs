@@ -295,7 +295,7 @@ mod tests {
     fn parses_and_roundtrips() {
         let text = format!("{HEAD}\n0,0.5,1,0.25,0.89999997615814209,3,0\n1,0,0,1,1,0,9\n");
         let f = parse(&text).unwrap();
-        assert_eq!(f.rows[0].uav[1], [0.25, 0.89999997615814209]);
+        assert_eq!(f.rows[0].uav[1], [0.25, 0.9f32 as f64]);
         assert_eq!(f.rows[1].ugv, vec![0, 9]);
         assert_eq!(parse(&format_action_file(&f)).unwrap(), f);
     }
