@@ -39,19 +39,33 @@ pub fn los_probability(ch: &ChannelParams, d: f64) -> f64 {
     1.0 / (1.0 + ch.los_a * libm::exp(arg))
 }
 
+/// `d^(−α)`, with the integer exponents of both profiles (2, 4) as exact products: they agree with
+/// `pow` to an ulp or so (far below any decision margin) and cost a fraction of it.
+#[inline]
+pub fn path_loss(d: f64, alpha: f64) -> f64 {
+    if alpha == 2.0 {
+        1.0 / (d * d)
+    } else if alpha == 4.0 {
+        let d2 = d * d;
+        1.0 / (d2 * d2)
+    } else {
+        libm::pow(d, -alpha)
+    }
+}
+
 /// G2A channel gain (PoI → UAV and UAV → UGV):
 /// `[P_LoS·η_LoS + (1 − P_LoS)·η_NLoS]·d^(−α1)`.
 #[inline]
 pub fn g2a_gain(ch: &ChannelParams, d: f64) -> f64 {
     let p = los_probability(ch, d);
-    (p * ch.eta_los + (1.0 - p) * ch.eta_nlos) * libm::pow(d, -ch.alpha_g2a)
+    (p * ch.eta_los + (1.0 - p) * ch.eta_nlos) * path_loss(d, ch.alpha_g2a)
 }
 
 /// G2G channel gain (PoI → UGV): `|h|²·max(d, 1)^(−α2)`; `fading` = `|h|²` (1 without fading).
 #[inline]
 pub fn g2g_gain(ch: &ChannelParams, d: f64, fading: f64) -> f64 {
     let d = if d > 1.0 { d } else { 1.0 };
-    fading * libm::pow(d, -ch.alpha_g2g)
+    fading * path_loss(d, ch.alpha_g2g)
 }
 
 /// Shannon capacity `B·log2(1 + γ)`, bit/s.
@@ -247,6 +261,18 @@ mod tests {
     }
 
     /// With i = j at the same point, γ_G2A = S/(N+S) is just below 1: the UAV event is a loss at γ_th = 1.
+    #[test]
+    fn path_loss_fast_paths_agree_with_pow() {
+        for k in 1..2000 {
+            let d = 0.37 * k as f64;
+            for a in [2.0, 4.0] {
+                let want = libm::pow(d, -a);
+                assert!(rel(path_loss(d, a), want) < 4e-16, "d = {d}, alpha = {a}");
+            }
+        }
+        assert_eq!(path_loss(10.0, 3.0), libm::pow(10.0, -3.0));
+    }
+
     #[test]
     fn same_poi_is_just_below_threshold() {
         let ch = Scenario::reference(Campus::Ncsu).channel;

@@ -207,10 +207,18 @@ impl core::fmt::Display for ObsError {
 
 impl core::error::Error for ObsError {}
 
+/// `sqrt(d2) <= range` (the reference's `norm <= obs_range`; NaN is invisible), deciding on the
+/// squared distance unless it lies within 1e-12 (relative) of `range²`, where the correctly
+/// rounded sqrt settles it exactly.
 #[inline]
-fn visible(d2: f64, range: f64) -> bool {
-    // sqrt is correctly rounded, so this is the reference's `norm <= obs_range`; NaN is invisible.
-    libm::sqrt(d2) <= range
+fn visible(d2: f64, range2_lo: f64, range2_hi: f64, range: f64) -> bool {
+    if d2 < range2_lo {
+        true
+    } else if d2 > range2_hi {
+        false
+    } else {
+        libm::sqrt(d2) <= range
+    }
 }
 
 /// Builds agent `agent`'s observation (agent index: UAVs `0..U`, then UGVs `U..U+G`) into `out`.
@@ -232,47 +240,107 @@ pub fn build_observation(
             got: out.len(),
         });
     }
-    let me = if agent < l.num_uav {
-        view.uavs[agent]
-    } else if agent < l.num_agents() {
-        view.ugvs[agent - l.num_uav]
-    } else {
+    if agent >= l.num_agents() {
         return Err(ObsError::NoSuchAgent {
             agent,
             agents: l.num_agents(),
         });
+    }
+    write_observations(p, view, agent..agent + 1, out);
+    Ok(())
+}
+
+/// Builds every agent's observation into `out`, agent-major. Identical, entry for entry, to
+/// calling [`build_observation`] per agent (it is the same code), but each entity's normalised
+/// entry is computed once for all its observers.
+///
+/// # Shapes
+/// `out.len() == (U + G)·(4U + 4G + 3I)`; agent k's observation at `k·dim..(k+1)·dim`.
+pub fn build_all_observations(
+    p: &ObsParams,
+    view: &WorldView<'_>,
+    out: &mut [f32],
+) -> Result<(), ObsError> {
+    let l = p.layout;
+    check_counts(&l, view)?;
+    let need = l.num_agents() * l.dim();
+    if out.len() != need {
+        return Err(ObsError::BufferSize {
+            expected: need,
+            got: out.len(),
+        });
+    }
+    write_observations(p, view, 0..l.num_agents(), out);
+    Ok(())
+}
+
+/// Position of agent `k` (UAVs first).
+#[inline]
+fn agent_pos(view: &WorldView<'_>, k: usize) -> (f64, f64, f64) {
+    let nu = view.uavs.len();
+    let v = if k < nu {
+        &view.uavs[k]
+    } else {
+        &view.ugvs[k - nu]
     };
-    let (mx, my, mz) = (me.x, me.y, me.z);
+    (v.x, v.y, v.z)
+}
+
+/// Writes the observations of `agents` (checked: counts, range, `out.len() = agents.len()·dim`).
+fn write_observations(
+    p: &ObsParams,
+    view: &WorldView<'_>,
+    agents: core::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    let l = p.layout;
+    let dim = l.dim();
+    let r = p.obs_range;
+    let (r2_lo, r2_hi) = (r * r * (1.0 - 1e-12), r * r * (1.0 + 1e-12));
     let two_pi = 2.0 * core::f64::consts::PI;
     let vehicles = view
         .uavs
         .iter()
         .map(|v| (v, p.uav_energy0))
         .chain(view.ugvs.iter().map(|v| (v, p.ugv_energy0)));
-    for ((v, e0), slot) in vehicles.zip(out.chunks_exact_mut(VEHICLE_ENTRY)) {
-        let (dx, dy, dz) = (v.x - mx, v.y - my, v.z - mz);
-        if visible(dx * dx + dy * dy + dz * dz, p.obs_range) {
-            slot[0] = (v.x / p.max_x) as f32;
-            slot[1] = (v.y / p.max_y) as f32;
-            slot[2] = (v.heading / two_pi) as f32;
-            slot[3] = (v.energy / e0) as f32;
-        } else {
-            slot.fill(0.0);
+    for (e, (v, e0)) in vehicles.enumerate() {
+        let off = VEHICLE_ENTRY * e;
+        let mut entry: Option<[f32; VEHICLE_ENTRY]> = None;
+        for (row, k) in agents.clone().enumerate() {
+            let (mx, my, mz) = agent_pos(view, k);
+            let (dx, dy, dz) = (v.x - mx, v.y - my, v.z - mz);
+            let slot = &mut out[row * dim + off..row * dim + off + VEHICLE_ENTRY];
+            if visible(dx * dx + dy * dy + dz * dz, r2_lo, r2_hi, r) {
+                let values = *entry.get_or_insert_with(|| {
+                    [
+                        (v.x / p.max_x) as f32,
+                        (v.y / p.max_y) as f32,
+                        (v.heading / two_pi) as f32,
+                        (v.energy / e0) as f32,
+                    ]
+                });
+                slot.copy_from_slice(&values);
+            } else {
+                slot.fill(0.0);
+            }
         }
     }
-    let poi_out = &mut out[l.poi(0)..];
-    let dz2 = mz * mz;
-    for (poi, slot) in view.pois.iter().zip(poi_out.chunks_exact_mut(POI_ENTRY)) {
-        let (dx, dy) = (poi.x - mx, poi.y - my);
-        if visible(dx * dx + dy * dy + dz2, p.obs_range) {
-            slot[0] = (poi.x / p.max_x) as f32;
-            slot[1] = (poi.y / p.max_y) as f32;
-            slot[2] = (poi.data / p.poi_data0) as f32;
-        } else {
-            slot.fill(0.0);
+    let base = l.poi(0);
+    for (row, k) in agents.enumerate() {
+        let (mx, my, mz) = agent_pos(view, k);
+        let dz2 = mz * mz;
+        let poi_out = &mut out[row * dim + base..(row + 1) * dim];
+        // Most PoIs are out of range: clear the block once, then write the visible entries.
+        poi_out.fill(0.0);
+        for (poi, slot) in view.pois.iter().zip(poi_out.chunks_exact_mut(POI_ENTRY)) {
+            let (dx, dy) = (poi.x - mx, poi.y - my);
+            if visible(dx * dx + dy * dy + dz2, r2_lo, r2_hi, r) {
+                slot[0] = (poi.x / p.max_x) as f32;
+                slot[1] = (poi.y / p.max_y) as f32;
+                slot[2] = (poi.data / p.poi_data0) as f32;
+            }
         }
     }
-    Ok(())
 }
 
 fn check_counts(l: &ObsLayout, view: &WorldView<'_>) -> Result<(), ObsError> {
@@ -454,6 +522,58 @@ mod tests {
             build_observation(&p, &view2, 0, &mut out),
             Err(ObsError::Dimensions { what: "UAVs", .. })
         ));
+    }
+
+    #[test]
+    fn visibility_at_the_exact_range() {
+        let p = params();
+        // A PoI at exactly obs_range horizontally from a UGV (z = 0) is visible; one ulp beyond is not.
+        let r = p.obs_range;
+        let (u, mut g, _) = world();
+        g[0] = VehicleState {
+            x: 0.0,
+            y: 0.0,
+            ..g[0]
+        };
+        for (y, want) in [
+            (r, true),
+            (r + 1e-9, false),
+            (r - 1e-9, true),
+            (f64::NAN, false),
+        ] {
+            let pois = [PoiState {
+                x: 0.0,
+                y,
+                data: 1.0,
+            }; 3];
+            let view = WorldView {
+                uavs: &u,
+                ugvs: &g,
+                pois: &pois,
+            };
+            let mut out = [0.0f32; 25];
+            build_observation(&p, &view, 2, &mut out).unwrap();
+            assert_eq!(out[18] != 0.0, want, "y = {y}");
+        }
+    }
+
+    #[test]
+    fn all_agents_equal_one_by_one() {
+        let (u, g, pois) = world();
+        let view = WorldView {
+            uavs: &u,
+            ugvs: &g,
+            pois: &pois,
+        };
+        let p = params();
+        let mut all = [7.0f32; 4 * 25];
+        build_all_observations(&p, &view, &mut all).unwrap();
+        for k in 0..4 {
+            let mut one = [5.0f32; 25];
+            build_observation(&p, &view, k, &mut one).unwrap();
+            assert_eq!(&all[k * 25..(k + 1) * 25], &one);
+        }
+        assert!(build_all_observations(&p, &view, &mut all[..99]).is_err());
     }
 
     #[test]

@@ -178,7 +178,7 @@ pub struct Env {
     obs: Vec<f32>,
     masks: Vec<bool>,
     // scratch
-    dist: Vec<f64>,
+    dist2: Vec<f64>,
     access: Vec<usize>,
     relay: Vec<usize>,
     rank_keys: Vec<f64>,
@@ -242,7 +242,7 @@ impl Env {
             ugv_hist_sum: 0.0,
             obs: vec![0.0; k * dim],
             masks: vec![false; sc.num_ugv * sc.ugv_actions],
-            dist: vec![0.0; k * sc.num_poi],
+            dist2: vec![0.0; k * sc.num_poi],
             access: vec![0; k * (sc.num_subchannel + 1)],
             relay: vec![0; sc.num_uav],
             rank_keys: vec![0.0; sc.num_subchannel + 1],
@@ -600,43 +600,46 @@ impl Env {
         [v.x, v.y, v.z]
     }
 
-    /// Fills `dist[k·I + i]` with the 3-D distance of vehicle k to PoI i.
+    /// Fills `dist2[k·I + i]` with the squared 3-D distance of vehicle k to PoI i (the ranking
+    /// needs no square root: max(1, d) and max(1, d²) order alike).
     fn vehicle_poi_distances(&mut self) {
         let np = self.sc.num_poi;
         for k in 0..self.sc.num_agents() {
             let p = self.vehicle_pos(k);
-            let row = &mut self.dist[k * np..(k + 1) * np];
+            let row = &mut self.dist2[k * np..(k + 1) * np];
             for (d, poi) in row.iter_mut().zip(&self.pois) {
-                *d = channel::dist3(p, [poi.x, poi.y, 0.0]);
+                let (dx, dy, dz) = (p[0] - poi.x, p[1] - poi.y, p[2]);
+                *d = dx * dx + dy * dy + dz * dz;
             }
         }
     }
 
-    /// The `n` best PoIs for vehicle k by (max(1, d), index), drained PoIs at +∞, into
+    /// 3-D distance of vehicle k to PoI i, as `channel::dist3` computes it.
+    #[inline]
+    fn poi_dist(&self, k: usize, i: usize) -> f64 {
+        self.dist2[k * self.sc.num_poi + i].sqrt()
+    }
+
+    /// The `n` best PoIs for vehicle k by (max(1, d²), index), drained PoIs at +∞, into
     /// `access[k·(Z+1) ..]`. Insertion into a short sorted list; strict `<` keeps index order on
     /// ties, so this is a stable partial argsort.
     fn rank_access(&mut self, k: usize, n: usize) {
         let np = self.sc.num_poi;
         let stride = self.sc.num_subchannel + 1;
-        let row = &self.dist[k * np..(k + 1) * np];
+        let row = &self.dist2[k * np..(k + 1) * np];
         let out = &mut self.access[k * stride..k * stride + n];
         let keys = &mut self.rank_keys[..n];
         let drained = &self.drained;
+        keys.fill(f64::INFINITY);
         let mut filled = 0usize;
+        let mut worst = f64::INFINITY;
         for (i, &d) in row.iter().enumerate() {
-            let key = if drained[i] {
-                f64::INFINITY
-            } else {
-                d.max(1.0)
-            };
-            if filled == n {
-                // NaN-free keys: `>=` rejects ties with the last kept entry.
-                if key >= keys[n - 1] {
-                    continue;
-                }
-            } else {
-                filled += 1;
+            let key = d.max(1.0);
+            // Strict `<` keeps the earlier index on ties; drained PoIs rank at +∞ (below).
+            if !(key < worst) || drained[i] {
+                continue;
             }
+            filled = (filled + 1).min(n);
             let mut pos = filled - 1;
             while pos > 0 && key < keys[pos - 1] {
                 keys[pos] = keys[pos - 1];
@@ -645,6 +648,16 @@ impl Env {
             }
             keys[pos] = key;
             out[pos] = i;
+            worst = keys[n - 1];
+        }
+        // Fewer than n PoIs with data: the +∞ entries follow in index order.
+        let mut i = 0;
+        while filled < n && i < np {
+            if !out[..filled].contains(&i) {
+                out[filled] = i;
+                filled += 1;
+            }
+            i += 1;
         }
     }
 
@@ -740,11 +753,11 @@ impl Env {
                 self.used_j[z] = j;
                 let jj = if j == usize::MAX { i } else { j };
                 let geo = LinkGeometry {
-                    d_iu: self.dist[u * np + i],
-                    d_ju: self.dist[u * np + jj],
+                    d_iu: self.poi_dist(u, i),
+                    d_ju: self.poi_dist(u, jj),
                     d_ug,
-                    d_jg: self.dist[kg * np + jj],
-                    d_ig: self.dist[kg * np + i],
+                    d_jg: self.poi_dist(kg, jj),
+                    d_ig: self.poi_dist(kg, i),
                     fading_jg: self.fading(jj, g, z),
                     fading_ig: self.fading(i, g, z),
                 };
@@ -814,17 +827,14 @@ impl Env {
     }
 
     fn build_observations(&mut self) {
-        let dim = self.obs_dim();
         let view = WorldView {
             uavs: &self.uavs,
             ugvs: &self.ugvs,
             pois: &self.pois,
         };
-        for (k, out) in self.obs.chunks_exact_mut(dim).enumerate() {
-            // The buffers are sized from the same layout, so this cannot fail.
-            let r = obs::build_observation(&self.obs_params, &view, k, out);
-            debug_assert!(r.is_ok());
-        }
+        // The buffer is sized from the same layout at construction, so this cannot fail.
+        let r = obs::build_all_observations(&self.obs_params, &view, &mut self.obs);
+        debug_assert!(r.is_ok());
     }
 
     fn build_masks(&mut self) {
