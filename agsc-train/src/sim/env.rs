@@ -635,8 +635,10 @@ impl Env {
         let mut worst = f64::INFINITY;
         for (i, &d) in row.iter().enumerate() {
             let key = d.max(1.0);
-            // Strict `<` keeps the earlier index on ties; drained PoIs rank at +∞ (below).
-            if !(key < worst) || drained[i] {
+            // Strict `<` keeps the earlier index on ties (and rejects NaN); drained PoIs rank
+            // at +∞ (below).
+            let better = key < worst;
+            if !better || drained[i] {
                 continue;
             }
             filled = (filled + 1).min(n);
