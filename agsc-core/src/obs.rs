@@ -366,10 +366,10 @@ fn check_counts(l: &ObsLayout, view: &WorldView<'_>) -> Result<(), ObsError> {
 /// Masked entries are 0 and visible entries exact, so this is the union of what the agents see.
 ///
 /// # Shapes
-/// `all.len() == K·dim`, `out.len() == dim` with `dim > 0`.
+/// `all.len() == K·dim` with `K ≥ 1`, `out.len() == dim` with `dim > 0`.
 pub fn union_state(all: &[f32], out: &mut [f32]) -> Result<(), ObsError> {
     let dim = out.len();
-    if dim == 0 || all.len() % dim != 0 {
+    if dim == 0 || all.len() < dim || all.len() % dim != 0 {
         return Err(ObsError::BufferSize {
             expected: dim,
             got: all.len(),
@@ -583,5 +583,6 @@ mod tests {
         union_state(&all, &mut out).unwrap();
         assert_eq!(out, [0.1, 0.5, 0.3]);
         assert!(union_state(&all[..5], &mut out).is_err());
+        assert!(union_state(&[], &mut out).is_err());
     }
 }
