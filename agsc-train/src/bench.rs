@@ -54,37 +54,47 @@ impl ActionRng {
     }
 }
 
-/// Runs `steps` steps of random valid actions on a clone of `env`, resetting at episode ends.
-/// Returns the number of steps taken.
-pub fn run_random(env: &mut Env, steps: u64, seed: u64) -> Result<u64, StepError> {
-    let sc = *env.scenario();
+/// Runs `steps` steps of random valid actions on `envs`, round-robin (one step of each in turn),
+/// resetting each at its episode end. Returns the number of steps taken.
+pub fn run_random(envs: &mut [Env], steps: u64, seed: u64) -> Result<u64, StepError> {
+    let Some(first) = envs.first() else {
+        return Ok(0);
+    };
+    let sc = *first.scenario();
     let mut rng = ActionRng::new(seed);
     let mut uav = vec![[0.0; 2]; sc.num_uav];
     let mut ugv = vec![0usize; sc.num_ugv];
-    env.reset(seed);
-    for _ in 0..steps {
-        rng.actions(env, &mut uav, &mut ugv);
-        if env.step(&uav, &ugv)? {
-            env.reset(seed);
+    for (i, e) in envs.iter_mut().enumerate() {
+        e.reset(seed + i as u64);
+    }
+    let n = envs.len() as u64;
+    for s in 0..steps {
+        let e = &mut envs[(s % n) as usize];
+        rng.actions(e, &mut uav, &mut ugv);
+        if e.step(&uav, &ugv)? {
+            e.reset(seed);
         }
     }
     Ok(steps)
 }
 
-/// Steps per second of `threads` independent environments (clones of `env`), each running
-/// `steps` steps on its own thread. One step = every agent acts and every observation is built.
+/// Steps per second of `threads` threads, each stepping its own `envs_per_thread` copies of
+/// `env` round-robin for `steps` steps. One step = every agent acts and every observation is
+/// built.
 pub fn env_steps_per_second(
     env: &Env,
     steps: u64,
     threads: usize,
+    envs_per_thread: usize,
 ) -> Result<BenchResult, StepError> {
     let threads = threads.max(1);
+    let per = envs_per_thread.max(1);
     let start = Instant::now();
     let total = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
-                let mut e = env.clone();
-                s.spawn(move || run_random(&mut e, steps, t as u64 + 1))
+                let mut envs = vec![env.clone(); per];
+                s.spawn(move || run_random(&mut envs, steps, 1 + (t * per) as u64))
             })
             .collect();
         let mut total = 0;

@@ -59,6 +59,9 @@ enum BenchWhat {
         /// Worker threads for the parallel measurement (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Environments per thread in the parallel measurement, stepped round-robin.
+        #[arg(long, default_value_t = 16)]
+        envs_per_thread: usize,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -179,6 +182,7 @@ fn run(cli: Cli) -> Result<()> {
                     scenario,
                     steps,
                     threads,
+                    envs_per_thread,
                     json,
                 },
         } => {
@@ -188,9 +192,9 @@ fn run(cli: Cli) -> Result<()> {
                     .map(|n| n.get())
                     .unwrap_or(1)
             });
-            let single =
-                bench::env_steps_per_second(&env, steps, 1).context("single-thread measurement")?;
-            let multi = bench::env_steps_per_second(&env, steps, threads)
+            let single = bench::env_steps_per_second(&env, steps, 1, 1)
+                .context("single-thread measurement")?;
+            let multi = bench::env_steps_per_second(&env, steps, threads, envs_per_thread)
                 .context("multi-thread measurement")?;
             if json {
                 println!(
@@ -200,6 +204,7 @@ fn run(cli: Cli) -> Result<()> {
                         "steps_per_thread": steps,
                         "single_thread_steps_per_s": single.steps_per_second,
                         "threads": threads,
+                        "envs_per_thread": envs_per_thread,
                         "multi_thread_steps_per_s": multi.steps_per_second,
                     })
                 );
@@ -214,7 +219,7 @@ fn run(cli: Cli) -> Result<()> {
                     single.steps_per_second, single.seconds
                 );
                 println!(
-                    "{threads} threads:  {:>12.0} steps/s ({:.3} s)",
+                    "{threads} threads x {envs_per_thread} envs: {:>12.0} steps/s ({:.3} s)",
                     multi.steps_per_second, multi.seconds
                 );
             }
