@@ -499,7 +499,7 @@ mod tests {
         .unwrap();
         assert!(few
             .iter()
-            .all(|&x| x >= BETA_SAMPLE_EPS && x <= 1.0 - BETA_SAMPLE_EPS));
+            .all(|x| (BETA_SAMPLE_EPS..=1.0 - BETA_SAMPLE_EPS).contains(x)));
         assert!(matches!(
             sample_beta(&[0.0], &[1.0], &mut rng, &mut [0.0]),
             Err(LearnError::Domain { .. })
