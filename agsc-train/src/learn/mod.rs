@@ -4,6 +4,8 @@
 //! Everything runs in f32 on dfdx's [`Cpu`](dfdx::tensor::Cpu) device.
 
 pub mod dist;
+pub mod nets;
+pub mod optim;
 pub mod special;
 
 use dfdx::tensor::{Cpu, NoneTape, Tensor};
