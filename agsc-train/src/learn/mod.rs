@@ -4,8 +4,10 @@
 //! Everything runs in f32 on dfdx's [`Cpu`](dfdx::tensor::Cpu) device.
 
 pub mod dist;
+pub mod gae;
 pub mod nets;
 pub mod optim;
+pub mod ppo;
 pub mod special;
 
 use dfdx::tensor::{Cpu, NoneTape, Tensor};
