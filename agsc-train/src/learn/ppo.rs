@@ -129,6 +129,9 @@ pub fn explained_variance(values: &[f32], targets: &[f32]) -> Result<f64, LearnE
     Ok(1.0 - moments(&resid).std.powi(2) / var_t)
 }
 
+/// Per-sample log-probabilities and entropies `([B], [B])` from one forward pass.
+pub type LogProbEntropy<T> = (Tn<(usize,), T>, Tn<(usize,), T>);
+
 /// UAV policy evaluation: joint log-prob `Σ_d ln Beta(a_d; α_d, β_d)` and entropy
 /// `Σ_d H(Beta_d)` per sample, from one forward pass.
 ///
@@ -138,7 +141,7 @@ pub fn uav_log_prob_entropy<T: Tape<f32, Cpu>>(
     actor: &UavActor,
     obs: Batch<T>,
     actions: &Batch,
-) -> (Tn<(usize,), T>, Tn<(usize,), T>) {
+) -> LogProbEntropy<T> {
     let (a, b) = actor.forward(obs);
     let (a, ap) = fan(a);
     let (b, bp) = fan(b);
@@ -160,7 +163,7 @@ pub fn ugv_log_prob_entropy<T: Tape<f32, Cpu>>(
     obs: Batch<T>,
     actions: &[usize],
     mask: &CategoricalMask,
-) -> Result<(Tn<(usize,), T>, Tn<(usize,), T>), LearnError> {
+) -> Result<LogProbEntropy<T>, LearnError> {
     let (lp, lpp) = fan(mask.log_probs(actor.forward(obs)));
     let logp = mask.log_prob_of(lp, actions)?;
     Ok((logp, categorical_entropy(lpp.retaped::<T>())))
