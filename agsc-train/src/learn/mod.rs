@@ -5,6 +5,7 @@
 
 pub mod dist;
 pub mod gae;
+pub mod lcf;
 pub mod nets;
 pub mod optim;
 pub mod ppo;
