@@ -442,7 +442,8 @@ mod tests {
         );
         let l = Lcf::from_params(LcfKind::Hcopo { sqrt2_scale: false }, 0.0, 0.0);
         l.co_advantage(&s, &mut out).unwrap();
-        assert!((out[0] - 0.707_106_78).abs() < 1e-6 && (out[1] + 2.121_320_34).abs() < 1e-6);
+        let (r2, h) = (std::f32::consts::FRAC_1_SQRT_2, 2.121_320_3_f32);
+        assert!((out[0] - r2).abs() < 1e-6 && (out[1] + h).abs() < 1e-6);
         let l = Lcf::from_params(LcfKind::Copo, 0.5f64.atanh(), 0.0);
         let c = CoStreams::Copo {
             own: &[1.0, -1.0],
