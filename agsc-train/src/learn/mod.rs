@@ -1,7 +1,55 @@
 //! Learner building blocks for h/i-MADRL (IPPO / MAPPO-style critics, i-EOI, CoPO / h-CoPO) on
-//! dfdx 0.13, following `shared/spec/ALGORITHMS.md`.
+//! dfdx 0.13, following `shared/spec/ALGORITHMS.md`. None of it needs the simulator.
 //!
-//! Everything runs in f32 on dfdx's [`Cpu`](dfdx::tensor::Cpu) device.
+//! Everything runs in f32 on dfdx's [`Cpu`] device.
+//!
+//! | module | contents (ALGORITHMS.md section) |
+//! |---|---|
+//! | [`special`] | softplus, lnΓ, ψ as differentiable tensor ops (built from dfdx primitives) and f64 scalars (§13) |
+//! | [`dist`] | Beta log-density / entropy / mean / sampling; masked categorical (§3.1, §4) |
+//! | [`nets`] | runtime-shaped UAV actor, UGV actor, critic, EOI classifier; seeded init; export (§3) |
+//! | [`optim`] | Adam on flat gradients (§0) |
+//! | [`gae`] | GAE(γ, λ) over `[T, E]` fragments with done cuts; normalisation (§5.2, §5.3) |
+//! | [`ppo`] | clipped surrogate, entropy bonus, critic loss + L2, grad-norm clipping, diagnostics (§5.4) |
+//! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3, scalar Adam (§7.2–§7.4) |
+//!
+//! # Using dfdx here
+//! * Parameters are plain runtime-shaped tensors (dfdx's `Linear` and optimisers want
+//!   compile-time shapes). A training step traces the input batch with
+//!   [`Network::alloc_grads`](nets::Network::alloc_grads), builds the loss, calls `backward`,
+//!   reads the gradients into a reusable [`NetGrads`](nets::NetGrads), optionally clips, and
+//!   steps [`NetAdam`](optim::NetAdam).
+//! * A tensor used in several places is split with a private `fan` helper (tape on one use,
+//!   `retaped` copies elsewhere; gradients meet through the tensor id). Never combine a tensor
+//!   with itself in one binary op (`x * x` panics in backward): use `square()`.
+//!
+//! # Measured cost (notes, not assertions)
+//! `cargo test --release -p agsc-train learn::ppo::tests::timing -- --ignored --nocapture`,
+//! `RAYON_NUM_THREADS=1`, one core of the 2-core dev machine (shared with other jobs, so the
+//! minimum over 100 iterations is reported), default sizes (obs 316, width 150), one 64-sample
+//! minibatch, forward + backward + gradient read-out + clip + Adam:
+//!
+//! | step | time |
+//! |---|---|
+//! | UAV Beta actor (log-prob + entropy of 2 Beta dims) | ≈ 0.87 ms |
+//! | UGV categorical actor (10 actions) | ≈ 0.66 ms |
+//! | critic (MSE + analytic L2) | ≈ 0.68 ms |
+//! | UAV actor forward only, no tape | ≈ 0.20 ms |
+//!
+//! Where the time goes (critic step, µs): forward 190, backward 280, gradient read-out 18,
+//! Adam 65, L2 20. The matmuls run at ≈ 80 GFLOP/s (the 64×316×150 product takes ≈ 85 µs);
+//! the rest is elementwise work and per-op allocation. dfdx's `tanh` (libm, ≈ 11 ns/element)
+//! was the largest single cost and is replaced by `2σ(2x) − 1`
+//! ([`fast_tanh`](nets::fast_tanh)); the in-graph L2 penalty (≈ 115 µs) has the analytic
+//! alternative [`ppo::add_l2_grad`]. The Beta terms (≈ 250 small lnΓ / ψ ops per pass) add
+//! ≈ 0.2 ms to the UAV actor.
+//!
+//! Budget at these numbers (h-CoPO, per update and agent: 320 actor steps, 4 × 320 critic
+//! steps, 160 LCF steps with 2 actor backward passes each): ≈ 1.4 s per UAV and ≈ 1.3 s per
+//! UGV, ≈ 5.4 s per update for 2 + 2 agents, ≈ 44 min single-threaded for 489 updates
+//! (1M transitions), ≈ 22 min with the agents spread over 2 cores, before rollouts and EOI.
+//! The critics are ≈ 65 % of it, so fusing the 4 critics of an agent (one batched matmul per
+//! layer) is the next lever toward the 20-minute target.
 
 pub mod dist;
 pub mod gae;

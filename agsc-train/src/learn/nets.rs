@@ -5,7 +5,7 @@
 //! initialised U(−1/√fan_in, 1/√fan_in) for weight and bias from a seed). dfdx 0.13's `Linear`
 //! fixes its sizes at compile time and its optimisers need compile-time shapes, so this module
 //! keeps runtime-shaped tensors and pairs them with the flat gradient container [`NetGrads`]
-//! (the optimiser lives in [`optim`](super::optim)).
+//! (the optimiser lives in [`optim`](super::optim)). Hidden `tanh` layers use [`fast_tanh`].
 //!
 //! Default sizes (U = G = 2, I = 100 PoIs → obs dim `4U + 4G + 3I` = 316, width 150, 10 UGV
 //! actions, K = 4 agents): 70,804 / 71,710 / 70,351 / 57,604 parameters.
@@ -130,9 +130,17 @@ impl Dense {
     }
 }
 
+/// `tanh(x)` computed as `2σ(2x) − 1`: dfdx's CPU `tanh` goes through libm `tanhf` and costs
+/// ≈ 11 ns per element (≈ 100 µs for a 64×150 activation, as much as the 316→150 matmul),
+/// the sigmoid form ≈ 2.5 ns. Mathematically identical; the f32 result differs from `tanhf` by
+/// at most ≈ 1e-7 absolute (the subtraction loses relative precision near 0 only).
+pub fn fast_tanh<S: Shape, T: Tape<f32, Cpu>>(x: Tn<S, T>) -> Tn<S, T> {
+    (x * 2.0).sigmoid() * 2.0 - 1.0
+}
+
 fn act<T: Tape<f32, Cpu>>(x: Batch<T>, a: Activation) -> Batch<T> {
     match a {
-        Activation::Tanh => x.tanh(),
+        Activation::Tanh => fast_tanh(x),
         Activation::Relu => x.relu(),
         Activation::Identity => x,
     }
@@ -446,6 +454,19 @@ impl NetGrads {
         }
     }
 
+    /// Like [`Self::collect`], reusing this container's buffers (it must be shaped like `net`,
+    /// e.g. from [`Self::zeros`]).
+    ///
+    /// Panics if a parameter has no entry or the layouts differ.
+    pub fn collect_into(&mut self, net: &impl Network, g: &Gradients<f32, Cpu>) {
+        let layers = net.layers();
+        assert_eq!(layers.len(), self.layers.len(), "layer count");
+        for (l, (w, b)) in layers.iter().zip(&mut self.layers) {
+            g.get(&l.w).copy_into(w);
+            g.get(&l.b).copy_into(b);
+        }
+    }
+
     /// All gradient values (weights and biases of all layers).
     pub fn values(&self) -> impl Iterator<Item = &f32> {
         self.layers.iter().flat_map(|(w, b)| w.iter().chain(b))
@@ -673,6 +694,46 @@ mod tests {
             Dense::from_row_major(&dev, 2, 3, &[0.0; 5], &[0.0; 3]),
             Err(LearnError::Shape { .. })
         ));
+    }
+
+    #[test]
+    fn fast_tanh_matches_tanh_and_its_gradient() {
+        let dev = Cpu::default();
+        let xs = [-30.0f32, -3.0, -0.7, -1e-3, 0.0, 2e-4, 0.4, 1.5, 9.0, 40.0];
+        let x = dev.tensor(xs);
+        let y = fast_tanh(x.leaky_trace());
+        let v = y.retaped::<NoneTape>().array();
+        let g = y.sum().backward().get(&x).array();
+        for i in 0..xs.len() {
+            let t = (xs[i] as f64).tanh();
+            assert!(
+                (v[i] as f64 - t).abs() < 2e-7,
+                "tanh({}) {} vs {t}",
+                xs[i],
+                v[i]
+            );
+            assert!(
+                (g[i] as f64 - (1.0 - t * t)).abs() < 1e-6,
+                "tanh'({})",
+                xs[i]
+            );
+        }
+    }
+
+    #[test]
+    fn collect_into_reuses_buffers_with_the_same_values() {
+        let dev = Cpu::default();
+        let net = critic(&dev, 5, 4, 8);
+        let x: Batch = dev.tensor_from_vec((0..10).map(|i| i as f32 * 0.1).collect(), (2, 5));
+        let loss = net
+            .forward_flat(x.trace(net.alloc_grads()))
+            .square()
+            .sum::<(), _>();
+        let g = loss.backward();
+        let mut buf = NetGrads::zeros(&net);
+        buf.collect_into(&net, &g);
+        assert_eq!(buf, NetGrads::collect(&net, &g));
+        assert!(buf.l2_norm() > 0.0);
     }
 
     #[test]

@@ -100,6 +100,43 @@ pub fn critic_loss<T: Tape<f32, Cpu>>(
     loss
 }
 
+/// Mean squared error `mean_b (V − R)²` alone; pair it with [`add_l2_grad`] for the L2 term
+/// (the fast path: the in-graph penalty of [`critic_loss`] costs ≈ 115 µs of a ≈ 700 µs
+/// 64-sample critic step, the analytic gradient ≈ 20 µs).
+///
+/// # Shapes
+/// `values`, `targets`: `[B]` → `[]`.
+pub fn value_mse<T: Tape<f32, Cpu>>(values: Tn<(usize,), T>, targets: &Tn<(usize,)>) -> Tn<(), T> {
+    (values - targets.clone()).square().mean()
+}
+
+/// Adds the gradient of `l2·Σ_W ‖W‖²` (weight matrices only) to `grads`: `dW += 2·l2·W`.
+/// Together with [`value_mse`] this equals the gradient of [`critic_loss`].
+///
+/// Panics if `grads` is not shaped like `net`.
+pub fn add_l2_grad(grads: &mut NetGrads, net: &impl Network, l2: f32) {
+    let layers = net.layers();
+    assert_eq!(layers.len(), grads.layers.len(), "layer count");
+    for (l, (gw, _)) in layers.iter().zip(&mut grads.layers) {
+        let w = l.w.as_vec();
+        assert_eq!(w.len(), gw.len(), "layer size");
+        for (g, w) in gw.iter_mut().zip(w) {
+            *g += 2.0 * l2 * w;
+        }
+    }
+}
+
+/// The value of `l2·Σ_W ‖W‖²` (for logging the full critic loss on the fast path).
+pub fn l2_penalty(net: &impl Network, l2: f32) -> f64 {
+    let ss: f64 = net
+        .layers()
+        .iter()
+        .flat_map(|l| l.w.as_vec())
+        .map(|w| w as f64 * w as f64)
+        .sum();
+    l2 as f64 * ss
+}
+
 /// Scales `grads` so their global L2 norm is at most `max_norm` and returns the norm before
 /// clipping. Above the limit the result has norm `max_norm` (up to f32 rounding; unlike
 /// PyTorch's `clip_grad_norm_` no 1e-6 is added to the denominator); at or below it nothing
@@ -256,6 +293,31 @@ mod tests {
     }
 
     #[test]
+    fn analytic_l2_path_equals_in_graph_critic_loss() {
+        let dev = Cpu::default();
+        let net = critic(&dev, 6, 5, 4);
+        let x: Batch =
+            dev.tensor_from_vec((0..18).map(|i| (i as f32 * 0.37).sin()).collect(), (3, 6));
+        let r = t1(&dev, &[0.5, -1.0, 2.0]);
+        let full = critic_loss(net.forward_flat(x.trace(net.alloc_grads())), &r, &net, 0.01);
+        let full_v = full.array() as f64;
+        let g_full = NetGrads::collect(&net, &full.backward());
+        let mse = value_mse(net.forward_flat(x.trace(net.alloc_grads())), &r);
+        let mse_v = mse.array() as f64;
+        let mut g = NetGrads::collect(&net, &mse.backward());
+        add_l2_grad(&mut g, &net, 0.01);
+        assert!((mse_v + l2_penalty(&net, 0.01) - full_v).abs() < 1e-5);
+        for (a, b) in g.values().zip(g_full.values()) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+        // The penalty touches weights only: bias gradients are the plain MSE ones.
+        let mut g0 = g.clone();
+        add_l2_grad(&mut g0, &net, -0.01);
+        assert_eq!(g0.layers[2].1, g.layers[2].1);
+        assert_ne!(g0.layers[2].0, g.layers[2].0);
+    }
+
+    #[test]
     fn grad_clipping_scales_to_exactly_the_limit() {
         let mut g = NetGrads {
             layers: vec![(vec![30.0, 0.0], vec![-40.0]), (vec![0.0], vec![0.0])],
@@ -359,44 +421,48 @@ mod tests {
             &(0..b).map(|i| (i as f32 - 32.0) / 16.0).collect::<Vec<_>>(),
         );
         let ret = t1(&dev, &(0..b).map(|i| i as f32 / 64.0).collect::<Vec<_>>());
-        let iters = 50;
+        let iters = 100;
         let mut norms = (0.0, 0.0, 0.0);
-        let t0 = Instant::now();
+        // Minimum over iterations (the machine is shared; the minimum is the least disturbed).
+        let mut best = [f64::INFINITY; 4];
+        let mut g_uav = NetGrads::zeros(&uav);
+        let mut g_ugv = NetGrads::zeros(&ugv);
+        let mut g_v = NetGrads::zeros(&v);
         for _ in 0..iters {
+            let t0 = Instant::now();
             let (lp, ent) = uav_log_prob_entropy(&uav, obs.trace(uav.alloc_grads()), &act);
             let (loss, _) = actor_loss(lp, ent, &lp_old, &adv, CLIP_EPS, 1e-3);
-            let mut g = NetGrads::collect(&uav, &loss.backward());
-            norms.0 = clip_grad_norm(&mut g, ACTOR_GRAD_CLIP);
-            opt_uav.step(&mut uav, &g);
-        }
-        let t_uav = t0.elapsed() / iters;
-        let t0 = Instant::now();
-        for _ in 0..iters {
+            g_uav.collect_into(&uav, &loss.backward());
+            norms.0 = clip_grad_norm(&mut g_uav, ACTOR_GRAD_CLIP);
+            opt_uav.step(&mut uav, &g_uav);
+            best[0] = best[0].min(t0.elapsed().as_secs_f64());
+
+            let t0 = Instant::now();
             let x = obs.trace(ugv.alloc_grads());
             let (lp, ent) = ugv_log_prob_entropy(&ugv, x, &ugv_act, &mask).unwrap();
             let (loss, _) = actor_loss(lp, ent, &lp_old, &adv, CLIP_EPS, 1e-3);
-            let mut g = NetGrads::collect(&ugv, &loss.backward());
-            norms.1 = clip_grad_norm(&mut g, ACTOR_GRAD_CLIP);
-            opt_ugv.step(&mut ugv, &g);
-        }
-        let t_ugv = t0.elapsed() / iters;
-        let t0 = Instant::now();
-        for _ in 0..iters {
-            let pred = v.forward_flat(obs.trace(v.alloc_grads()));
-            let loss = critic_loss(pred, &ret, &v, CRITIC_L2);
-            let g = NetGrads::collect(&v, &loss.backward());
-            norms.2 = g.l2_norm();
-            opt_v.step(&mut v, &g);
-        }
-        let t_v = t0.elapsed() / iters;
-        let t0 = Instant::now();
-        for _ in 0..iters {
+            g_ugv.collect_into(&ugv, &loss.backward());
+            norms.1 = clip_grad_norm(&mut g_ugv, ACTOR_GRAD_CLIP);
+            opt_ugv.step(&mut ugv, &g_ugv);
+            best[1] = best[1].min(t0.elapsed().as_secs_f64());
+
+            let t0 = Instant::now();
+            let loss = value_mse(v.forward_flat(obs.trace(v.alloc_grads())), &ret);
+            g_v.collect_into(&v, &loss.backward());
+            add_l2_grad(&mut g_v, &v, CRITIC_L2);
+            norms.2 = g_v.l2_norm();
+            opt_v.step(&mut v, &g_v);
+            best[2] = best[2].min(t0.elapsed().as_secs_f64());
+
+            let t0 = Instant::now();
             let _ = uav.forward(obs.clone());
+            best[3] = best[3].min(t0.elapsed().as_secs_f64());
         }
-        let t_fwd = t0.elapsed() / iters;
+        let us = best.map(|t| t * 1e6);
         println!(
-            "64-sample step (forward + backward + Adam): UAV actor {t_uav:?}, UGV actor {t_ugv:?}, \
-             critic {t_v:?}; UAV actor forward only (no tape) {t_fwd:?}"
+            "64-sample step (forward + backward + clip + Adam), min over {iters}: UAV actor \
+             {:.0} µs, UGV actor {:.0} µs, critic {:.0} µs; UAV actor forward only {:.0} µs",
+            us[0], us[1], us[2], us[3]
         );
         for n in [norms.0, norms.1, norms.2] {
             assert!(n.is_finite() && n > 0.0, "{norms:?}");
