@@ -5,11 +5,14 @@
 //! * [`data`] — parsers for the campus datasets (PoIs CSV, road graphml, road-distance JSON).
 //! * [`sim`] — the environment, exact to the authors' code in the `reference` profile.
 //! * [`scenario`] — building environments from a campus and a profile; `agsc info`.
+//! * [`learn`] — learner building blocks on dfdx: networks, Beta / masked categorical
+//!   distributions, GAE, PPO losses, h-CoPO coordination factors.
 //! * [`bench`] — throughput measurements.
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
 pub mod bench;
 pub mod data;
+pub mod learn;
 pub mod scenario;
 pub mod sim;
