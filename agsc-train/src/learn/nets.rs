@@ -11,7 +11,7 @@
 //! actions, K = 4 agents): 70,804 / 71,710 / 70,351 / 57,604 parameters.
 //!
 //! # Gradients
-//! ```ignore
+//! ```text
 //! let x = obs.trace(net.alloc_grads());      // [B, obs] with a tape
 //! let loss = some_loss(net.forward(x));       // 0-d tensor
 //! let g = NetGrads::collect(&net, &loss.backward());
