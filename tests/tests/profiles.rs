@@ -306,3 +306,74 @@ fn whole_paper_profile_runs_on_both_campuses() {
         assert!(e.uavs().iter().all(|u| u.z == 60.0));
     }
 }
+
+/// The paper's sweeps vary U = G, Z, H, γ_th and D0: every combination runs whole episodes and
+/// keeps the bookkeeping consistent (collected + remaining = initial data, obs dimension 4U+4G+3I).
+#[test]
+fn scenario_sweeps_keep_bookkeeping_consistent() {
+    let sweeps: [(usize, usize, usize, f64, f64, f64); 6] = [
+        (1, 1, 3, 50.0, 1.0, 2e9),
+        (3, 3, 3, 50.0, 1.0, 2e9),
+        (4, 2, 1, 70.0, 0.2, 2e9),
+        (2, 4, 5, 90.0, 5.0, 1e9),
+        (2, 2, 4, 30.0, 0.6, 3e9),
+        (5, 5, 2, 50.0, 2.0, 5e8),
+    ];
+    for campus in Campus::ALL {
+        let data = data(campus);
+        for (u, g, z, h, th, d0) in sweeps {
+            let mut sc = Scenario::reference(campus);
+            sc.num_uav = u;
+            sc.num_ugv = g;
+            sc.num_subchannel = z;
+            sc.set_uav_height(h);
+            sc.sinr_threshold = th;
+            sc.poi_data0 = d0;
+            let mut e = Env::new(sc, data.clone()).unwrap();
+            assert_eq!(e.obs_dim(), 4 * u + 4 * g + 300);
+            assert_eq!(e.observations().len(), (u + g) * e.obs_dim());
+            let mut rng = agsc_train::bench::ActionRng::new(u as u64 * 31 + z as u64);
+            let (mut ua, mut ga) = (vec![[0.0; 2]; u], vec![0usize; g]);
+            while !e.done() {
+                rng.actions(&e, &mut ua, &mut ga);
+                e.step(&ua, &ga).unwrap();
+            }
+            let m = e.metrics();
+            let remaining: f64 = e.pois().iter().map(|p| p.data).sum();
+            let total = 100.0 * d0;
+            assert!(
+                (m.psi - (1.0 - remaining / total)).abs() < 1e-9,
+                "{u} {g} {z}: {m:?}"
+            );
+            assert!(e.pois().iter().all(|p| p.data >= 0.0 && p.data <= d0));
+            let events: u32 = e.totals().iter().map(|t| t.loss_count).sum();
+            assert!(
+                events as usize <= 2 * u * z * 100,
+                "more losses than events"
+            );
+            assert!(m.xi > 0.0 && (0.0..=1.0).contains(&m.sigma) && m.kappa >= 0.0);
+            assert!(e.uavs().iter().all(|v| v.z == h));
+        }
+    }
+}
+
+/// Sink nodes trap a UGV: only "stay" is selectable there (ENV.md §2.3).
+#[test]
+fn sink_nodes_only_allow_staying() {
+    for (campus, sinks) in [
+        (Campus::Purdue, &[891726802u64, 5030761238][..]),
+        (Campus::Ncsu, &[3451407133u64][..]),
+    ] {
+        let d = data(campus);
+        for &sink in sinks {
+            let idx = d.grid.iter().position(|n| n.osm_id == sink).unwrap();
+            let c = d.candidates_of(idx);
+            assert_eq!((c[0].node as usize, c[0].length), (idx, 0.0));
+            assert!(c[1..].iter().all(|c| !c.valid()), "{sink}");
+        }
+        let valid_elsewhere = (0..d.grid.len())
+            .filter(|&n| !sinks.contains(&d.grid[n].osm_id))
+            .all(|n| d.candidates_of(n)[1].valid());
+        assert!(valid_elsewhere);
+    }
+}
