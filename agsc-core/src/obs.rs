@@ -246,7 +246,7 @@ pub fn build_observation(
             agents: l.num_agents(),
         });
     }
-    write_observations(p, view, agent..agent + 1, out);
+    write_observations(p, view, None, agent..agent + 1, out);
     Ok(())
 }
 
@@ -270,7 +270,73 @@ pub fn build_all_observations(
             got: out.len(),
         });
     }
-    write_observations(p, view, 0..l.num_agents(), out);
+    write_observations(p, view, None, 0..l.num_agents(), out);
+    Ok(())
+}
+
+/// Squared 3-D distance from a vehicle to a PoI (z = 0), the one formula every PoI distance in
+/// the simulator and the builder uses.
+#[inline]
+pub fn poi_distance_sq(v: &VehicleState, poi: &PoiState) -> f64 {
+    let (dx, dy) = (poi.x - v.x, poi.y - v.y);
+    dx * dx + dy * dy + v.z * v.z
+}
+
+/// Fills `out[k·I + i]` with [`poi_distance_sq`] of agent k (UAVs first) to PoI i.
+///
+/// # Shapes
+/// `out.len() == (U + G)·I`.
+pub fn poi_distances_sq(view: &WorldView<'_>, out: &mut [f64]) -> Result<(), ObsError> {
+    let np = view.pois.len();
+    let need = (view.uavs.len() + view.ugvs.len()) * np;
+    if out.len() != need {
+        return Err(ObsError::BufferSize {
+            expected: need,
+            got: out.len(),
+        });
+    }
+    for (v, row) in view
+        .uavs
+        .iter()
+        .chain(view.ugvs)
+        .zip(out.chunks_exact_mut(np.max(1)))
+    {
+        for (d, poi) in row.iter_mut().zip(view.pois) {
+            *d = poi_distance_sq(v, poi);
+        }
+    }
+    Ok(())
+}
+
+/// [`build_all_observations`] reusing the squared PoI distances of [`poi_distances_sq`] for the
+/// same view (the simulator has them from the collection step): the same numbers, without
+/// recomputing them.
+///
+/// # Shapes
+/// As [`build_all_observations`], plus `poi_d2.len() == (U + G)·I`.
+pub fn build_all_observations_with_distances(
+    p: &ObsParams,
+    view: &WorldView<'_>,
+    poi_d2: &[f64],
+    out: &mut [f32],
+) -> Result<(), ObsError> {
+    let l = p.layout;
+    check_counts(&l, view)?;
+    if poi_d2.len() != l.num_agents() * l.num_poi {
+        return Err(ObsError::Dimensions {
+            what: "PoI distances",
+            expected: l.num_agents() * l.num_poi,
+            got: poi_d2.len(),
+        });
+    }
+    let need = l.num_agents() * l.dim();
+    if out.len() != need {
+        return Err(ObsError::BufferSize {
+            expected: need,
+            got: out.len(),
+        });
+    }
+    write_observations(p, view, Some(poi_d2), 0..l.num_agents(), out);
     Ok(())
 }
 
@@ -290,6 +356,7 @@ fn agent_pos(view: &WorldView<'_>, k: usize) -> (f64, f64, f64) {
 fn write_observations(
     p: &ObsParams,
     view: &WorldView<'_>,
+    poi_d2: Option<&[f64]>,
     agents: core::ops::Range<usize>,
     out: &mut [f32],
 ) {
@@ -326,15 +393,27 @@ fn write_observations(
         }
     }
     let base = l.poi(0);
+    let np = view.pois.len();
     for (row, k) in agents.enumerate() {
-        let (mx, my, mz) = agent_pos(view, k);
-        let dz2 = mz * mz;
+        let me = if k < view.uavs.len() {
+            &view.uavs[k]
+        } else {
+            &view.ugvs[k - view.uavs.len()]
+        };
         let poi_out = &mut out[row * dim + base..(row + 1) * dim];
         // Most PoIs are out of range: clear the block once, then write the visible entries.
         poi_out.fill(0.0);
-        for (poi, slot) in view.pois.iter().zip(poi_out.chunks_exact_mut(POI_ENTRY)) {
-            let (dx, dy) = (poi.x - mx, poi.y - my);
-            if visible(dx * dx + dy * dy + dz2, r2_lo, r2_hi, r) {
+        for (i, (poi, slot)) in view
+            .pois
+            .iter()
+            .zip(poi_out.chunks_exact_mut(POI_ENTRY))
+            .enumerate()
+        {
+            let d2 = match poi_d2 {
+                Some(d) => d[k * np + i],
+                None => poi_distance_sq(me, poi),
+            };
+            if visible(d2, r2_lo, r2_hi, r) {
                 slot[0] = (poi.x / p.max_x) as f32;
                 slot[1] = (poi.y / p.max_y) as f32;
                 slot[2] = (poi.data / p.poi_data0) as f32;
@@ -574,6 +653,26 @@ mod tests {
             assert_eq!(&all[k * 25..(k + 1) * 25], &one);
         }
         assert!(build_all_observations(&p, &view, &mut all[..99]).is_err());
+    }
+
+    #[test]
+    fn precomputed_distances_give_the_same_observations() {
+        let (u, g, pois) = world();
+        let view = WorldView {
+            uavs: &u,
+            ugvs: &g,
+            pois: &pois,
+        };
+        let p = params();
+        let mut d2 = [0.0f64; 12];
+        poi_distances_sq(&view, &mut d2).unwrap();
+        assert_eq!(d2[0], 2500.0);
+        let (mut a, mut b) = ([1.0f32; 100], [2.0f32; 100]);
+        build_all_observations(&p, &view, &mut a).unwrap();
+        build_all_observations_with_distances(&p, &view, &d2, &mut b).unwrap();
+        assert_eq!(a, b);
+        assert!(build_all_observations_with_distances(&p, &view, &d2[..11], &mut b).is_err());
+        assert!(poi_distances_sq(&view, &mut d2[..5]).is_err());
     }
 
     #[test]

@@ -301,6 +301,7 @@ impl Env {
         if let Some(tr) = &mut self.trace {
             tr.clear();
         }
+        self.vehicle_poi_distances();
         self.build_observations();
         self.build_masks();
     }
@@ -601,17 +602,17 @@ impl Env {
     }
 
     /// Fills `dist2[k·I + i]` with the squared 3-D distance of vehicle k to PoI i (the ranking
-    /// needs no square root: max(1, d) and max(1, d²) order alike).
+    /// needs no square root: max(1, d) and max(1, d²) order alike). The observations of the same
+    /// step reuse them.
     fn vehicle_poi_distances(&mut self) {
-        let np = self.sc.num_poi;
-        for k in 0..self.sc.num_agents() {
-            let p = self.vehicle_pos(k);
-            let row = &mut self.dist2[k * np..(k + 1) * np];
-            for (d, poi) in row.iter_mut().zip(&self.pois) {
-                let (dx, dy, dz) = (p[0] - poi.x, p[1] - poi.y, p[2]);
-                *d = dx * dx + dy * dy + dz * dz;
-            }
-        }
+        let view = WorldView {
+            uavs: &self.uavs,
+            ugvs: &self.ugvs,
+            pois: &self.pois,
+        };
+        // Sized from the scenario at construction: cannot fail.
+        let r = obs::poi_distances_sq(&view, &mut self.dist2);
+        debug_assert!(r.is_ok());
     }
 
     /// 3-D distance of vehicle k to PoI i, as `channel::dist3` computes it.
@@ -834,8 +835,15 @@ impl Env {
             ugvs: &self.ugvs,
             pois: &self.pois,
         };
-        // The buffer is sized from the same layout at construction, so this cannot fail.
-        let r = obs::build_all_observations(&self.obs_params, &view, &mut self.obs);
+        // The buffers are sized from the same layout at construction, so this cannot fail.
+        // After a step, `dist2` holds this state's PoI distances (vehicles do not move between
+        // collection and observation); at reset they are computed first.
+        let r = obs::build_all_observations_with_distances(
+            &self.obs_params,
+            &view,
+            &self.dist2,
+            &mut self.obs,
+        );
         debug_assert!(r.is_ok());
     }
 
