@@ -571,12 +571,15 @@ pub enum Head<'a> {
     },
 }
 
+/// Fixed-capacity list of an actor's hidden layers.
+pub type Trunk<'a> = heapless::Vec<Layer<'a>, MAX_TRUNK_LAYERS>;
+
 /// The actor network: hidden trunk then head.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Actor<'a> {
     /// Hidden layers, applied in order (`obs_dim → … → h`); may be empty.
     #[serde(borrow)]
-    pub trunk: heapless::Vec<Layer<'a>, MAX_TRUNK_LAYERS>,
+    pub trunk: Trunk<'a>,
     /// Output head, reading the last trunk output (or the observation if the trunk is empty).
     #[serde(borrow)]
     pub head: Head<'a>,
@@ -1095,7 +1098,7 @@ mod tests {
     }
 
     fn blob(p: &Parts) -> PolicyBlob<'_> {
-        let mut trunk = heapless::Vec::new();
+        let mut trunk = Trunk::new();
         trunk
             .push(Layer {
                 in_dim: 14,

@@ -1,0 +1,43 @@
+//! Forward-pass cost of the default actors (316 → 150 → 150 → heads), f32 and int8.
+//!
+//! `cargo bench -p agsc-infer --bench forward`
+
+use agsc_core::blob::{AgentKind, Precision};
+use agsc_infer::host::{BlobSpec, SplitMix64};
+use agsc_infer::{Policy, Scratch};
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+
+fn observation(rng: &mut SplitMix64) -> Vec<f32> {
+    (0..316).map(|_| rng.next_f32()).collect()
+}
+
+fn forward(c: &mut Criterion) {
+    let mut rng = SplitMix64(99);
+    let obs = observation(&mut rng);
+    let mut group = c.benchmark_group("forward");
+    for (kind, name) in [(AgentKind::Uav, "uav"), (AgentKind::Ugv, "ugv")] {
+        let spec = BlobSpec::example(kind, 1);
+        for (precision, pname) in [(Precision::F32, "f32"), (Precision::Int8, "int8")] {
+            let bytes = spec.encode(precision).expect("example blob encodes");
+            let policy = Policy::from_bytes(&bytes).expect("example blob decodes");
+            let mask = vec![true; policy.mask_len()];
+            let mut scratch = Scratch::<316>::for_policy(&policy).expect("scratch fits");
+            group.bench_function(format!("{name}_{pname}"), |b| {
+                b.iter(|| {
+                    policy
+                        .act(black_box(&obs), black_box(&mask), &mut scratch)
+                        .expect("finite observation")
+                })
+            });
+        }
+    }
+    let spec = BlobSpec::example(AgentKind::Uav, 1);
+    let bytes = spec.encode(Precision::F32).expect("example blob encodes");
+    group.bench_function("decode_validate_uav_f32", |b| {
+        b.iter(|| Policy::from_bytes(black_box(&bytes)).expect("decodes"))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, forward);
+criterion_main!(benches);
