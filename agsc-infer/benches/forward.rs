@@ -39,5 +39,41 @@ fn forward(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, forward);
+fn kernels(c: &mut Criterion) {
+    let mut rng = SplitMix64(5);
+    let x = observation(&mut rng);
+    let w: Vec<u8> = (0..316 * 150)
+        .flat_map(|_| rng.uniform(-0.06, 0.06).to_le_bytes())
+        .collect();
+    let wq: Vec<u8> = (0..316 * 150).map(|_| rng.next_u64() as u8).collect();
+    let bias: Vec<u8> = (0..150).flat_map(|_| 0.01f32.to_le_bytes()).collect();
+    let scales: Vec<u8> = (0..150).flat_map(|_| 0.0005f32.to_le_bytes()).collect();
+    let mut y = vec![0.0f32; 150];
+    let mut q = vec![0i8; 316];
+    let mut group = c.benchmark_group("kernels");
+    group.bench_function("dense_316x150_f32", |b| {
+        b.iter(|| agsc_infer::mlp::dense_f32(black_box(&w), &bias, black_box(&x), &mut y))
+    });
+    group.bench_function("dense_316x150_int8", |b| {
+        b.iter(|| {
+            agsc_infer::mlp::dense_i8(
+                black_box(&wq),
+                &scales,
+                &bias,
+                black_box(&x),
+                &mut q,
+                &mut y,
+            )
+        })
+    });
+    group.bench_function("tanh_150", |b| {
+        b.iter(|| {
+            y.copy_from_slice(&x[..150]);
+            agsc_infer::mlp::activate(agsc_core::blob::Activation::Tanh, black_box(&mut y))
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, forward, kernels);
 criterion_main!(benches);

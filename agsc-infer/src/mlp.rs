@@ -18,33 +18,17 @@
 //! The kernels never panic: with inconsistent lengths they process the common prefix.
 //! [`crate::Policy`] only calls them with lengths checked by the blob validation.
 
-use agsc_core::blob::{le_f32s, Activation};
+use agsc_core::blob::{le_f32_at, le_f32s, Activation};
 
 /// Number of independent partial sums in the dot products.
 pub const LANES: usize = 16;
 
+/// Width of the second, narrower loop that handles most of the `in % LANES` tail.
+const SUB_LANES: usize = 4;
+
 #[inline(always)]
 fn le_f32(b: &[u8]) -> f32 {
     f32::from_le_bytes([b[0], b[1], b[2], b[3]])
-}
-
-/// `Σ_i row[i]·x[i]` with `row` as little-endian `f32` bytes.
-#[inline]
-pub fn dot_f32(row: &[u8], x: &[f32]) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let rows = row.chunks_exact(4 * LANES);
-    let xs = x.chunks_exact(LANES);
-    let (row_tail, x_tail) = (rows.remainder(), xs.remainder());
-    for (r, v) in rows.zip(xs) {
-        for l in 0..LANES {
-            acc[l] += le_f32(&r[4 * l..4 * l + 4]) * v[l];
-        }
-    }
-    let mut tail = 0.0f32;
-    for (r, &v) in row_tail.chunks_exact(4).zip(x_tail) {
-        tail += le_f32(r) * v;
-    }
-    sum_lanes_f32(acc) + tail
 }
 
 #[inline(always)]
@@ -59,25 +43,86 @@ fn sum_lanes_f32(mut acc: [f32; LANES]) -> f32 {
     acc[0]
 }
 
-/// `Σ_i (row[i] as i8)·q[i]` accumulated exactly in `i32`.
+/// `Σ_i row[i]·x[i]` with `row` as little-endian `f32` bytes (`4·x.len()` of them; extra bytes
+/// or values are ignored).
+#[inline]
+pub fn dot_f32(row: &[u8], x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let rows = row.chunks_exact(4 * LANES);
+    let xs = x.chunks_exact(LANES);
+    let (row_tail, x_tail) = (rows.remainder(), xs.remainder());
+    for (r, v) in rows.zip(xs) {
+        for l in 0..LANES {
+            acc[l] += le_f32(&r[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    let rows = row_tail.chunks_exact(4 * SUB_LANES);
+    let xs = x_tail.chunks_exact(SUB_LANES);
+    let (row_tail, x_tail) = (rows.remainder(), xs.remainder());
+    for (r, v) in rows.zip(xs) {
+        for l in 0..SUB_LANES {
+            acc[l] += le_f32(&r[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    for (l, (r, &v)) in row_tail.chunks_exact(4).zip(x_tail).enumerate() {
+        acc[SUB_LANES + l] += le_f32(r) * v;
+    }
+    sum_lanes_f32(acc)
+}
+
+/// `Σ_i (row[i] as i8)·q[i]` accumulated exactly in `i32` (`q.len()` bytes of `row`).
 ///
 /// Cannot overflow: `|row[i]·q[i]| ≤ 128·128` and `in ≤ 65535` give less than `2^31`.
-#[inline]
+// Not inlined: inside `dense_i8` the SLP vectoriser leaves this loop scalar; on its own it
+// becomes `pmaddwd` on x86. The call costs nothing next to a 150-wide dot product.
+#[inline(never)]
 pub fn dot_i8(row: &[u8], q: &[i8]) -> i32 {
     let mut acc = [0i32; LANES];
     let rows = row.chunks_exact(LANES);
     let qs = q.chunks_exact(LANES);
     let (row_tail, q_tail) = (rows.remainder(), qs.remainder());
     for (r, v) in rows.zip(qs) {
+        let (Ok(r), Ok(v)) = (<&[u8; LANES]>::try_from(r), <&[i8; LANES]>::try_from(v)) else {
+            continue; // unreachable: chunks_exact yields LANES-long chunks
+        };
         for l in 0..LANES {
-            acc[l] += i32::from(r[l] as i8) * i32::from(v[l]);
+            // An i8·i8 product always fits in i16 (|p| ≤ 16384): multiplying in 16 bits lets
+            // SSE2 use `pmullw` on 8 lanes (it has no 32-bit lane multiply).
+            acc[l] += i32::from(i16::from(r[l] as i8).wrapping_mul(i16::from(v[l])));
         }
     }
     let mut tail = 0i32;
-    for (&r, &v) in row_tail.iter().zip(q_tail) {
-        tail += i32::from(r as i8) * i32::from(v);
+    for (&w, &v) in row_tail.iter().zip(q_tail) {
+        tail += i32::from(w as i8) * i32::from(v);
     }
     acc.iter().sum::<i32>() + tail
+}
+
+/// Rows per block of [`dot_i8_rows`].
+pub const I8_ROWS: usize = 4;
+
+/// Whether [`dense_i8`] uses [`dot_i8_rows`] (32-bit Arm: few registers, no SIMD, so sharing each
+/// input load across rows pays) or [`dot_i8`] per row (hosts: [`LANES`]-wide SIMD).
+pub const I8_ROW_BLOCKED: bool = cfg!(target_arch = "arm");
+
+/// [`dot_i8`] for [`I8_ROWS`] rows of `q.len()` bytes each, loading each `q[i]` once.
+/// Returns zeros if a row is shorter than `q`.
+#[inline]
+pub fn dot_i8_rows(rows: [&[u8]; I8_ROWS], q: &[i8]) -> [i32; I8_ROWS] {
+    let n = q.len();
+    let [r0, r1, r2, r3] = rows.map(|r| r.get(..n).unwrap_or_default());
+    let mut acc = [0i32; I8_ROWS];
+    if [r0, r1, r2, r3].iter().any(|r| r.len() != n) {
+        return acc;
+    }
+    for i in 0..n {
+        let v = i32::from(q[i]);
+        acc[0] += i32::from(r0[i] as i8) * v;
+        acc[1] += i32::from(r1[i] as i8) * v;
+        acc[2] += i32::from(r2[i] as i8) * v;
+        acc[3] += i32::from(r3[i] as i8) * v;
+    }
+    acc
 }
 
 /// `y = W·x + b` with `f32` weights; `in = x.len()`, `out = y.len()`.
@@ -136,14 +181,30 @@ pub fn dense_i8(
         }
         return;
     }
-    for (((yo, row), s_w), b) in y
-        .iter_mut()
-        .zip(weights.chunks_exact(n))
-        .zip(le_f32s(scales))
-        .zip(le_f32s(bias))
+    let q: &[i8] = q;
+    let scale = |o: usize| le_f32_at(scales, o).unwrap_or(0.0) * s_x;
+    let bias_at = |o: usize| le_f32_at(bias, o).unwrap_or(0.0);
+    // Rows handled in blocks of I8_ROWS (none unless row blocking pays on this target).
+    let blocked_rows = if I8_ROW_BLOCKED {
+        y.len() / I8_ROWS * I8_ROWS
+    } else {
+        0
+    };
+    let (blocked, rest) = weights.split_at((blocked_rows * n).min(weights.len()));
+    let mut o = 0;
+    for (block, ys) in blocked
+        .chunks_exact(I8_ROWS * n)
+        .zip(y.chunks_exact_mut(I8_ROWS))
     {
-        let acc = dot_i8(row, q);
-        *yo = b + acc as f32 * (s_w * s_x);
+        let rows = core::array::from_fn(|k| block.get(k * n..(k + 1) * n).unwrap_or_default());
+        for (yo, acc) in ys.iter_mut().zip(dot_i8_rows(rows, q)) {
+            *yo = bias_at(o) + acc as f32 * scale(o);
+            o += 1;
+        }
+    }
+    for (row, yo) in rest.chunks_exact(n).zip(y.iter_mut().skip(o)) {
+        *yo = bias_at(o) + dot_i8(row, q) as f32 * scale(o);
+        o += 1;
     }
 }
 
