@@ -39,8 +39,8 @@
 //!
 //! # Features
 //!
-//! * `std` (off by default): the [`host`] helpers for building blobs from plain `f32` weights and
-//!   quantising them. Vehicle builds leave it off; the crate is then `no_std` and alloc-free.
+//! * `std` (off by default): the `host` module, helpers for building blobs from plain `f32`
+//!   weights and quantising them. Vehicle builds leave it off; the crate is then `no_std` and alloc-free.
 
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(unsafe_code)]

@@ -4,10 +4,22 @@
 //! [`f32::from_le_bytes`], int8 weights are bytes reinterpreted with `b as i8`. Neither needs
 //! alignment, so a blob can sit anywhere in flash or in a `Vec<u8>`.
 //!
-//! The dot products keep [`LANES`] independent accumulators. Floating-point addition is not
-//! associative, so a single running sum cannot be vectorised by the compiler; `LANES` partial sums
-//! can (SSE/AVX on the host), and on a Cortex-M4 they cost nothing extra. The summation order is
-//! fixed, so results are deterministic for a given build target.
+//! The dot products keep [`F32_LANES`] / [`I8_LANES`] independent accumulators. Floating-point
+//! addition is not associative, so a single running sum cannot be vectorised by the compiler;
+//! separate partial sums can (SSE on the host). The summation order is fixed, so results are
+//! deterministic and identical on every target. On 32-bit Arm (few registers, no SIMD) the int8
+//! layer instead computes [`I8_ROWS`] rows per pass so each input is loaded once per block
+//! ([`I8_ROW_BLOCKED`]); integer sums are exact, so the result does not change.
+//!
+//! # Cost
+//!
+//! One forward of the 316 → 150 → 150 → heads actors is ≈ 70.5k multiply-accumulates plus 300
+//! `tanhf`. On x86-64 (baseline SSE2) both paths take ≈ 9–10 µs (`benches/forward.rs`,
+//! `examples/forward_timing.rs`); without SSSE3/AVX2 the int8 path has to widen to 16 bits and is
+//! not faster than f32 on the host. On a Cortex-M4 the row-blocked int8 loop compiles to
+//! `ldrsb` + `smlabb` (≈ 3 cycles per MAC, ≈ 250k cycles per forward); reaching ≈ 100k needs the
+//! dual 16-bit MAC `smlad` on pairs of weights, i.e. an inline-assembly kernel and possibly a
+//! pair-interleaved int8 weight layout (a new blob version).
 //!
 //! # Shapes
 //!
@@ -20,11 +32,15 @@
 
 use agsc_core::blob::{le_f32_at, le_f32s, Activation};
 
-/// Number of independent partial sums in the dot products.
-pub const LANES: usize = 16;
+/// Independent partial sums in [`dot_f32`] (two SSE registers; measured best on x86-64).
+pub const F32_LANES: usize = 8;
 
-/// Width of the second, narrower loop that handles most of the `in % LANES` tail.
+/// Independent partial sums in [`dot_i8`] (eight SSE registers of `i32`; measured best on x86-64).
+pub const I8_LANES: usize = 32;
+
+/// Width of the second, narrower loop that handles most of the `in % F32_LANES` tail.
 const SUB_LANES: usize = 4;
+const _: () = assert!(F32_LANES >= 2 * SUB_LANES && F32_LANES.is_power_of_two());
 
 #[inline(always)]
 fn le_f32(b: &[u8]) -> f32 {
@@ -32,8 +48,8 @@ fn le_f32(b: &[u8]) -> f32 {
 }
 
 #[inline(always)]
-fn sum_lanes_f32(mut acc: [f32; LANES]) -> f32 {
-    let mut width = LANES;
+fn sum_lanes_f32(mut acc: [f32; F32_LANES]) -> f32 {
+    let mut width = F32_LANES;
     while width > 1 {
         width /= 2;
         for l in 0..width {
@@ -47,12 +63,12 @@ fn sum_lanes_f32(mut acc: [f32; LANES]) -> f32 {
 /// or values are ignored).
 #[inline]
 pub fn dot_f32(row: &[u8], x: &[f32]) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let rows = row.chunks_exact(4 * LANES);
-    let xs = x.chunks_exact(LANES);
+    let mut acc = [0.0f32; F32_LANES];
+    let rows = row.chunks_exact(4 * F32_LANES);
+    let xs = x.chunks_exact(F32_LANES);
     let (row_tail, x_tail) = (rows.remainder(), xs.remainder());
     for (r, v) in rows.zip(xs) {
-        for l in 0..LANES {
+        for l in 0..F32_LANES {
             acc[l] += le_f32(&r[4 * l..4 * l + 4]) * v[l];
         }
     }
@@ -77,15 +93,18 @@ pub fn dot_f32(row: &[u8], x: &[f32]) -> f32 {
 // becomes `pmaddwd` on x86. The call costs nothing next to a 150-wide dot product.
 #[inline(never)]
 pub fn dot_i8(row: &[u8], q: &[i8]) -> i32 {
-    let mut acc = [0i32; LANES];
-    let rows = row.chunks_exact(LANES);
-    let qs = q.chunks_exact(LANES);
+    let mut acc = [0i32; I8_LANES];
+    let rows = row.chunks_exact(I8_LANES);
+    let qs = q.chunks_exact(I8_LANES);
     let (row_tail, q_tail) = (rows.remainder(), qs.remainder());
     for (r, v) in rows.zip(qs) {
-        let (Ok(r), Ok(v)) = (<&[u8; LANES]>::try_from(r), <&[i8; LANES]>::try_from(v)) else {
-            continue; // unreachable: chunks_exact yields LANES-long chunks
+        let (Ok(r), Ok(v)) = (
+            <&[u8; I8_LANES]>::try_from(r),
+            <&[i8; I8_LANES]>::try_from(v),
+        ) else {
+            continue; // unreachable: chunks_exact yields I8_LANES-long chunks
         };
-        for l in 0..LANES {
+        for l in 0..I8_LANES {
             // An i8·i8 product always fits in i16 (|p| ≤ 16384): multiplying in 16 bits lets
             // SSE2 use `pmullw` on 8 lanes (it has no 32-bit lane multiply).
             acc[l] += i32::from(i16::from(r[l] as i8).wrapping_mul(i16::from(v[l])));
@@ -102,7 +121,7 @@ pub fn dot_i8(row: &[u8], q: &[i8]) -> i32 {
 pub const I8_ROWS: usize = 4;
 
 /// Whether [`dense_i8`] uses [`dot_i8_rows`] (32-bit Arm: few registers, no SIMD, so sharing each
-/// input load across rows pays) or [`dot_i8`] per row (hosts: [`LANES`]-wide SIMD).
+/// input load across rows pays) or [`dot_i8`] per row (hosts: [`I8_LANES`]-wide SIMD).
 pub const I8_ROW_BLOCKED: bool = cfg!(target_arch = "arm");
 
 /// [`dot_i8`] for [`I8_ROWS`] rows of `q.len()` bytes each, loading each `q[i]` once.
@@ -125,20 +144,69 @@ pub fn dot_i8_rows(rows: [&[u8]; I8_ROWS], q: &[i8]) -> [i32; I8_ROWS] {
     acc
 }
 
+/// [`dot_f32`] for two rows of `4·x.len()` bytes, loading each `x` chunk once.
+#[inline]
+fn dot2_f32(r0: &[u8], r1: &[u8], x: &[f32]) -> [f32; 2] {
+    let mut a0 = [0.0f32; F32_LANES];
+    let mut a1 = [0.0f32; F32_LANES];
+    let c0 = r0.chunks_exact(4 * F32_LANES);
+    let c1 = r1.chunks_exact(4 * F32_LANES);
+    let xs = x.chunks_exact(F32_LANES);
+    let (t0, t1, xt) = (c0.remainder(), c1.remainder(), xs.remainder());
+    for ((w0, w1), v) in c0.zip(c1).zip(xs) {
+        for l in 0..F32_LANES {
+            a0[l] += le_f32(&w0[4 * l..4 * l + 4]) * v[l];
+            a1[l] += le_f32(&w1[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    let c0 = t0.chunks_exact(4 * SUB_LANES);
+    let c1 = t1.chunks_exact(4 * SUB_LANES);
+    let xs = xt.chunks_exact(SUB_LANES);
+    let (t0, t1, xt) = (c0.remainder(), c1.remainder(), xs.remainder());
+    for ((w0, w1), v) in c0.zip(c1).zip(xs) {
+        for l in 0..SUB_LANES {
+            a0[l] += le_f32(&w0[4 * l..4 * l + 4]) * v[l];
+            a1[l] += le_f32(&w1[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    for (l, ((w0, w1), &v)) in t0
+        .chunks_exact(4)
+        .zip(t1.chunks_exact(4))
+        .zip(xt)
+        .enumerate()
+    {
+        a0[SUB_LANES + l] += le_f32(w0) * v;
+        a1[SUB_LANES + l] += le_f32(w1) * v;
+    }
+    [sum_lanes_f32(a0), sum_lanes_f32(a1)]
+}
+
 /// `y = W·x + b` with `f32` weights; `in = x.len()`, `out = y.len()`.
 pub fn dense_f32(weights: &[u8], bias: &[u8], x: &[f32], y: &mut [f32]) {
-    if x.is_empty() {
+    let row_len = 4 * x.len();
+    if row_len == 0 {
         for (yo, b) in y.iter_mut().zip(le_f32s(bias)) {
             *yo = b;
         }
         return;
     }
-    for ((yo, row), b) in y
-        .iter_mut()
-        .zip(weights.chunks_exact(4 * x.len()))
-        .zip(le_f32s(bias))
-    {
-        *yo = dot_f32(row, x) + b;
+    // Rows in pairs (each input chunk is loaded once per pair), then a possible last odd row.
+    let pairs = weights.chunks_exact(2 * row_len);
+    let mut b = le_f32s(bias);
+    let mut done = 0;
+    for (w2, y2) in pairs.zip(y.chunks_exact_mut(2)) {
+        let (r0, r1) = w2.split_at(row_len);
+        let (Some(b0), Some(b1)) = (b.next(), b.next()) else {
+            return;
+        };
+        let [d0, d1] = dot2_f32(r0, r1, x);
+        y2[0] = d0 + b0;
+        y2[1] = d1 + b1;
+        done += 2;
+    }
+    let odd_row = weights.get(done * row_len..(done + 1) * row_len);
+    if let (Some(y0), Some(b0), Some(row)) = (y.get_mut(done), b.next(), odd_row) {
+        *y0 = dot_f32(row, x) + b0;
     }
 }
 
@@ -172,6 +240,19 @@ pub fn dense_i8(
     q: &mut [i8],
     y: &mut [f32],
 ) {
+    dense_i8_impl(weights, scales, bias, x, q, y, I8_ROW_BLOCKED);
+}
+
+/// [`dense_i8`] with the row-blocking choice explicit (so the host tests cover both loops).
+fn dense_i8_impl(
+    weights: &[u8],
+    scales: &[u8],
+    bias: &[u8],
+    x: &[f32],
+    q: &mut [i8],
+    y: &mut [f32],
+    row_blocked: bool,
+) {
     let n = x.len().min(q.len());
     let (x, q) = (&x[..n], &mut q[..n]);
     let s_x = quantize_symmetric(x, q);
@@ -185,7 +266,7 @@ pub fn dense_i8(
     let scale = |o: usize| le_f32_at(scales, o).unwrap_or(0.0) * s_x;
     let bias_at = |o: usize| le_f32_at(bias, o).unwrap_or(0.0);
     // Rows handled in blocks of I8_ROWS (none unless row blocking pays on this target).
-    let blocked_rows = if I8_ROW_BLOCKED {
+    let blocked_rows = if row_blocked {
         y.len() / I8_ROWS * I8_ROWS
     } else {
         0
@@ -257,7 +338,7 @@ mod tests {
 
     #[test]
     fn dot_products_match_naive_for_all_tail_lengths() {
-        for n in 0..3 * LANES + 3 {
+        for n in 0..3 * I8_LANES + 3 {
             let w: std::vec::Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
             let x: std::vec::Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
             let naive: f64 = w.iter().zip(&x).map(|(a, b)| *a as f64 * *b as f64).sum();
@@ -270,6 +351,47 @@ mod tests {
                 .map(|(&a, &b)| a as i8 as i32 * b as i32)
                 .sum();
             assert_eq!(dot_i8(&wq, &xq), naive, "{n}");
+        }
+    }
+
+    #[test]
+    fn dense_layers_match_naive_for_odd_and_even_shapes() {
+        for (n_in, n_out) in [(1, 1), (3, 2), (17, 5), (33, 4), (316, 7), (150, 10)] {
+            let w: std::vec::Vec<f32> = (0..n_in * n_out)
+                .map(|i| ((i * 7919 % 201) as f32 - 100.0) / 300.0)
+                .collect();
+            let b: std::vec::Vec<f32> = (0..n_out).map(|o| o as f32 * 0.1 - 0.2).collect();
+            let x: std::vec::Vec<f32> = (0..n_in).map(|i| (i as f32 * 0.3).sin()).collect();
+            let mut y = std::vec![0.0f32; n_out];
+            dense_f32(&bytes(&w), &bytes(&b), &x, &mut y);
+            for o in 0..n_out {
+                let naive: f64 = b[o] as f64
+                    + (0..n_in)
+                        .map(|i| w[o * n_in + i] as f64 * x[i] as f64)
+                        .sum::<f64>();
+                assert!((y[o] as f64 - naive).abs() < 1e-5, "{n_in}x{n_out} row {o}");
+            }
+            // int8 with unit scales on already-integral weights: exact up to the input rounding.
+            let wq: std::vec::Vec<u8> = (0..n_in * n_out).map(|i| (i * 31 % 255) as u8).collect();
+            let ones = bytes(&std::vec![1.0f32; n_out]);
+            let mut q = std::vec![0i8; n_in];
+            let mut yq = std::vec![0.0f32; n_out];
+            let mut yb = std::vec![0.0f32; n_out];
+            dense_i8_impl(&wq, &ones, &bytes(&b), &x, &mut q, &mut yb, true);
+            dense_i8_impl(&wq, &ones, &bytes(&b), &x, &mut q, &mut yq, false);
+            assert_eq!(yq, yb, "row-blocked and per-row int8 loops agree exactly");
+            let s_x = quantize_symmetric(&x, &mut q.clone());
+            for o in 0..n_out {
+                let row = &wq[o * n_in..(o + 1) * n_in];
+                let acc: i32 = row
+                    .iter()
+                    .zip(&q)
+                    .map(|(&w, &v)| w as i8 as i32 * v as i32)
+                    .sum();
+                assert_eq!(yq[o], b[o] + acc as f32 * s_x, "{n_in}x{n_out} row {o}");
+                let blocked = dot_i8_rows([row; I8_ROWS], &q);
+                assert_eq!(blocked, [acc; I8_ROWS]);
+            }
         }
     }
 
