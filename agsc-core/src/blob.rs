@@ -1055,6 +1055,29 @@ mod tests {
         assert_eq!(crc32(b"a"), 0xE8B7_BE43);
     }
 
+    /// Bit-at-a-time reference CRC, independent of the lookup table.
+    fn crc32_bitwise(data: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in data {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                let mask = (crc & 1).wrapping_neg();
+                crc = (crc >> 1) ^ (0xEDB8_8320 & mask);
+            }
+        }
+        !crc
+    }
+
+    #[test]
+    fn crc32_table_matches_bitwise_definition() {
+        let data: Vec<u8> = (0u32..1000)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect();
+        for len in [0, 1, 2, 3, 7, 64, 255, 1000] {
+            assert_eq!(crc32(&data[..len]), crc32_bitwise(&data[..len]), "{len}");
+        }
+    }
+
     /// Owned arrays a small consistent blob borrows from.
     struct Parts {
         pois: Vec<u8>,
