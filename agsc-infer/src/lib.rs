@@ -30,6 +30,10 @@
 //! # }
 //! ```
 //!
+//! Decoding checks a CRC over the whole blob (byte-wise table: ≈ 6 instructions per byte on a
+//! Cortex-M4, so ≈ 0.4M instructions for a 74 KB int8 blob, ≈ 3M for a 284 KB f32 one): do it once
+//! at start-up and keep the [`Policy`].
+//!
 //! # Non-finite observations
 //!
 //! [`Policy::act`] rejects an observation that contains NaN or ±∞ with

@@ -14,12 +14,16 @@
 //! # Cost
 //!
 //! One forward of the 316 → 150 → 150 → heads actors is ≈ 70.5k multiply-accumulates plus 300
-//! `tanhf`. On x86-64 (baseline SSE2) both paths take ≈ 9–10 µs (`benches/forward.rs`,
-//! `examples/forward_timing.rs`); without SSSE3/AVX2 the int8 path has to widen to 16 bits and is
-//! not faster than f32 on the host. On a Cortex-M4 the row-blocked int8 loop compiles to
-//! `ldrsb` + `smlabb` (≈ 3 cycles per MAC, ≈ 250k cycles per forward); reaching ≈ 100k needs the
-//! dual 16-bit MAC `smlad` on pairs of weights, i.e. an inline-assembly kernel and possibly a
-//! pair-interleaved int8 weight layout (a new blob version).
+//! `tanhf`. On x86-64 (baseline SSE2) f32 takes ≈ 8 µs and int8 ≈ 10 µs (`benches/forward.rs`,
+//! `examples/forward_timing.rs`): without SSSE3/AVX2 the int8 path has to widen to 16 bits, so it
+//! is not faster than f32 on the host. On a Cortex-M4 (QEMU `mps2-an386` with `-icount`, so
+//! instructions rather than cycles) the int8 forward executes ≈ 310k instructions and the f32
+//! forward ≈ 380k, with bit-identical results to the host. The int8 inner loop is `ldrsb` +
+//! `smlabb`, one MAC at a time (≈ 3.4 instructions per MAC). Reaching ≤ 100k cycles needs the
+//! dual 16-bit MAC `smlad`: load 4 weight bytes with one `ldr`, split them with `sxtb16` /
+//! `sxtb16 ror #8` into (w0, w2) and (w1, w3), and keep the quantised activations in the scratch
+//! as `i16` in the matching (x0, x2), (x1, x3) order — no blob format change, but inline assembly
+//! (the Arm DSP intrinsics are unstable), so a small `#[allow(unsafe_code)]` kernel.
 //!
 //! # Shapes
 //!
@@ -117,8 +121,8 @@ pub fn dot_i8(row: &[u8], q: &[i8]) -> i32 {
     acc.iter().sum::<i32>() + tail
 }
 
-/// Rows per block of [`dot_i8_rows`].
-pub const I8_ROWS: usize = 4;
+/// Rows per block of [`dot_i8_rows`] (2 and 3 measured best on a Cortex-M4; 4 spills registers).
+pub const I8_ROWS: usize = 2;
 
 /// Whether [`dense_i8`] uses [`dot_i8_rows`] (32-bit Arm: few registers, no SIMD, so sharing each
 /// input load across rows pays) or [`dot_i8`] per row (hosts: [`I8_LANES`]-wide SIMD).
@@ -129,17 +133,16 @@ pub const I8_ROW_BLOCKED: bool = cfg!(target_arch = "arm");
 #[inline]
 pub fn dot_i8_rows(rows: [&[u8]; I8_ROWS], q: &[i8]) -> [i32; I8_ROWS] {
     let n = q.len();
-    let [r0, r1, r2, r3] = rows.map(|r| r.get(..n).unwrap_or_default());
+    let rows = rows.map(|r| r.get(..n).unwrap_or_default());
     let mut acc = [0i32; I8_ROWS];
-    if [r0, r1, r2, r3].iter().any(|r| r.len() != n) {
+    if rows.iter().any(|r| r.len() != n) {
         return acc;
     }
-    for i in 0..n {
-        let v = i32::from(q[i]);
-        acc[0] += i32::from(r0[i] as i8) * v;
-        acc[1] += i32::from(r1[i] as i8) * v;
-        acc[2] += i32::from(r2[i] as i8) * v;
-        acc[3] += i32::from(r3[i] as i8) * v;
+    for (i, &v) in q.iter().enumerate() {
+        let v = i32::from(v);
+        for (a, r) in acc.iter_mut().zip(rows) {
+            *a += i32::from(r[i] as i8) * v;
+        }
     }
     acc
 }
