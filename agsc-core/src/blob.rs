@@ -1023,9 +1023,10 @@ fn le_f64(b: &[u8]) -> Option<f64> {
 impl PolicyBlob<'_> {
     /// Position `[x, y]` (campus metres) of PoI `i`.
     pub fn poi(&self, i: usize) -> Option<[f32; 2]> {
+        let x = i.checked_mul(2)?;
         Some([
-            le_f32_at(self.pois, 2 * i)?,
-            le_f32_at(self.pois, 2 * i + 1)?,
+            le_f32_at(self.pois, x)?,
+            le_f32_at(self.pois, x.checked_add(1)?)?,
         ])
     }
 
@@ -1219,6 +1220,7 @@ mod tests {
         assert_eq!(decoded, b);
         assert_eq!(decoded.poi(1), Some([3.0, 4.0]));
         assert_eq!(decoded.poi(2), None);
+        assert_eq!(decoded.poi(usize::MAX), None);
         let road = decoded.road.unwrap();
         assert_eq!(road.node(3), Some([6.0, 7.0]));
         assert_eq!(
