@@ -14,6 +14,8 @@
 //! * [`action`] — UAV `[0,1]²` → heading/speed → displacement with the boundary rule; UGV candidate
 //!   choice.
 //! * [`metrics`] — ψ, σ, ξ, κ, λ as coded and as in the paper.
+//! * [`blob`] — the policy-blob schema (postcard wire format, version, CRC-32): the only thing
+//!   that crosses from the trainer to a vehicle.
 //!
 //! All floating-point math goes through `libm`, so host and firmware compute the same numbers
 //! (with `std` in a build, inherent `f64` methods would otherwise shadow `no_std` ones).
@@ -22,6 +24,7 @@
 #![warn(missing_docs)]
 
 pub mod action;
+pub mod blob;
 pub mod channel;
 pub mod energy;
 pub mod frame;

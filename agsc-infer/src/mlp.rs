@@ -1,0 +1,427 @@
+//! Dense-layer kernels and activations on borrowed blob bytes.
+//!
+//! Weights stay in the blob: `f32` weights are little-endian bytes read with
+//! [`f32::from_le_bytes`], int8 weights are bytes reinterpreted with `b as i8`. Neither needs
+//! alignment, so a blob can sit anywhere in flash or in a `Vec<u8>`.
+//!
+//! The dot products keep [`F32_LANES`] / [`I8_LANES`] independent accumulators. Floating-point
+//! addition is not associative, so a single running sum cannot be vectorised by the compiler;
+//! separate partial sums can (SSE on the host). The summation order is fixed, so results are
+//! deterministic and identical on every target. On 32-bit Arm (few registers, no SIMD) the int8
+//! layer instead computes [`I8_ROWS`] rows per pass so each input is loaded once per block
+//! ([`I8_ROW_BLOCKED`]); integer sums are exact, so the result does not change.
+//!
+//! # Cost
+//!
+//! One forward of the 316 → 150 → 150 → heads actors is ≈ 70.5k multiply-accumulates plus 300
+//! `tanhf`. On x86-64 (baseline SSE2) f32 takes ≈ 8 µs and int8 ≈ 10 µs (`benches/forward.rs`,
+//! `examples/forward_timing.rs`): without SSSE3/AVX2 the int8 path has to widen to 16 bits, so it
+//! is not faster than f32 on the host. On a Cortex-M4 (QEMU `mps2-an386` with `-icount`, so
+//! instructions rather than cycles) the int8 forward executes ≈ 310k instructions and the f32
+//! forward ≈ 380k, with bit-identical results to the host. The int8 inner loop is `ldrsb` +
+//! `smlabb`, one MAC at a time (≈ 3.4 instructions per MAC). Reaching ≤ 100k cycles needs the
+//! dual 16-bit MAC `smlad`: load 4 weight bytes with one `ldr`, split them with `sxtb16` /
+//! `sxtb16 ror #8` into (w0, w2) and (w1, w3), and keep the quantised activations in the scratch
+//! as `i16` in the matching (x0, x2), (x1, x3) order — no blob format change, but inline assembly
+//! (the Arm DSP intrinsics are unstable), so a small `#[allow(unsafe_code)]` kernel.
+//!
+//! # Shapes
+//!
+//! * `weights`: `out · in` elements, row-major `[out][in]`
+//! * `bias`, `scales`, `y`: `out` elements
+//! * `x`, `q`: `in` elements
+//!
+//! The kernels never panic: with inconsistent lengths they process the common prefix.
+//! [`crate::Policy`] only calls them with lengths checked by the blob validation.
+
+use agsc_core::blob::{le_f32_at, le_f32s, Activation};
+
+/// Independent partial sums in [`dot_f32`] (two SSE registers; measured best on x86-64).
+pub const F32_LANES: usize = 8;
+
+/// Independent partial sums in [`dot_i8`] (eight SSE registers of `i32`; measured best on x86-64).
+pub const I8_LANES: usize = 32;
+
+/// Width of the second, narrower loop that handles most of the `in % F32_LANES` tail.
+const SUB_LANES: usize = 4;
+const _: () = assert!(F32_LANES >= 2 * SUB_LANES && F32_LANES.is_power_of_two());
+
+#[inline(always)]
+fn le_f32(b: &[u8]) -> f32 {
+    f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+}
+
+#[inline(always)]
+fn sum_lanes_f32(mut acc: [f32; F32_LANES]) -> f32 {
+    let mut width = F32_LANES;
+    while width > 1 {
+        width /= 2;
+        for l in 0..width {
+            acc[l] += acc[l + width];
+        }
+    }
+    acc[0]
+}
+
+/// `Σ_i row[i]·x[i]` with `row` as little-endian `f32` bytes (`4·x.len()` of them; extra bytes
+/// or values are ignored).
+#[inline]
+pub fn dot_f32(row: &[u8], x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; F32_LANES];
+    let rows = row.chunks_exact(4 * F32_LANES);
+    let xs = x.chunks_exact(F32_LANES);
+    let (row_tail, x_tail) = (rows.remainder(), xs.remainder());
+    for (r, v) in rows.zip(xs) {
+        for l in 0..F32_LANES {
+            acc[l] += le_f32(&r[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    let rows = row_tail.chunks_exact(4 * SUB_LANES);
+    let xs = x_tail.chunks_exact(SUB_LANES);
+    let (row_tail, x_tail) = (rows.remainder(), xs.remainder());
+    for (r, v) in rows.zip(xs) {
+        for l in 0..SUB_LANES {
+            acc[l] += le_f32(&r[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    for (l, (r, &v)) in row_tail.chunks_exact(4).zip(x_tail).enumerate() {
+        acc[SUB_LANES + l] += le_f32(r) * v;
+    }
+    sum_lanes_f32(acc)
+}
+
+/// `Σ_i (row[i] as i8)·q[i]` accumulated exactly in `i32` (`q.len()` bytes of `row`).
+///
+/// Cannot overflow: `|row[i]·q[i]| ≤ 128·128` and `in ≤ 65535` give less than `2^31`.
+// Not inlined: inside `dense_i8` the SLP vectoriser leaves this loop scalar; on its own it
+// becomes `pmaddwd` on x86. The call costs nothing next to a 150-wide dot product.
+#[inline(never)]
+pub fn dot_i8(row: &[u8], q: &[i8]) -> i32 {
+    let mut acc = [0i32; I8_LANES];
+    let rows = row.chunks_exact(I8_LANES);
+    let qs = q.chunks_exact(I8_LANES);
+    let (row_tail, q_tail) = (rows.remainder(), qs.remainder());
+    for (r, v) in rows.zip(qs) {
+        let (Ok(r), Ok(v)) = (
+            <&[u8; I8_LANES]>::try_from(r),
+            <&[i8; I8_LANES]>::try_from(v),
+        ) else {
+            continue; // unreachable: chunks_exact yields I8_LANES-long chunks
+        };
+        for l in 0..I8_LANES {
+            // An i8·i8 product always fits in i16 (|p| ≤ 16384): multiplying in 16 bits lets
+            // SSE2 use `pmullw` on 8 lanes (it has no 32-bit lane multiply).
+            acc[l] += i32::from(i16::from(r[l] as i8).wrapping_mul(i16::from(v[l])));
+        }
+    }
+    let mut tail = 0i32;
+    for (&w, &v) in row_tail.iter().zip(q_tail) {
+        tail += i32::from(w as i8) * i32::from(v);
+    }
+    acc.iter().sum::<i32>() + tail
+}
+
+/// Rows per block of [`dot_i8_rows`] (2 and 3 measured best on a Cortex-M4; 4 spills registers).
+pub const I8_ROWS: usize = 2;
+
+/// Whether [`dense_i8`] uses [`dot_i8_rows`] (32-bit Arm: few registers, no SIMD, so sharing each
+/// input load across rows pays) or [`dot_i8`] per row (hosts: [`I8_LANES`]-wide SIMD).
+pub const I8_ROW_BLOCKED: bool = cfg!(target_arch = "arm");
+
+/// [`dot_i8`] for [`I8_ROWS`] rows of `q.len()` bytes each, loading each `q[i]` once.
+/// Returns zeros if a row is shorter than `q`.
+#[inline]
+pub fn dot_i8_rows(rows: [&[u8]; I8_ROWS], q: &[i8]) -> [i32; I8_ROWS] {
+    let n = q.len();
+    let rows = rows.map(|r| r.get(..n).unwrap_or_default());
+    let mut acc = [0i32; I8_ROWS];
+    if rows.iter().any(|r| r.len() != n) {
+        return acc;
+    }
+    for (i, &v) in q.iter().enumerate() {
+        let v = i32::from(v);
+        for (a, r) in acc.iter_mut().zip(rows) {
+            *a += i32::from(r[i] as i8) * v;
+        }
+    }
+    acc
+}
+
+/// [`dot_f32`] for two rows of `4·x.len()` bytes, loading each `x` chunk once.
+#[inline]
+fn dot2_f32(r0: &[u8], r1: &[u8], x: &[f32]) -> [f32; 2] {
+    let mut a0 = [0.0f32; F32_LANES];
+    let mut a1 = [0.0f32; F32_LANES];
+    let c0 = r0.chunks_exact(4 * F32_LANES);
+    let c1 = r1.chunks_exact(4 * F32_LANES);
+    let xs = x.chunks_exact(F32_LANES);
+    let (t0, t1, xt) = (c0.remainder(), c1.remainder(), xs.remainder());
+    for ((w0, w1), v) in c0.zip(c1).zip(xs) {
+        for l in 0..F32_LANES {
+            a0[l] += le_f32(&w0[4 * l..4 * l + 4]) * v[l];
+            a1[l] += le_f32(&w1[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    let c0 = t0.chunks_exact(4 * SUB_LANES);
+    let c1 = t1.chunks_exact(4 * SUB_LANES);
+    let xs = xt.chunks_exact(SUB_LANES);
+    let (t0, t1, xt) = (c0.remainder(), c1.remainder(), xs.remainder());
+    for ((w0, w1), v) in c0.zip(c1).zip(xs) {
+        for l in 0..SUB_LANES {
+            a0[l] += le_f32(&w0[4 * l..4 * l + 4]) * v[l];
+            a1[l] += le_f32(&w1[4 * l..4 * l + 4]) * v[l];
+        }
+    }
+    for (l, ((w0, w1), &v)) in t0
+        .chunks_exact(4)
+        .zip(t1.chunks_exact(4))
+        .zip(xt)
+        .enumerate()
+    {
+        a0[SUB_LANES + l] += le_f32(w0) * v;
+        a1[SUB_LANES + l] += le_f32(w1) * v;
+    }
+    [sum_lanes_f32(a0), sum_lanes_f32(a1)]
+}
+
+/// `y = W·x + b` with `f32` weights; `in = x.len()`, `out = y.len()`.
+pub fn dense_f32(weights: &[u8], bias: &[u8], x: &[f32], y: &mut [f32]) {
+    let row_len = 4 * x.len();
+    if row_len == 0 {
+        for (yo, b) in y.iter_mut().zip(le_f32s(bias)) {
+            *yo = b;
+        }
+        return;
+    }
+    // Rows in pairs (each input chunk is loaded once per pair), then a possible last odd row.
+    let pairs = weights.chunks_exact(2 * row_len);
+    let mut b = le_f32s(bias);
+    let mut done = 0;
+    for (w2, y2) in pairs.zip(y.chunks_exact_mut(2)) {
+        let (r0, r1) = w2.split_at(row_len);
+        let (Some(b0), Some(b1)) = (b.next(), b.next()) else {
+            return;
+        };
+        let [d0, d1] = dot2_f32(r0, r1, x);
+        y2[0] = d0 + b0;
+        y2[1] = d1 + b1;
+        done += 2;
+    }
+    let odd_row = weights.get(done * row_len..(done + 1) * row_len);
+    if let (Some(y0), Some(b0), Some(row)) = (y.get_mut(done), b.next(), odd_row) {
+        *y0 = dot_f32(row, x) + b0;
+    }
+}
+
+/// Quantises `x` into `q` with one symmetric scale: `q[i] = round(x[i]/s)`, `s = max|x|/127`.
+///
+/// Returns `s` (0 when `x` is all zeros, in which case `q` is all zeros). Rounds half away from
+/// zero. `x` must be finite.
+pub fn quantize_symmetric(x: &[f32], q: &mut [i8]) -> f32 {
+    let amax = x.iter().fold(0.0f32, |m, v| m.max(libm::fabsf(*v)));
+    if amax <= 0.0 || !amax.is_finite() {
+        q.iter_mut().for_each(|v| *v = 0);
+        return 0.0;
+    }
+    let inv = 127.0 / amax;
+    for (qi, &xi) in q.iter_mut().zip(x) {
+        let v = xi * inv;
+        let r = if v >= 0.0 { v + 0.5 } else { v - 0.5 };
+        // `as` saturates; the clamp covers rounding just past ±127.
+        *qi = (r as i32).clamp(-127, 127) as i8;
+    }
+    amax / 127.0
+}
+
+/// `y = W·x + b` with int8 weights: quantises `x` into `q` (per-tensor dynamic scale), accumulates
+/// in `i32`, rescales by `scales[o]·s_x`. `in = x.len()`, `out = y.len()`; `q` needs `in` slots.
+pub fn dense_i8(
+    weights: &[u8],
+    scales: &[u8],
+    bias: &[u8],
+    x: &[f32],
+    q: &mut [i8],
+    y: &mut [f32],
+) {
+    dense_i8_impl(weights, scales, bias, x, q, y, I8_ROW_BLOCKED);
+}
+
+/// [`dense_i8`] with the row-blocking choice explicit (so the host tests cover both loops).
+fn dense_i8_impl(
+    weights: &[u8],
+    scales: &[u8],
+    bias: &[u8],
+    x: &[f32],
+    q: &mut [i8],
+    y: &mut [f32],
+    row_blocked: bool,
+) {
+    let n = x.len().min(q.len());
+    let (x, q) = (&x[..n], &mut q[..n]);
+    let s_x = quantize_symmetric(x, q);
+    if n == 0 {
+        for (yo, b) in y.iter_mut().zip(le_f32s(bias)) {
+            *yo = b;
+        }
+        return;
+    }
+    let q: &[i8] = q;
+    let scale = |o: usize| le_f32_at(scales, o).unwrap_or(0.0) * s_x;
+    let bias_at = |o: usize| le_f32_at(bias, o).unwrap_or(0.0);
+    // Rows handled in blocks of I8_ROWS (none unless row blocking pays on this target).
+    let blocked_rows = if row_blocked {
+        y.len() / I8_ROWS * I8_ROWS
+    } else {
+        0
+    };
+    let (blocked, rest) = weights.split_at((blocked_rows * n).min(weights.len()));
+    let mut o = 0;
+    for (block, ys) in blocked
+        .chunks_exact(I8_ROWS * n)
+        .zip(y.chunks_exact_mut(I8_ROWS))
+    {
+        let rows = core::array::from_fn(|k| block.get(k * n..(k + 1) * n).unwrap_or_default());
+        for (yo, acc) in ys.iter_mut().zip(dot_i8_rows(rows, q)) {
+            *yo = bias_at(o) + acc as f32 * scale(o);
+            o += 1;
+        }
+    }
+    for (row, yo) in rest.chunks_exact(n).zip(y.iter_mut().skip(o)) {
+        *yo = bias_at(o) + dot_i8(row, q) as f32 * scale(o);
+        o += 1;
+    }
+}
+
+/// Applies `activation` in place.
+pub fn activate(activation: Activation, y: &mut [f32]) {
+    match activation {
+        Activation::Identity => {}
+        Activation::Tanh => y.iter_mut().for_each(|v| *v = libm::tanhf(*v)),
+        Activation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+    }
+}
+
+/// `softplus(x) = ln(1 + eˣ)`, computed as `max(x, 0) + ln(1 + e^−|x|)` (no overflow).
+pub fn softplus(x: f32) -> f32 {
+    x.max(0.0) + libm::log1pf(libm::expf(-libm::fabsf(x)))
+}
+
+/// Mean of Beta(α, β) with `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1`, clamped to `[0, 1]`.
+pub fn beta_mean(h_alpha: f32, h_beta: f32) -> f32 {
+    let alpha = softplus(h_alpha) + 1.0;
+    let beta = softplus(h_beta) + 1.0;
+    (alpha / (alpha + beta)).clamp(0.0, 1.0)
+}
+
+/// Index of the largest `logits[j]` with `mask[j]`; ties go to the lowest index; `0` if every
+/// entry is masked. Returns `None` if an unmasked logit is not finite.
+pub fn masked_argmax(logits: &[f32], mask: &[bool]) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (j, (&l, &m)) in logits.iter().zip(mask).enumerate() {
+        if !m {
+            continue;
+        }
+        if !l.is_finite() {
+            return None;
+        }
+        if best.is_none_or(|(_, bl)| l > bl) {
+            best = Some((j, l));
+        }
+    }
+    Some(best.map_or(0, |(j, _)| j))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bytes(v: &[f32]) -> std::vec::Vec<u8> {
+        v.iter().flat_map(|x| x.to_le_bytes()).collect()
+    }
+
+    #[test]
+    fn dot_products_match_naive_for_all_tail_lengths() {
+        for n in 0..3 * I8_LANES + 3 {
+            let w: std::vec::Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
+            let x: std::vec::Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+            let naive: f64 = w.iter().zip(&x).map(|(a, b)| *a as f64 * *b as f64).sum();
+            assert!((dot_f32(&bytes(&w), &x) as f64 - naive).abs() < 1e-5, "{n}");
+            let wq: std::vec::Vec<u8> = (0..n).map(|i| (i as i32 * 37 - 128) as u8).collect();
+            let xq: std::vec::Vec<i8> = (0..n).map(|i| (i as i32 * 13 % 255 - 127) as i8).collect();
+            let naive: i32 = wq
+                .iter()
+                .zip(&xq)
+                .map(|(&a, &b)| a as i8 as i32 * b as i32)
+                .sum();
+            assert_eq!(dot_i8(&wq, &xq), naive, "{n}");
+        }
+    }
+
+    #[test]
+    fn dense_layers_match_naive_for_odd_and_even_shapes() {
+        for (n_in, n_out) in [(1, 1), (3, 2), (17, 5), (33, 4), (316, 7), (150, 10)] {
+            let w: std::vec::Vec<f32> = (0..n_in * n_out)
+                .map(|i| ((i * 7919 % 201) as f32 - 100.0) / 300.0)
+                .collect();
+            let b: std::vec::Vec<f32> = (0..n_out).map(|o| o as f32 * 0.1 - 0.2).collect();
+            let x: std::vec::Vec<f32> = (0..n_in).map(|i| (i as f32 * 0.3).sin()).collect();
+            let mut y = std::vec![0.0f32; n_out];
+            dense_f32(&bytes(&w), &bytes(&b), &x, &mut y);
+            for o in 0..n_out {
+                let naive: f64 = b[o] as f64
+                    + (0..n_in)
+                        .map(|i| w[o * n_in + i] as f64 * x[i] as f64)
+                        .sum::<f64>();
+                assert!((y[o] as f64 - naive).abs() < 1e-5, "{n_in}x{n_out} row {o}");
+            }
+            // int8 with unit scales on already-integral weights: exact up to the input rounding.
+            let wq: std::vec::Vec<u8> = (0..n_in * n_out).map(|i| (i * 31 % 255) as u8).collect();
+            let ones = bytes(&std::vec![1.0f32; n_out]);
+            let mut q = std::vec![0i8; n_in];
+            let mut yq = std::vec![0.0f32; n_out];
+            let mut yb = std::vec![0.0f32; n_out];
+            dense_i8_impl(&wq, &ones, &bytes(&b), &x, &mut q, &mut yb, true);
+            dense_i8_impl(&wq, &ones, &bytes(&b), &x, &mut q, &mut yq, false);
+            assert_eq!(yq, yb, "row-blocked and per-row int8 loops agree exactly");
+            let s_x = quantize_symmetric(&x, &mut q.clone());
+            for o in 0..n_out {
+                let row = &wq[o * n_in..(o + 1) * n_in];
+                let acc: i32 = row
+                    .iter()
+                    .zip(&q)
+                    .map(|(&w, &v)| w as i8 as i32 * v as i32)
+                    .sum();
+                assert_eq!(yq[o], b[o] + acc as f32 * s_x, "{n_in}x{n_out} row {o}");
+                let blocked = dot_i8_rows([row; I8_ROWS], &q);
+                assert_eq!(blocked, [acc; I8_ROWS]);
+            }
+        }
+    }
+
+    #[test]
+    fn quantize_rounds_and_saturates() {
+        let mut q = [0i8; 5];
+        let s = quantize_symmetric(&[1.0, -1.0, 0.5, 0.25, 0.0], &mut q);
+        assert_eq!(s, 1.0 / 127.0);
+        assert_eq!(q, [127, -127, 64, 32, 0]);
+        let s = quantize_symmetric(&[0.0; 5], &mut q);
+        assert_eq!((s, q), (0.0, [0; 5]));
+    }
+
+    #[test]
+    fn heads() {
+        assert!((softplus(0.0) - core::f32::consts::LN_2).abs() < 1e-7);
+        assert_eq!(softplus(100.0), 100.0);
+        assert!(softplus(-100.0) >= 0.0);
+        assert_eq!(beta_mean(3.0, 3.0), 0.5);
+        assert!(beta_mean(50.0, -50.0) > 0.97);
+        assert_eq!(masked_argmax(&[1.0, 3.0, 3.0], &[true; 3]), Some(1));
+        assert_eq!(
+            masked_argmax(&[1.0, 3.0, 2.0], &[true, false, true]),
+            Some(2)
+        );
+        assert_eq!(masked_argmax(&[1.0, 3.0], &[false, false]), Some(0));
+        assert_eq!(masked_argmax(&[f32::NAN, 3.0], &[false, true]), Some(1));
+        assert_eq!(masked_argmax(&[f32::NAN, 3.0], &[true, true]), None);
+    }
+}
