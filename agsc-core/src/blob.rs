@@ -1644,3 +1644,120 @@ mod tests {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Wire ↔ logical representation
+// ---------------------------------------------------------------------------------------------
+//
+// The schema types above are the *wire* representation (what postcard writes). The logical types
+// the simulator and the agent compute with live in `params`, `frame` and `obs`; these conversions
+// are the only bridge, so both sides read a blob the same way.
+
+impl From<crate::params::Profile> for Profile {
+    fn from(p: crate::params::Profile) -> Self {
+        match p {
+            crate::params::Profile::Reference => Profile::Reference,
+            crate::params::Profile::Paper => Profile::Paper,
+        }
+    }
+}
+
+impl From<Profile> for crate::params::Profile {
+    fn from(p: Profile) -> Self {
+        match p {
+            Profile::Reference => crate::params::Profile::Reference,
+            Profile::Paper => crate::params::Profile::Paper,
+        }
+    }
+}
+
+impl From<crate::frame::CampusFrame> for CampusFrame {
+    fn from(f: crate::frame::CampusFrame) -> Self {
+        CampusFrame {
+            lower_left: LonLat {
+                lon: f.ll_lon,
+                lat: f.ll_lat,
+            },
+            upper_right: LonLat {
+                lon: f.ur_lon,
+                lat: f.ur_lat,
+            },
+            max_dis_x: f.max_dis_x,
+            max_dis_y: f.max_dis_y,
+        }
+    }
+}
+
+impl From<CampusFrame> for crate::frame::CampusFrame {
+    fn from(f: CampusFrame) -> Self {
+        crate::frame::CampusFrame {
+            ll_lon: f.lower_left.lon,
+            ll_lat: f.lower_left.lat,
+            ur_lon: f.upper_right.lon,
+            ur_lat: f.upper_right.lat,
+            max_dis_x: f.max_dis_x,
+            max_dis_y: f.max_dis_y,
+        }
+    }
+}
+
+impl ObsLayout {
+    /// The wire normalisers of a scenario.
+    pub fn of(s: &crate::params::Scenario) -> ObsLayout {
+        ObsLayout {
+            max_x: s.max_x,
+            max_y: s.max_y,
+            e0_uav: s.uav_energy0,
+            e0_ugv: s.ugv_energy0,
+            d0: s.poi_data0,
+            obs_range: s.obs_range,
+            uav_height: s.uav_height(),
+        }
+    }
+}
+
+impl PolicyBlob<'_> {
+    /// The observation parameters this policy was trained with, for
+    /// [`crate::obs::build_observation`].
+    pub fn obs_params(&self) -> crate::obs::ObsParams {
+        crate::obs::ObsParams {
+            layout: crate::obs::ObsLayout {
+                num_uav: self.dims.num_uav as usize,
+                num_ugv: self.dims.num_ugv as usize,
+                num_poi: self.dims.num_poi as usize,
+            },
+            max_x: self.obs.max_x,
+            max_y: self.obs.max_y,
+            uav_energy0: self.obs.e0_uav,
+            ugv_energy0: self.obs.e0_ugv,
+            poi_data0: self.obs.d0,
+            obs_range: self.obs.obs_range,
+        }
+    }
+}
+
+#[cfg(test)]
+mod wire_tests {
+    use super::*;
+    use crate::params::{Campus, Scenario as Logical};
+
+    #[test]
+    fn logical_wire_roundtrips() {
+        for campus in Campus::ALL {
+            let f = campus.frame();
+            assert_eq!(crate::frame::CampusFrame::from(CampusFrame::from(f)), f);
+            for p in [
+                crate::params::Profile::Reference,
+                crate::params::Profile::Paper,
+            ] {
+                assert_eq!(crate::params::Profile::from(Profile::from(p)), p);
+                let sc = Logical::new(campus, p);
+                let wire = ObsLayout::of(&sc);
+                assert_eq!(
+                    (wire.max_x, wire.obs_range, wire.uav_height),
+                    (sc.max_x, sc.obs_range, sc.uav_height())
+                );
+            }
+        }
+    }
+}
