@@ -1,0 +1,267 @@
+//! Export of trained actors as policy blobs (the writer side of `agsc_core::blob`), and flying a
+//! deterministic episode in-process with the exported blobs, exactly as a vehicle would.
+//!
+//! A blob carries everything a vehicle needs: the scenario id and dims, the observation
+//! normalisers, the campus frame and PoI positions, the actor's layers (f32, or int8 with
+//! symmetric per-output-channel scales), and for a UGV the road-grid node coordinates with each
+//! node's top-K candidate list. The byte format is documented in `docs/policy-format.md`.
+
+use agsc_core::blob::{self, AgentId, AgentKind, BlobError, Dims, ObsLayout as WireObs, Precision};
+use agsc_core::metrics::Metrics;
+use agsc_core::Scenario;
+use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
+use agsc_infer::{Action, InferError, Policy, Scratch};
+
+use crate::learn::nets::{Activation, LayerExport};
+use crate::sim::{CampusData, Env, StepError};
+
+/// Why an actor could not be exported or flown.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The agent index is not an agent of the scenario.
+    #[error("agent {agent} does not exist (the scenario has {agents} agents)")]
+    NoSuchAgent {
+        /// Requested agent.
+        agent: usize,
+        /// Agents in the scenario.
+        agents: usize,
+    },
+    /// The actor's layers do not have the expected structure.
+    #[error("actor of agent {agent}: {what}")]
+    Layers {
+        /// Agent index.
+        agent: usize,
+        /// What is wrong.
+        what: String,
+    },
+    /// A dimension does not fit the blob's integer fields.
+    #[error("{what} = {value} does not fit the policy-blob format")]
+    TooLarge {
+        /// Which dimension.
+        what: &'static str,
+        /// Its value.
+        value: usize,
+    },
+    /// The blob encoder refused the result.
+    #[error("encoding the policy blob: {0}")]
+    Blob(#[from] BlobError),
+    /// A blob could not be loaded as a policy.
+    #[error("policy of agent {agent}: {source}")]
+    Load {
+        /// Agent index.
+        agent: usize,
+        /// The error.
+        source: BlobError,
+    },
+    /// A policy could not act.
+    #[error("policy of agent {agent}: {source}")]
+    Infer {
+        /// Agent index.
+        agent: usize,
+        /// The error.
+        source: InferError,
+    },
+    /// The environment refused an action.
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// The policies do not match the environment.
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+fn wire_activation(a: Activation) -> blob::Activation {
+    match a {
+        Activation::Tanh => blob::Activation::Tanh,
+        Activation::Relu => blob::Activation::Relu,
+        Activation::Identity => blob::Activation::Identity,
+    }
+}
+
+fn dense(l: &LayerExport) -> DenseSpec {
+    DenseSpec {
+        in_dim: l.inp,
+        out_dim: l.out,
+        activation: wire_activation(l.activation),
+        weights: l.weight.clone(),
+        bias: l.bias.clone(),
+    }
+}
+
+fn fit_u16(what: &'static str, value: usize) -> Result<u16, ExportError> {
+    u16::try_from(value).map_err(|_| ExportError::TooLarge { what, value })
+}
+
+/// The plain-data description of agent `agent`'s blob.
+///
+/// `layers` is the actor's export (`Network::export`): for a UAV the trunk layers then the `alpha`
+/// and `beta` heads; for a UGV the trunk layers then the logits head.
+pub fn blob_spec(
+    sc: &Scenario,
+    campus: &CampusData,
+    agent: usize,
+    layers: &[LayerExport],
+) -> Result<BlobSpec, ExportError> {
+    let k = sc.num_agents();
+    if agent >= k {
+        return Err(ExportError::NoSuchAgent { agent, agents: k });
+    }
+    let kind = if agent < sc.num_uav {
+        AgentKind::Uav
+    } else {
+        AgentKind::Ugv
+    };
+    let heads = if kind == AgentKind::Uav { 2 } else { 1 };
+    if layers.len() <= heads {
+        return Err(ExportError::Layers {
+            agent,
+            what: format!("{} layers, need a trunk and {heads} head(s)", layers.len()),
+        });
+    }
+    let (trunk, head) = layers.split_at(layers.len() - heads);
+    let head = match kind {
+        AgentKind::Uav => HeadSpec::BetaMean {
+            alpha: dense(&head[0]),
+            beta: dense(&head[1]),
+        },
+        AgentKind::Ugv => HeadSpec::MaskedArgmax {
+            logits: dense(&head[0]),
+        },
+    };
+    let road = (kind == AgentKind::Ugv).then(|| RoadSpec {
+        nodes: campus.grid.iter().map(|n| [n.x, n.y]).collect(),
+        candidates: (0..campus.grid.len())
+            .map(|n| {
+                campus
+                    .candidates_of(n)
+                    .iter()
+                    .map(|c| (c.node as u16, c.length as f32))
+                    .collect()
+            })
+            .collect(),
+    });
+    if campus.grid.len() > u16::MAX as usize {
+        return Err(ExportError::TooLarge {
+            what: "road-grid nodes",
+            value: campus.grid.len(),
+        });
+    }
+    Ok(BlobSpec {
+        campus: sc.campus.name().to_string(),
+        profile: sc.profile.into(),
+        dims: Dims {
+            num_uav: fit_u16("num_uav", sc.num_uav)?,
+            num_ugv: fit_u16("num_ugv", sc.num_ugv)?,
+            num_poi: fit_u16("num_poi", sc.num_poi)?,
+            num_subchannel: fit_u16("num_subchannel", sc.num_subchannel)?,
+            obs_dim: fit_u16("obs_dim", sc.obs_dim())?,
+            ugv_actions: u8::try_from(sc.ugv_actions).map_err(|_| ExportError::TooLarge {
+                what: "ugv_actions",
+                value: sc.ugv_actions,
+            })?,
+        },
+        agent: AgentId {
+            index: fit_u16("agent", agent)?,
+            kind,
+        },
+        obs: WireObs::of(sc),
+        frame: sc.frame.into(),
+        pois: campus.pois[..sc.num_poi]
+            .iter()
+            .map(|p| [p[0] as f32, p[1] as f32])
+            .collect(),
+        actor: ActorSpec {
+            trunk: trunk.iter().map(dense).collect(),
+            head,
+        },
+        road,
+    })
+}
+
+/// Agent `agent`'s policy blob in `precision`.
+pub fn policy_blob(
+    sc: &Scenario,
+    campus: &CampusData,
+    agent: usize,
+    layers: &[LayerExport],
+    precision: Precision,
+) -> Result<Vec<u8>, ExportError> {
+    Ok(blob_spec(sc, campus, agent, layers)?.encode(precision)?)
+}
+
+/// Scratch wide enough for every actor of the default and swept scenarios (obs dim ≤ 1024).
+pub type PolicyScratch = Scratch<1024>;
+
+/// The environment action of a policy output.
+fn to_env(a: Action) -> ([f64; 2], usize) {
+    match a {
+        Action::Uav { heading, speed } => ([heading as f64, speed as f64], 0),
+        Action::Ugv { choice } => ([0.0; 2], choice as usize),
+    }
+}
+
+/// One deterministic step: every agent acts with its blob policy on its own observation (and
+/// UGVs on their mask), exactly as onboard. Fills `uav`/`ugv` with the chosen actions.
+pub fn policy_actions(
+    env: &Env,
+    policies: &[Policy<'_>],
+    scratch: &mut PolicyScratch,
+    uav: &mut [[f64; 2]],
+    ugv: &mut [usize],
+) -> Result<(), ExportError> {
+    let nu = env.scenario().num_uav;
+    for (k, p) in policies.iter().enumerate() {
+        let mask: &[bool] = if k < nu { &[] } else { env.mask(k - nu) };
+        let a = p
+            .act(env.observation(k), mask, scratch)
+            .map_err(|source| ExportError::Infer { agent: k, source })?;
+        let (ua, gc) = to_env(a);
+        if k < nu {
+            uav[k] = ua;
+        } else {
+            ugv[k - nu] = gc;
+        }
+    }
+    Ok(())
+}
+
+/// Flies one deterministic episode of `env` (after `reset(seed)`) with one blob per agent, in
+/// agent order. Returns the final metrics and per-agent returns.
+pub fn fly_episode(
+    env: &mut Env,
+    blobs: &[Vec<u8>],
+    seed: u64,
+) -> Result<(Metrics, Vec<f64>), ExportError> {
+    let sc = *env.scenario();
+    if blobs.len() != sc.num_agents() {
+        return Err(ExportError::Mismatch(format!(
+            "{} policies for {} agents",
+            blobs.len(),
+            sc.num_agents()
+        )));
+    }
+    let policies = blobs
+        .iter()
+        .enumerate()
+        .map(|(k, b)| {
+            Policy::from_bytes(b).map_err(|source| ExportError::Load { agent: k, source })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    for (k, p) in policies.iter().enumerate() {
+        if p.obs_dim() != env.obs_dim() || p.blob().agent.index as usize != k {
+            return Err(ExportError::Mismatch(format!(
+                "blob {k} is for agent {} with obs dim {}, the environment's agent {k} has obs dim {}",
+                p.blob().agent.index,
+                p.obs_dim(),
+                env.obs_dim()
+            )));
+        }
+    }
+    let mut scratch = PolicyScratch::new();
+    let (mut uav, mut ugv) = (vec![[0.0; 2]; sc.num_uav], vec![0usize; sc.num_ugv]);
+    env.reset(seed);
+    while !env.done() {
+        policy_actions(env, &policies, &mut scratch, &mut uav, &mut ugv)?;
+        env.step(&uav, &ugv)?;
+    }
+    Ok((env.metrics(), env.returns().to_vec()))
+}
