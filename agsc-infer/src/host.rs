@@ -6,9 +6,8 @@
 //! and bias into a [`DenseSpec`], and pick a [`Precision`].
 
 use agsc_core::blob::{
-    Activation, Actor, AgentId, AgentKind, BlobError, CampusFrame, Dims, Head, Layer, LonLat,
-    ObsLayout, PolicyBlob, Precision, Profile, RoadGrid, Scenario, Trunk, Weights, FORMAT_VERSION,
-    MAGIC,
+    Activation, Actor, AgentId, AgentKind, BlobError, CampusFrame, Dims, Head, Layer, ObsLayout,
+    PolicyBlob, Precision, Profile, RoadGrid, Scenario, Trunk, Weights, FORMAT_VERSION, MAGIC,
 };
 
 /// SplitMix64: a tiny deterministic generator for synthetic weights and inputs.
@@ -342,7 +341,8 @@ impl BlobSpec {
     /// every third node the last two candidates are unreachable.
     pub fn example(kind: AgentKind, seed: u64) -> Self {
         let mut rng = SplitMix64(seed);
-        let (max_x, max_y) = (1221.0f64, 1672.0f64);
+        let purdue = agsc_core::Scenario::reference(agsc_core::Campus::Purdue);
+        let (max_x, max_y) = (purdue.max_x, purdue.max_y);
         let dims = Dims {
             num_uav: 2,
             num_ugv: 2,
@@ -369,27 +369,8 @@ impl BlobSpec {
                 index: if kind == AgentKind::Uav { 0 } else { 2 },
                 kind,
             },
-            obs: ObsLayout {
-                max_x,
-                max_y,
-                e0_uav: 1.5e6,
-                e0_ugv: 2.0e6,
-                d0: 2e9,
-                obs_range: 305.25,
-                uav_height: 50.0,
-            },
-            frame: CampusFrame {
-                lower_left: LonLat {
-                    lon: -86.93,
-                    lat: 40.4203,
-                },
-                upper_right: LonLat {
-                    lon: -86.9103,
-                    lat: 40.4313,
-                },
-                max_dis_x: 1_221.471_088_398_821_2,
-                max_dis_y: 1_671.899_566_638_297_5,
-            },
+            obs: ObsLayout::of(&purdue),
+            frame: purdue.frame.into(),
             pois,
             actor,
             road,
