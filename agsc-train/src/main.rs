@@ -8,6 +8,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use agsc_core::{Campus, Profile};
 use agsc_train::bench;
+use agsc_train::learn::config::{Algo, TrainConfig};
+use agsc_train::learn::{eval, train};
 use agsc_train::scenario::load_env;
 use agsc_train::sim::replay;
 
@@ -40,6 +42,51 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Train a policy (writes config.toml, log.jsonl and checkpoint.bin into the run directory).
+    Train {
+        /// Campus dataset (default: the configuration's, purdue).
+        #[arg(long, value_enum)]
+        campus: Option<CampusOpt>,
+        /// Algorithm (default: the configuration's, hi-madrl).
+        #[arg(long, value_enum)]
+        algo: Option<AlgoOpt>,
+        /// Transition budget over all envs (default 1,000,000).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Master seed (default 0).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Parallel environments (default 32).
+        #[arg(long)]
+        envs: Option<usize>,
+        /// Run directory (default runs/<algo>-<campus>-s<seed>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// TOML file with any subset of the training configuration.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Continue the run in this directory (its configuration is kept; --steps may raise the budget).
+        #[arg(long, conflicts_with_all = ["config", "out"])]
+        resume: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Evaluate a trained run: one deterministic episode plus N stochastic ones.
+    Eval {
+        /// Run directory (with checkpoint.bin).
+        #[arg(long)]
+        run: PathBuf,
+        /// Stochastic episodes.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Write the deterministic episode as an action file (replayable with `agsc replay`).
+        #[arg(long)]
+        save_actions: Option<PathBuf>,
+    },
     /// Measure throughput.
     Bench {
         #[command(subcommand)]
@@ -66,6 +113,60 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Training throughput: transitions per second of rollout + update, and the projected
+    /// time of a 1M-transition run.
+    Train {
+        /// Campus dataset.
+        #[arg(long, value_enum, default_value_t = CampusOpt::Purdue)]
+        campus: CampusOpt,
+        /// Algorithm.
+        #[arg(long, value_enum, default_value_t = AlgoOpt::HiMadrl)]
+        algo: AlgoOpt,
+        /// Updates to time (after one warm-up update).
+        #[arg(long, default_value_t = 3)]
+        updates: u64,
+        /// Parallel environments.
+        #[arg(long, default_value_t = 32)]
+        envs: usize,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum AlgoOpt {
+    HiMadrl,
+    HiMadrlCopo,
+    Ippo,
+    IppoEoi,
+    IppoHcopo,
+    Mappo,
+}
+
+impl AlgoOpt {
+    fn algo(self) -> Algo {
+        match self {
+            AlgoOpt::HiMadrl => Algo::HiMadrl,
+            AlgoOpt::HiMadrlCopo => Algo::HiMadrlCopo,
+            AlgoOpt::Ippo => Algo::Ippo,
+            AlgoOpt::IppoEoi => Algo::IppoEoi,
+            AlgoOpt::IppoHcopo => Algo::IppoHcopo,
+            AlgoOpt::Mappo => Algo::Mappo,
+        }
+    }
+}
+
+impl CampusOpt {
+    fn name(self) -> &'static str {
+        match self {
+            CampusOpt::Purdue => "purdue",
+            CampusOpt::Ncsu => "ncsu",
+        }
+    }
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -174,6 +275,93 @@ fn run(cli: Cli) -> Result<()> {
                 for (n, r) in names.iter().zip(&out.returns) {
                     println!("return  {n:<6} {r:.10}");
                 }
+            }
+        }
+        Command::Train {
+            campus,
+            algo,
+            steps,
+            seed,
+            envs,
+            out,
+            config,
+            resume,
+            quiet,
+        } => {
+            let req = train::TrainRequest {
+                campus: campus.map(|c| c.name().to_string()),
+                algo: algo.map(AlgoOpt::algo),
+                steps,
+                seed,
+                envs,
+                out,
+                config,
+                resume,
+                progress: !quiet,
+            };
+            let dir = train::train_command(&req)?;
+            eprintln!("run directory: {}", dir.display());
+        }
+        Command::Eval {
+            run,
+            episodes,
+            json,
+            save_actions,
+        } => {
+            let r = eval::eval_run_dir(&run, episodes, save_actions.as_deref())?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("campus  {}", r.campus);
+                println!("deterministic episode:");
+                println!("psi     {:.10}  (data collection ratio)", r.psi);
+                println!("sigma   {:.10}  (data loss ratio)", r.sigma);
+                println!("xi      {:.10}  (energy consumption ratio)", r.xi);
+                println!("kappa   {:.10}  (fairness)", r.kappa);
+                println!("lambda  {:.10}  (efficiency)", r.lambda);
+                if let (Some(m), s) = (r.lambda_mean, r.lambda_std) {
+                    println!(
+                        "{} stochastic episodes: lambda mean {m:.6}, std {}",
+                        r.episodes,
+                        s.map_or("-".to_string(), |s| format!("{s:.6}"))
+                    );
+                }
+            }
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Train {
+                    campus,
+                    algo,
+                    updates,
+                    envs,
+                    threads,
+                    json,
+                },
+        } => {
+            let cfg = TrainConfig {
+                campus: campus.name().to_string(),
+                algo: algo.algo(),
+                envs,
+                threads: threads.unwrap_or(0),
+                ..TrainConfig::default()
+            };
+            let env = train::template_env(&cfg)?;
+            let b = train::bench_train(cfg, &env, updates)?;
+            if json {
+                println!("{}", serde_json::to_string(&b)?);
+            } else {
+                println!(
+                    "{} on {}: {} updates ({} transitions): rollout {:.2} s, update {:.2} s",
+                    algo.algo().name(),
+                    campus.name(),
+                    b.updates,
+                    b.transitions,
+                    b.rollout_s,
+                    b.update_s
+                );
+                println!("{:.0} transitions/s", b.transitions_per_s);
+                println!("projected 1M transitions: {:.1} min", b.projected_1m_min);
             }
         }
         Command::Bench {

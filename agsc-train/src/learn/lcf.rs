@@ -40,7 +40,7 @@ pub const SVO_LR: f64 = 1e-4;
 const CLAMP: f64 = 1e-6;
 
 /// Hand-written scalar Adam (PyTorch semantics; defaults lr 1e-4, betas 0.9 / 0.999, eps 1e-8).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ScalarAdam {
     /// Learning rate.
     pub lr: f64,
@@ -81,7 +81,7 @@ impl ScalarAdam {
 }
 
 /// Which coordination scheme.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum LcfKind {
     /// copo_kind 1: one angle φ ∈ (−90°, 90°) weighting the lumped neighbour advantage.
     Copo,
@@ -146,7 +146,7 @@ pub fn lcf_scale(raw_co: Moments) -> f64 {
 }
 
 /// One agent's LCF parameters and their optimiser state.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Lcf {
     /// Scheme.
     pub kind: LcfKind,
@@ -389,6 +389,12 @@ impl Lcf {
                 })
             }
         }
+    }
+
+    /// Sets the learning rate of both Adam states (`svo_lr`).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.adam_phi.lr = lr;
+        self.adam_theta.lr = lr;
     }
 
     /// LCF step (§7.4 step 5): Adam on `−c·∂L3/∂p` for each parameter (ascending `c·L3`).

@@ -51,13 +51,22 @@
 //! The critics are ≈ 65 % of it, so fusing the 4 critics of an agent (one batched matmul per
 //! layer) is the next lever toward the 20-minute target.
 
+pub mod agent;
+pub mod bank;
+pub mod checkpoint;
+pub mod config;
 pub mod dist;
+pub mod eoi;
+pub mod eval;
 pub mod gae;
+pub mod heads;
 pub mod lcf;
 pub mod nets;
 pub mod optim;
 pub mod ppo;
+pub mod rollout;
 pub mod special;
+pub mod train;
 
 use dfdx::tensor::{Cpu, NoneTape, Tensor};
 

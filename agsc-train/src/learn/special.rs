@@ -157,6 +157,32 @@ pub fn digamma_f64(z: f64) -> f64 {
     w.ln() - 0.5 * r - series - shift
 }
 
+/// Scalar trigamma ψ′(z) for z > 0 (NaN for z ≤ 0 or NaN): the recurrence
+/// `ψ′(z) = ψ′(z+1) + 1/z²` up to z ≥ 10, then the asymptotic series
+/// `1/w + 1/(2w²) + Σ_k B_2k / w^(2k+1)`.
+pub fn trigamma_f64(z: f64) -> f64 {
+    if z.is_nan() || z <= 0.0 {
+        return f64::NAN;
+    }
+    let mut w = z;
+    let mut shift = 0.0;
+    while w < SCALAR_THRESHOLD {
+        shift += 1.0 / (w * w);
+        w += 1.0;
+    }
+    let r = 1.0 / w;
+    let r2 = r * r;
+    // B_2k / w^(2k+1), k = 1..7: 1/6, −1/30, 1/42, −1/30, 5/66, −691/2730, 7/6.
+    let series = r
+        * r2
+        * (1.0 / 6.0
+            - r2 * (1.0 / 30.0
+                - r2 * (1.0 / 42.0
+                    - r2 * (1.0 / 30.0
+                        - r2 * (5.0 / 66.0 - r2 * (691.0 / 2730.0 - r2 * 7.0 / 6.0))))));
+    r + 0.5 * r2 + series + shift
+}
+
 /// Scalar softplus `ln(1 + eˣ)`, stable for all x.
 pub fn softplus_f64(x: f64) -> f64 {
     x.max(0.0) + (-x.abs()).exp().ln_1p()
@@ -166,6 +192,24 @@ pub fn softplus_f64(x: f64) -> f64 {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    /// ψ′(1) = π²/6, ψ′(½) = π²/2, ψ′(z+1) = ψ′(z) − 1/z², and ψ′ is the slope of ψ.
+    #[test]
+    fn trigamma_values() {
+        assert!(close(trigamma_f64(1.0), PI * PI / 6.0, 1e-13));
+        assert!(close(trigamma_f64(0.5), PI * PI / 2.0, 1e-13));
+        for z in [1.3, 2.7, 9.9, 10.5, 40.0] {
+            assert!(close(
+                trigamma_f64(z + 1.0),
+                trigamma_f64(z) - 1.0 / (z * z),
+                1e-12
+            ));
+            let h = 1e-5;
+            let fd = (digamma_f64(z + h) - digamma_f64(z - h)) / (2.0 * h);
+            assert!(close(trigamma_f64(z), fd, 1e-7), "{z}");
+        }
+        assert!(trigamma_f64(0.0).is_nan() && trigamma_f64(-1.0).is_nan());
+    }
 
     fn close(got: f64, want: f64, rel: f64) -> bool {
         (got - want).abs() <= rel * want.abs().max(1.0)

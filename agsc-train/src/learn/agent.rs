@@ -1,0 +1,535 @@
+//! One agent's learner: actor, fused critics, optimisers, LCF and (MAPPO) value normaliser,
+//! and its part of an update (ALGORITHMS.md §5.1 steps 5–12): GAE per reward stream, advantage
+//! combination and normalisation, K PPO epochs (actor, then the critic bank, per minibatch),
+//! and W LCF meta-gradient epochs.
+//!
+//! Agents share nothing inside an update except the (pre-drawn) permutations, so the trainer
+//! runs them in parallel and the result does not depend on thread scheduling.
+
+use serde::{Deserialize, Serialize};
+
+use super::bank::{add_l2, clip_norm, BankScratch, FlatAdam, Hidden, MlpBank};
+use super::config::{Coop, TrainConfig};
+use super::gae::{gae, moments, normalize, GaeParams};
+use super::heads::{
+    mse, ppo_coefficients, uav_backprop, uav_logp_entropy, ugv_backprop, ugv_logp_entropy,
+    ActorStats,
+};
+use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
+use super::ppo::explained_variance;
+use super::LearnError;
+
+/// Vehicle type of an agent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AgentKind {
+    /// UAV: Beta actor over (heading, speed).
+    Uav,
+    /// UGV: masked categorical actor over the candidate nodes.
+    Ugv,
+}
+
+/// MAPPO's value normaliser (`ValueNorm` of Yu et al., "The Surprising Effectiveness of PPO in
+/// Cooperative Multi-Agent Games", 2022): running mean and mean-square of the value targets with
+/// decay β and a debiasing term; the critic regresses normalised targets and its outputs are
+/// de-normalised before GAE. Here it is updated once per PPO update with all N λ-returns
+/// (the MAPPO code updates it per minibatch).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ValueNorm {
+    /// Decay β (0.99999).
+    pub beta: f64,
+    running_mean: f64,
+    running_mean_sq: f64,
+    debias: f64,
+}
+
+impl ValueNorm {
+    /// Fresh normaliser (mean 0, variance clamped to ≥ 1e-2 until data arrives).
+    pub fn new(beta: f64) -> Self {
+        Self {
+            beta,
+            running_mean: 0.0,
+            running_mean_sq: 0.0,
+            debias: 0.0,
+        }
+    }
+
+    /// Debiased `(mean, variance)`; variance clamped to ≥ 1e-2 as in MAPPO.
+    pub fn mean_var(&self) -> (f64, f64) {
+        let d = self.debias.max(1e-5);
+        let mean = self.running_mean / d;
+        let var = (self.running_mean_sq / d - mean * mean).max(1e-2);
+        (mean, var)
+    }
+
+    /// Folds a batch of targets into the running moments.
+    pub fn update(&mut self, x: &[f32]) {
+        let n = x.len().max(1) as f64;
+        let m = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let sq = x.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / n;
+        let b = self.beta;
+        self.running_mean = b * self.running_mean + (1.0 - b) * m;
+        self.running_mean_sq = b * self.running_mean_sq + (1.0 - b) * sq;
+        self.debias = b * self.debias + (1.0 - b);
+    }
+
+    /// `(x − mean)/std` in place.
+    pub fn normalize(&self, x: &mut [f32]) {
+        let (m, v) = self.mean_var();
+        let s = v.sqrt();
+        x.iter_mut().for_each(|y| *y = ((*y as f64 - m) / s) as f32);
+    }
+
+    /// `x·std + mean` in place.
+    pub fn denormalize(&self, x: &mut [f32]) {
+        let (m, v) = self.mean_var();
+        let s = v.sqrt();
+        x.iter_mut().for_each(|y| *y = (*y as f64 * s + m) as f32);
+    }
+}
+
+/// An agent's networks and optimiser states (everything a checkpoint stores for it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Agent {
+    /// Vehicle type.
+    pub kind: AgentKind,
+    /// Actor bank (one network; UAV head `[α…, β…]`, UGV head = logits).
+    pub actor: MlpBank,
+    /// Actor Adam.
+    pub actor_opt: FlatAdam,
+    /// Critic bank in stream order: `[V]`, `[V, V_nei, V_global]` or `[V, V_uav, V_car, V_global]`.
+    pub critics: MlpBank,
+    /// Critic Adam.
+    pub critic_opt: FlatAdam,
+    /// LCF (CoPO / h-CoPO).
+    pub lcf: Option<Lcf>,
+    /// Value normaliser of V (MAPPO).
+    pub value_norm: Option<ValueNorm>,
+}
+
+/// A 64-bit mix (splitmix64) for deriving independent seeds from the master seed.
+pub fn mix_seed(seed: u64, tag: u64) -> u64 {
+    let mut z = seed ^ tag.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Agent {
+    /// A fresh agent `k` of `kind` for observations of width `obs_dim` and `n_actions` UGV
+    /// options.
+    ///
+    /// # Errors
+    /// [`LearnError::Domain`] for unsupported initial h-CoPO angles.
+    pub fn new(
+        cfg: &TrainConfig,
+        k: usize,
+        kind: AgentKind,
+        obs_dim: usize,
+        n_actions: usize,
+    ) -> Result<Self, LearnError> {
+        let out = match kind {
+            AgentKind::Uav => 4,
+            AgentKind::Ugv => n_actions,
+        };
+        let w = cfg.width;
+        let actor = MlpBank::new(
+            1,
+            obs_dim,
+            w,
+            out,
+            Hidden::Tanh,
+            mix_seed(cfg.seed, 100 + k as u64),
+        );
+        let c = cfg.algo.num_critics();
+        let critics = MlpBank::new(
+            c,
+            obs_dim,
+            w,
+            1,
+            Hidden::Tanh,
+            mix_seed(cfg.seed, 200 + k as u64),
+        );
+        let mut lcf = match cfg.algo.coop() {
+            Coop::None => None,
+            Coop::Copo => Some(Lcf::copo()),
+            Coop::Hcopo => Some(Lcf::hcopo(
+                cfg.hcopo_phi_deg,
+                cfg.hcopo_theta_deg,
+                cfg.hcopo_sqrt2_scale,
+            )?),
+        };
+        if let Some(l) = &mut lcf {
+            l.set_lr(cfg.lcf_lr);
+        }
+        Ok(Self {
+            kind,
+            actor_opt: FlatAdam::new(actor.num_params(), cfg.actor_lr),
+            critic_opt: FlatAdam::new(critics.num_params(), cfg.critic_lr),
+            actor,
+            critics,
+            lcf,
+            value_norm: cfg
+                .algo
+                .centralised()
+                .then(|| ValueNorm::new(cfg.value_norm_beta)),
+        })
+    }
+}
+
+/// What one agent's update reads (all per-sample arrays are `[N]`-major, sample `i = t·E + e`).
+#[derive(Debug, Clone, Copy)]
+pub struct UpdateInputs<'a> {
+    /// Fragment length T (vectorised steps).
+    pub t_len: usize,
+    /// Number of envs E.
+    pub n_envs: usize,
+    /// Actor input `[N][obs]`.
+    pub obs: &'a [f32],
+    /// Critic input at o `[N][obs]` (local obs or the union state).
+    pub critic_x: &'a [f32],
+    /// Critic input at o′ `[N][obs]`.
+    pub critic_x_next: &'a [f32],
+    /// UAV actions `[N][2]` (empty for a UGV).
+    pub act_u: &'a [f32],
+    /// UGV actions `[N]` (empty for a UAV).
+    pub act_g: &'a [u8],
+    /// UGV masks `[N][n]` of the state the action was taken in (empty for a UAV).
+    pub masks: &'a [bool],
+    /// Behaviour log-probs `[N]`.
+    pub logp_old: &'a [f32],
+    /// Reward streams in critic order (the first one already EOI-shaped).
+    pub rewards: &'a [Vec<f32>],
+    /// Done flags `[N]`.
+    pub dones: &'a [bool],
+    /// One permutation of `0..N` per PPO epoch (shared by all agents).
+    pub perms: &'a [Vec<u32>],
+    /// One permutation per LCF epoch.
+    pub meta_perms: &'a [Vec<u32>],
+    /// Entropy coefficient of this update.
+    pub entropy_coef: f64,
+}
+
+/// Logged quantities of one agent's update (means over minibatches).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct AgentStats {
+    /// Clipped surrogate loss.
+    pub actor_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Approximate KL(old‖new).
+    pub approx_kl: f64,
+    /// Clip fraction.
+    pub clip_frac: f64,
+    /// Actor gradient norm before clipping.
+    pub actor_grad_norm: f64,
+    /// Critic MSE per critic (stream order), without the L2 term.
+    pub critic_loss: Vec<f64>,
+    /// Explained variance of V on its targets (before the update).
+    pub explained_variance: f64,
+    /// Mean raw own advantage.
+    pub adv_mean: f64,
+    /// φ after the update (degrees), if an LCF is trained.
+    pub phi_deg: Option<f64>,
+    /// θ (χ) after the update (degrees), h-CoPO only.
+    pub theta_deg: Option<f64>,
+    /// Mean meta-gradient dot product c = ⟨g1, g2⟩.
+    pub meta_c: Option<f64>,
+}
+
+/// Reusable minibatch buffers.
+#[derive(Default)]
+struct Mb {
+    obs: Vec<f32>,
+    cx: Vec<f32>,
+    act_u: Vec<f32>,
+    act_g: Vec<u8>,
+    masks: Vec<bool>,
+    logp_old: Vec<f32>,
+    adv: Vec<f32>,
+    adv_g: Vec<f32>,
+    targets: Vec<f32>,
+    logp: Vec<f64>,
+    ent: Vec<f64>,
+    coef: Vec<f64>,
+    dy: Vec<f32>,
+}
+
+fn gather<T: Copy>(src: &[T], width: usize, idx: &[u32], out: &mut Vec<T>) {
+    out.clear();
+    for &i in idx {
+        let i = i as usize;
+        out.extend_from_slice(&src[i * width..(i + 1) * width]);
+    }
+}
+
+impl Agent {
+    /// Log-probs and entropies of the actor on a minibatch (fills `mb.logp`, `mb.ent`).
+    fn policy_eval(&self, bank: &MlpBank, mb: &mut Mb, masked: bool, s: &mut BankScratch) {
+        let b = mb.logp_old.len();
+        bank.forward(&mb.obs, b, s);
+        mb.logp.resize(b, 0.0);
+        mb.ent.resize(b, 0.0);
+        match self.kind {
+            AgentKind::Uav => uav_logp_entropy(&s.y, &mb.act_u, &mut mb.logp, &mut mb.ent),
+            AgentKind::Ugv => ugv_logp_entropy(
+                &s.y,
+                masked.then_some(&mb.masks[..]),
+                &mb.act_g,
+                &mut mb.logp,
+                &mut mb.ent,
+            ),
+        }
+    }
+
+    /// Gradient of `Σ coef·ln π + c_ent·Σ H` w.r.t. the bank's parameters (after
+    /// [`Self::policy_eval`] with the same bank).
+    fn policy_backprop(
+        &self,
+        bank: &MlpBank,
+        mb: &mut Mb,
+        masked: bool,
+        c_ent: f64,
+        s: &mut BankScratch,
+        grad: &mut [f32],
+    ) {
+        mb.dy.resize(s.y.len(), 0.0);
+        match self.kind {
+            AgentKind::Uav => uav_backprop(&s.y, &mb.act_u, &mb.coef, c_ent, &mut mb.dy),
+            AgentKind::Ugv => ugv_backprop(
+                &s.y,
+                masked.then_some(&mb.masks[..]),
+                &mb.act_g,
+                &mb.coef,
+                c_ent,
+                &mut mb.dy,
+            ),
+        }
+        bank.backward(&mb.obs, &mb.dy, s, grad);
+    }
+
+    /// This agent's part of one update (§5.1 steps 5–12).
+    ///
+    /// # Errors
+    /// [`LearnError::Shape`] on inconsistent inputs.
+    pub fn update(
+        &mut self,
+        cfg: &TrainConfig,
+        inp: &UpdateInputs,
+    ) -> Result<AgentStats, LearnError> {
+        let n = inp.t_len * inp.n_envs;
+        let d = self.actor.d;
+        let dc = self.critics.d;
+        let c = self.critics.c;
+        super::check_len("reward streams", c, inp.rewards.len())?;
+        super::check_len("obs", n * d, inp.obs.len())?;
+        super::check_len("critic input", n * dc, inp.critic_x.len())?;
+        let masked = cfg.mask_in_update;
+        let n_act = self.actor.out;
+        let mut s = BankScratch::default();
+
+        // Values before the update (§5.2), de-normalised for MAPPO.
+        let mut values = vec![vec![0.0f32; n]; c];
+        let mut next_values = vec![vec![0.0f32; n]; c];
+        for (x, out) in [
+            (inp.critic_x, &mut values),
+            (inp.critic_x_next, &mut next_values),
+        ] {
+            self.critics.forward(x, n, &mut s);
+            for (k, v) in out.iter_mut().enumerate() {
+                v.copy_from_slice(&s.y[k * n..(k + 1) * n]);
+            }
+            if let Some(vn) = &self.value_norm {
+                vn.denormalize(&mut out[0]);
+            }
+        }
+        let gp = GaeParams {
+            gamma: cfg.gamma,
+            lambda: cfg.gae_lambda,
+        };
+        let mut adv = vec![vec![0.0f32; n]; c];
+        let mut ret = vec![vec![0.0f32; n]; c];
+        for k in 0..c {
+            gae(
+                &inp.rewards[k],
+                &values[k],
+                &next_values[k],
+                inp.dones,
+                inp.t_len,
+                inp.n_envs,
+                gp,
+                &mut adv[k],
+                &mut ret[k],
+            )?;
+        }
+        let mut stats = AgentStats {
+            explained_variance: explained_variance(&values[0], &ret[0])?,
+            adv_mean: moments(&adv[0]).mean,
+            ..AgentStats::default()
+        };
+
+        // Actor advantage (§5.3, §7.3): combine RAW stream advantages, then normalise.
+        let mut actor_adv = vec![0.0f32; n];
+        let mut global_adv = Vec::new();
+        let mut lcf_s = 1.0;
+        match (&self.lcf, cfg.algo.coop()) {
+            (Some(lcf), Coop::Copo) => {
+                lcf.co_advantage(
+                    &CoStreams::Copo {
+                        own: &adv[0],
+                        nei: &adv[1],
+                    },
+                    &mut actor_adv,
+                )?;
+                lcf_s = lcf_scale(normalize(&mut actor_adv));
+                global_adv = adv[2].clone();
+                normalize(&mut global_adv);
+            }
+            (Some(lcf), Coop::Hcopo) => {
+                lcf.co_advantage(
+                    &CoStreams::Hcopo {
+                        own: &adv[0],
+                        uav: &adv[1],
+                        car: &adv[2],
+                    },
+                    &mut actor_adv,
+                )?;
+                lcf_s = lcf_scale(normalize(&mut actor_adv));
+                global_adv = adv[3].clone();
+                normalize(&mut global_adv);
+            }
+            _ => {
+                actor_adv.copy_from_slice(&adv[0]);
+                normalize(&mut actor_adv);
+            }
+        }
+        if let Some(vn) = &mut self.value_norm {
+            vn.update(&ret[0]);
+            vn.normalize(&mut ret[0]);
+        }
+        let theta_old = self.lcf.is_some() && !cfg.lcf_frozen;
+        let old_actor = theta_old.then(|| self.actor.clone());
+
+        // PPO epochs (§5.4).
+        let mut mb = Mb::default();
+        let mut agrad = vec![0.0f32; self.actor.num_params()];
+        let mut cgrad = vec![0.0f32; self.critics.num_params()];
+        let mut closs = vec![0.0f64; c];
+        let mut cdy = Vec::new();
+        let mut steps = 0usize;
+        let mut acc = ActorStats::default();
+        let mut gnorm = 0.0;
+        for perm in inp.perms {
+            for idx in perm.chunks(cfg.minibatch) {
+                let b = idx.len();
+                gather(inp.obs, d, idx, &mut mb.obs);
+                gather(inp.logp_old, 1, idx, &mut mb.logp_old);
+                gather(&actor_adv, 1, idx, &mut mb.adv);
+                match self.kind {
+                    AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
+                    AgentKind::Ugv => {
+                        gather(inp.act_g, 1, idx, &mut mb.act_g);
+                        gather(inp.masks, n_act, idx, &mut mb.masks);
+                    }
+                }
+                // Actor step.
+                self.policy_eval(&self.actor, &mut mb, masked, &mut s);
+                mb.coef.resize(b, 0.0);
+                let st = ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv, cfg.clip, &mut mb.coef);
+                let c_ent = -inp.entropy_coef / b as f64;
+                self.policy_backprop(&self.actor, &mut mb, masked, c_ent, &mut s, &mut agrad);
+                gnorm += clip_norm(&mut agrad, cfg.actor_grad_clip);
+                self.actor_opt.step(&mut self.actor.params, &agrad);
+                acc.surrogate += st.surrogate;
+                acc.approx_kl += st.approx_kl;
+                acc.clip_frac += st.clip_frac;
+                acc.entropy += mb.ent.iter().sum::<f64>() / b as f64;
+                // Critic bank step: all critics of the agent at once.
+                gather(inp.critic_x, dc, idx, &mut mb.cx);
+                self.critics.forward(&mb.cx, b, &mut s);
+                cdy.resize(c * b, 0.0);
+                for k in 0..c {
+                    gather(&ret[k], 1, idx, &mut mb.targets);
+                    closs[k] += mse(
+                        &s.y[k * b..(k + 1) * b],
+                        &mb.targets,
+                        &mut cdy[k * b..(k + 1) * b],
+                    );
+                }
+                self.critics.backward(&mb.cx, &cdy, &mut s, &mut cgrad);
+                add_l2(&self.critics, &mut cgrad, cfg.critic_l2);
+                self.critic_opt.step(&mut self.critics.params, &cgrad);
+                steps += 1;
+            }
+        }
+        let inv = 1.0 / steps.max(1) as f64;
+        stats.actor_loss = acc.surrogate * inv;
+        stats.entropy = acc.entropy * inv;
+        stats.approx_kl = acc.approx_kl * inv;
+        stats.clip_frac = acc.clip_frac * inv;
+        stats.actor_grad_norm = gnorm * inv;
+        stats.critic_loss = closs.iter().map(|l| l * inv).collect();
+
+        // LCF meta-gradient (§7.4).
+        if let (Some(old), Some(mut lcf)) = (old_actor, self.lcf.clone()) {
+            let mut g2 = vec![0.0f32; self.actor.num_params()];
+            let streams = match lcf.kind {
+                LcfKind::Copo => CoStreams::Copo {
+                    own: &adv[0],
+                    nei: &adv[1],
+                },
+                LcfKind::Hcopo { .. } => CoStreams::Hcopo {
+                    own: &adv[0],
+                    uav: &adv[1],
+                    car: &adv[2],
+                },
+            };
+            let (mut c_sum, mut count) = (0.0, 0usize);
+            let mut idx_us = Vec::new();
+            for perm in inp.meta_perms {
+                for idx in perm.chunks(cfg.minibatch) {
+                    let b = idx.len();
+                    gather(inp.obs, d, idx, &mut mb.obs);
+                    gather(inp.logp_old, 1, idx, &mut mb.logp_old);
+                    gather(&global_adv, 1, idx, &mut mb.adv_g);
+                    match self.kind {
+                        AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
+                        AgentKind::Ugv => {
+                            gather(inp.act_g, 1, idx, &mut mb.act_g);
+                            gather(inp.masks, n_act, idx, &mut mb.masks);
+                        }
+                    }
+                    // g1: gradient of the global surrogate objective at θ_new. The loss
+                    // gradient of ppo_coefficients is −g1.
+                    self.policy_eval(&self.actor, &mut mb, masked, &mut s);
+                    mb.coef.resize(b, 0.0);
+                    ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv_g, cfg.clip, &mut mb.coef);
+                    self.policy_backprop(&self.actor, &mut mb, masked, 0.0, &mut s, &mut agrad);
+                    // g2: gradient of mean_b ln π_old(a_b | o_b) at θ_old (joint log-prob).
+                    self.policy_eval(&old, &mut mb, masked, &mut s);
+                    mb.coef.iter_mut().for_each(|v| *v = 1.0 / b as f64);
+                    self.policy_backprop(&old, &mut mb, masked, 0.0, &mut s, &mut g2);
+                    let cdot = -agrad
+                        .iter()
+                        .zip(&g2)
+                        .map(|(&a, &b)| a as f64 * b as f64)
+                        .sum::<f64>();
+                    idx_us.clear();
+                    idx_us.extend(idx.iter().map(|&i| i as usize));
+                    let g = lcf.l3_grad(&streams, &idx_us, lcf_s)?;
+                    lcf.meta_step(cdot, g);
+                    c_sum += cdot;
+                    count += 1;
+                }
+            }
+            stats.meta_c = Some(c_sum / count.max(1) as f64);
+            self.lcf = Some(lcf);
+        }
+        if let Some(l) = &self.lcf {
+            stats.phi_deg = Some(l.phi_deg());
+            if matches!(l.kind, LcfKind::Hcopo { .. }) {
+                stats.theta_deg = Some(l.theta_deg());
+            }
+        }
+        Ok(stats)
+    }
+}

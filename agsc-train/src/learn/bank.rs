@@ -1,0 +1,694 @@
+//! Fused, hand-differentiated MLPs for the training hot path: a *bank* of `C` two-hidden-layer
+//! networks that read the same input, with one wide first layer (`d → C·h`), `C` independent
+//! second layers (`h → h`) and `C` heads (`h → out`).
+//!
+//! The dfdx networks of [`nets`](super::nets) record a tape and allocate per op; at the sizes of
+//! ALGORITHMS.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
+//! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the `gemm`
+//! kernel (the one dfdx uses) into reusable scratch buffers, and computes the backward pass by
+//! hand. It is used for all learner networks:
+//!
+//! * the critics of one agent (`C` = 1, 3 or 4, `out = 1`): one forward and one backward for
+//!   V, V_uav / V_nei, V_car and V_global together (they all read the same input);
+//! * the UAV actor (`C = 1`, `out = 4`: α-head outputs then β-head outputs), the UGV actor
+//!   (`out` = number of actions) and the EOI classifier (ReLU, `out = K`).
+//!
+//! The losses that drive these (PPO surrogate, Beta / categorical terms, MSE, EOI) are in
+//! [`heads`](super::heads); tests there check every gradient against the dfdx building blocks.
+//!
+//! # Parameter layout (flat, in this order)
+//! | block | shape | meaning |
+//! |---|---|---|
+//! | `w0` | `[d][C·h]` | first layer, input-major: column `c·h + j` is hidden unit j of network c |
+//! | `b0` | `[C·h]` | |
+//! | `w1` | `C × [h][h]` | second layers, `[in][out]` |
+//! | `b1` | `C × [h]` | |
+//! | `w2` | `C × [h][out]` | heads, `[in][out]` |
+//! | `b2` | `C × [out]` | |
+//!
+//! Initialisation is PyTorch's `nn.Linear` default (U(−1/√fan_in, 1/√fan_in) for weights and
+//! biases). Network c of a bank is exactly the function of a [`HeadNet`](super::nets::HeadNet)
+//! with the same weights ([`MlpBank::import_headnet`] converts).
+//!
+//! # Shapes
+//! Batches are row-major `[B][features]`. Outputs and output gradients are network-major
+//! `[C][B][out]`.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Uniform};
+use serde::{Deserialize, Serialize};
+
+use super::nets::{Activation, HeadNet, Network, UavActor};
+use super::{check_len, LearnError};
+
+/// Hidden-layer nonlinearity of a bank.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Hidden {
+    /// `tanh` (actors and critics).
+    Tanh,
+    /// `max(0, x)` (EOI classifier).
+    Relu,
+}
+
+/// `C` MLPs `d → h → h → out` sharing their input; see the module docs for the layout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MlpBank {
+    /// Number of networks C.
+    pub c: usize,
+    /// Input width d.
+    pub d: usize,
+    /// Hidden width h.
+    pub h: usize,
+    /// Head width.
+    pub out: usize,
+    /// Hidden nonlinearity.
+    pub hidden: Hidden,
+    /// All parameters, flat (module docs).
+    pub params: Vec<f32>,
+}
+
+/// Offsets of the parameter blocks in the flat vector.
+#[derive(Debug, Clone, Copy)]
+struct Offsets {
+    b0: usize,
+    w1: usize,
+    b1: usize,
+    w2: usize,
+    b2: usize,
+    end: usize,
+}
+
+/// Reusable forward / backward buffers for batches of up to a given size.
+#[derive(Debug, Clone, Default)]
+pub struct BankScratch {
+    /// First hidden activations `[B][C·h]`.
+    pub a0: Vec<f32>,
+    /// Second hidden activations `[C][B][h]`.
+    pub a1: Vec<f32>,
+    /// Outputs `[C][B][out]`.
+    pub y: Vec<f32>,
+    dz1: Vec<f32>,
+    da0: Vec<f32>,
+    batch: usize,
+}
+
+/// `dst[m×n] (+)= lhs[m×k]·rhs[k×n]` on strided views (row stride, column stride), through
+/// `gemm` without threading. Bounds of every view are checked before the kernel runs.
+#[allow(clippy::too_many_arguments)]
+fn mm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: &[f32],
+    lhs_rs: usize,
+    lhs_cs: usize,
+    rhs: &[f32],
+    rhs_rs: usize,
+    rhs_cs: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let extent = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(
+        extent(m, n, dst_rs, 1) < dst.len(),
+        "gemm: dst view out of bounds"
+    );
+    if k == 0 {
+        if !accumulate {
+            for r in 0..m {
+                dst[r * dst_rs..r * dst_rs + n].fill(0.0);
+            }
+        }
+        return;
+    }
+    assert!(
+        extent(m, k, lhs_rs, lhs_cs) < lhs.len(),
+        "gemm: lhs view out of bounds"
+    );
+    assert!(
+        extent(k, n, rhs_rs, rhs_cs) < rhs.len(),
+        "gemm: rhs view out of bounds"
+    );
+    // SAFETY: the three views were bounds-checked above; `dst` is exclusively borrowed and
+    // cannot alias the shared `lhs` / `rhs` borrows.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `tanh` by the rational approximation used by Eigen / XLA (odd degree-13 numerator, even
+/// degree-6 denominator, input clamped to ±7.9053); absolute error below 4e-7 on f32 and
+/// branch-free so the loops vectorise.
+#[inline]
+pub fn tanh_approx(x: f32) -> f32 {
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_3e-4;
+    const A5: f32 = 1.485_722_4e-5;
+    const A7: f32 = 5.122_297e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_5e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_7e-3;
+    const B4: f32 = 1.185_347_1e-4;
+    const B6: f32 = 1.198_258_4e-6;
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let p = ((((((A13 * x2 + A11) * x2 + A9) * x2 + A7) * x2 + A5) * x2 + A3) * x2 + A1) * x;
+    let q = ((B6 * x2 + B4) * x2 + B2) * x2 + B0;
+    p / q
+}
+
+fn activate(v: &mut [f32], hidden: Hidden) {
+    match hidden {
+        Hidden::Tanh => v.iter_mut().for_each(|x| *x = tanh_approx(*x)),
+        Hidden::Relu => v.iter_mut().for_each(|x| *x = x.max(0.0)),
+    }
+}
+
+/// `g ← g ⊙ act'(a)` from the activation values `a`.
+fn activate_back(g: &mut [f32], a: &[f32], hidden: Hidden) {
+    match hidden {
+        Hidden::Tanh => g.iter_mut().zip(a).for_each(|(g, &a)| *g *= 1.0 - a * a),
+        Hidden::Relu => g
+            .iter_mut()
+            .zip(a)
+            .for_each(|(g, &a)| *g = if a > 0.0 { *g } else { 0.0 }),
+    }
+}
+
+fn fill_rows(dst: &mut [f32], rows: usize, bias: &[f32]) {
+    let n = bias.len();
+    for r in 0..rows {
+        dst[r * n..(r + 1) * n].copy_from_slice(bias);
+    }
+}
+
+/// `out[j] = Σ_r m[r][j]` (column sums of a row-major `[rows][n]` block).
+fn col_sums(m: &[f32], rows: usize, n: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    for r in 0..rows {
+        out.iter_mut()
+            .zip(&m[r * n..(r + 1) * n])
+            .for_each(|(o, &v)| *o += v);
+    }
+}
+
+impl MlpBank {
+    /// A bank initialised like PyTorch's `nn.Linear` from `seed` (deterministic).
+    pub fn new(c: usize, d: usize, h: usize, out: usize, hidden: Hidden, seed: u64) -> Self {
+        let mut bank = Self {
+            c,
+            d,
+            h,
+            out,
+            hidden,
+            params: Vec::new(),
+        };
+        let o = bank.offsets();
+        bank.params = vec![0.0; o.end];
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut fill = |range: std::ops::Range<usize>, fan_in: usize, p: &mut [f32]| {
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            let u = Uniform::new_inclusive(-bound, bound);
+            p[range].iter_mut().for_each(|x| *x = u.sample(&mut rng));
+        };
+        let p = &mut bank.params;
+        fill(0..o.b0, d, p);
+        fill(o.b0..o.w1, d, p);
+        fill(o.w1..o.b1, h, p);
+        fill(o.b1..o.w2, h, p);
+        fill(o.w2..o.b2, h, p);
+        fill(o.b2..o.end, h, p);
+        bank
+    }
+
+    fn offsets(&self) -> Offsets {
+        let (c, d, h, out) = (self.c, self.d, self.h, self.out);
+        let b0 = d * c * h;
+        let w1 = b0 + c * h;
+        let b1 = w1 + c * h * h;
+        let w2 = b1 + c * h;
+        let b2 = w2 + c * h * out;
+        Offsets {
+            b0,
+            w1,
+            b1,
+            w2,
+            b2,
+            end: b2 + c * out,
+        }
+    }
+
+    /// Number of parameters.
+    pub fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    /// Index ranges of the weight matrices (the blocks an L2 penalty applies to; biases are
+    /// excluded).
+    pub fn weight_ranges(&self) -> [std::ops::Range<usize>; 3] {
+        let o = self.offsets();
+        [0..o.b0, o.w1..o.b1, o.w2..o.b2]
+    }
+
+    /// Forward pass for a batch of `b` rows; fills `s.a0`, `s.a1` and `s.y` (`[C][B][out]`).
+    ///
+    /// # Shapes
+    /// `x`: `[b][d]`.
+    ///
+    /// Panics if `x` does not hold `b·d` values.
+    pub fn forward(&self, x: &[f32], b: usize, s: &mut BankScratch) {
+        assert_eq!(x.len(), b * self.d, "bank input");
+        let (c, d, h, out) = (self.c, self.d, self.h, self.out);
+        let ch = c * h;
+        let o = self.offsets();
+        let p = &self.params;
+        s.batch = b;
+        s.a0.resize(b * ch, 0.0);
+        s.a1.resize(c * b * h, 0.0);
+        s.y.resize(c * b * out, 0.0);
+        fill_rows(&mut s.a0, b, &p[o.b0..o.w1]);
+        mm(b, ch, d, &mut s.a0, ch, true, x, d, 1, &p[..o.b0], ch, 1);
+        activate(&mut s.a0, self.hidden);
+        for k in 0..c {
+            let a1 = &mut s.a1[k * b * h..(k + 1) * b * h];
+            fill_rows(a1, b, &p[o.b1 + k * h..o.b1 + (k + 1) * h]);
+            let w1 = &p[o.w1 + k * h * h..o.w1 + (k + 1) * h * h];
+            mm(b, h, h, a1, h, true, &s.a0[k * h..], ch, 1, w1, h, 1);
+            activate(a1, self.hidden);
+            let y = &mut s.y[k * b * out..(k + 1) * b * out];
+            fill_rows(y, b, &p[o.b2 + k * out..o.b2 + (k + 1) * out]);
+            let w2 = &p[o.w2 + k * h * out..o.w2 + (k + 1) * h * out];
+            mm(b, out, h, y, out, true, a1, h, 1, w2, out, 1);
+        }
+    }
+
+    /// Backward pass after [`Self::forward`] on the same `x`: writes the gradient of
+    /// `Σ dy ⊙ y` w.r.t. every parameter into `grad` (overwritten).
+    ///
+    /// # Shapes
+    /// `x`: `[B][d]` as in the forward pass, `dy`: `[C][B][out]`, `grad`: `[num_params]`.
+    ///
+    /// Panics on a length mismatch.
+    pub fn backward(&self, x: &[f32], dy: &[f32], s: &mut BankScratch, grad: &mut [f32]) {
+        let b = s.batch;
+        let (c, d, h, out) = (self.c, self.d, self.h, self.out);
+        let ch = c * h;
+        assert_eq!(x.len(), b * d, "bank input");
+        assert_eq!(dy.len(), c * b * out, "bank output gradient");
+        assert_eq!(grad.len(), self.params.len(), "bank gradient");
+        let o = self.offsets();
+        let p = &self.params;
+        s.dz1.resize(b * h, 0.0);
+        s.da0.resize(b * ch, 0.0);
+        for k in 0..c {
+            let a1 = &s.a1[k * b * h..(k + 1) * b * h];
+            let dyk = &dy[k * b * out..(k + 1) * b * out];
+            // Head: dW2 = A1ᵀ·dY, db2 = Σ_b dY.
+            let gw2 = &mut grad[o.w2 + k * h * out..o.w2 + (k + 1) * h * out];
+            mm(h, out, b, gw2, out, false, a1, 1, h, dyk, out, 1);
+            col_sums(dyk, b, out, &mut grad[o.b2 + k * out..o.b2 + (k + 1) * out]);
+            // dA1 = dY·W2ᵀ, dZ1 = dA1 ⊙ act'.
+            let w2 = &p[o.w2 + k * h * out..o.w2 + (k + 1) * h * out];
+            mm(b, h, out, &mut s.dz1, h, false, dyk, out, 1, w2, 1, out);
+            activate_back(&mut s.dz1, a1, self.hidden);
+            // dW1 = A0_kᵀ·dZ1, db1 = Σ_b dZ1.
+            mm(
+                h,
+                h,
+                b,
+                &mut grad[o.w1 + k * h * h..o.w1 + (k + 1) * h * h],
+                h,
+                false,
+                &s.a0[k * h..],
+                1,
+                ch,
+                &s.dz1,
+                h,
+                1,
+            );
+            col_sums(&s.dz1, b, h, &mut grad[o.b1 + k * h..o.b1 + (k + 1) * h]);
+            // dA0_k = dZ1·W1ᵀ into the k-th column block of dA0.
+            let w1 = &p[o.w1 + k * h * h..o.w1 + (k + 1) * h * h];
+            mm(
+                b,
+                h,
+                h,
+                &mut s.da0[k * h..],
+                ch,
+                false,
+                &s.dz1,
+                h,
+                1,
+                w1,
+                1,
+                h,
+            );
+        }
+        activate_back(&mut s.da0, &s.a0, self.hidden);
+        // dW0 = Xᵀ·dZ0, db0 = Σ_b dZ0.
+        mm(
+            d,
+            ch,
+            b,
+            &mut grad[..o.b0],
+            ch,
+            false,
+            x,
+            1,
+            d,
+            &s.da0,
+            ch,
+            1,
+        );
+        col_sums(&s.da0, b, ch, &mut grad[o.b0..o.w1]);
+    }
+
+    /// Loads network `k` of the bank from a dfdx [`HeadNet`] (`in → h → h → out`).
+    ///
+    /// # Errors
+    /// [`LearnError::Shape`] if the sizes differ or `k ≥ C`.
+    pub fn import_headnet(&mut self, k: usize, net: &HeadNet) -> Result<(), LearnError> {
+        let layers = net.export();
+        self.import_layers(k, &layers[0], &layers[1], &[&layers[2]])
+    }
+
+    /// Loads a one-network bank (`out = 2·A`) from a dfdx [`UavActor`]: head outputs are the α
+    /// head's then the β head's.
+    ///
+    /// # Errors
+    /// [`LearnError::Shape`] if the sizes differ.
+    pub fn import_uav_actor(&mut self, actor: &UavActor) -> Result<(), LearnError> {
+        let l = actor.export();
+        self.import_layers(0, &l[0], &l[1], &[&l[2], &l[3]])
+    }
+
+    fn import_layers(
+        &mut self,
+        k: usize,
+        l0: &super::nets::LayerExport,
+        l1: &super::nets::LayerExport,
+        heads: &[&super::nets::LayerExport],
+    ) -> Result<(), LearnError> {
+        let (c, d, h, out) = (self.c, self.d, self.h, self.out);
+        check_len("network index", c, c.max(k + 1))?;
+        check_len("input width", d, l0.inp)?;
+        check_len("hidden width", h, l0.out)?;
+        check_len("hidden width", h, l1.out)?;
+        check_len("head width", out, heads.iter().map(|l| l.out).sum())?;
+        let o = self.offsets();
+        let ch = c * h;
+        let p = &mut self.params;
+        for j in 0..h {
+            for i in 0..d {
+                p[i * ch + k * h + j] = l0.weight[j * d + i];
+            }
+            p[o.b0 + k * h + j] = l0.bias[j];
+            for i in 0..h {
+                p[o.w1 + k * h * h + i * h + j] = l1.weight[j * h + i];
+            }
+            p[o.b1 + k * h + j] = l1.bias[j];
+        }
+        let mut col = 0;
+        for l in heads {
+            for q in 0..l.out {
+                for i in 0..h {
+                    p[o.w2 + k * h * out + i * out + col + q] = l.weight[q * h + i];
+                }
+                p[o.b2 + k * out + col + q] = l.bias[q];
+            }
+            col += l.out;
+        }
+        Ok(())
+    }
+
+    /// Network `k` as exported layers (`[out][in]` row-major, like [`Network::export`]), for the
+    /// embedded policy blob and for cross-checks with the dfdx networks.
+    pub fn export_layers(&self, k: usize) -> Vec<super::nets::LayerExport> {
+        let (c, d, h, out) = (self.c, self.d, self.h, self.out);
+        let o = self.offsets();
+        let ch = c * h;
+        let p = &self.params;
+        let act = match self.hidden {
+            Hidden::Tanh => Activation::Tanh,
+            Hidden::Relu => Activation::Relu,
+        };
+        let mut w0 = vec![0.0; h * d];
+        let mut w1 = vec![0.0; h * h];
+        let mut w2 = vec![0.0; out * h];
+        for j in 0..h {
+            for i in 0..d {
+                w0[j * d + i] = p[i * ch + k * h + j];
+            }
+            for i in 0..h {
+                w1[j * h + i] = p[o.w1 + k * h * h + i * h + j];
+            }
+        }
+        for q in 0..out {
+            for i in 0..h {
+                w2[q * h + i] = p[o.w2 + k * h * out + i * out + q];
+            }
+        }
+        vec![
+            super::nets::LayerExport {
+                name: "trunk.0",
+                inp: d,
+                out: h,
+                activation: act,
+                weight: w0,
+                bias: p[o.b0 + k * h..o.b0 + (k + 1) * h].to_vec(),
+            },
+            super::nets::LayerExport {
+                name: "trunk.1",
+                inp: h,
+                out: h,
+                activation: act,
+                weight: w1,
+                bias: p[o.b1 + k * h..o.b1 + (k + 1) * h].to_vec(),
+            },
+            super::nets::LayerExport {
+                name: "head",
+                inp: h,
+                out,
+                activation: Activation::Identity,
+                weight: w2,
+                bias: p[o.b2 + k * out..o.b2 + (k + 1) * out].to_vec(),
+            },
+        ]
+    }
+}
+
+/// Adam over a flat parameter vector (PyTorch semantics, no weight decay). One state per
+/// [`MlpBank`]: Adam is elementwise, so one state over the C fused networks equals C separate
+/// optimisers stepped together.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlatAdam {
+    /// Learning rate.
+    pub lr: f32,
+    /// β₁.
+    pub beta1: f32,
+    /// β₂.
+    pub beta2: f32,
+    /// Denominator epsilon.
+    pub eps: f32,
+    /// Steps taken.
+    pub t: i32,
+    m: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl FlatAdam {
+    /// Fresh state for `n` parameters (betas 0.9 / 0.999, eps 1e-8).
+    pub fn new(n: usize, lr: f32) -> Self {
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            t: 0,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+        }
+    }
+
+    /// One step `p ← p − lr·m̂ / (√v̂ + eps)`.
+    ///
+    /// Panics if the lengths differ from the state's.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        assert_eq!(params.len(), self.m.len(), "adam parameters");
+        assert_eq!(grad.len(), self.m.len(), "adam gradient");
+        self.t += 1;
+        let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
+        let bc1 = 1.0 - b1.powi(self.t);
+        let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
+        let step = self.lr / bc1;
+        for (((p, &g), m), v) in params
+            .iter_mut()
+            .zip(grad)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
+        }
+    }
+}
+
+/// Adds `2·l2·W` to the weight-matrix entries of `grad` (gradient of `l2·Σ_W ‖W‖²`, biases
+/// excluded, ALGORITHMS.md §5.4).
+pub fn add_l2(bank: &MlpBank, grad: &mut [f32], l2: f32) {
+    for r in bank.weight_ranges() {
+        for (g, &w) in grad[r.clone()].iter_mut().zip(&bank.params[r]) {
+            *g += 2.0 * l2 * w;
+        }
+    }
+}
+
+/// Global L2 norm of a flat gradient (f64 accumulation).
+pub fn grad_norm(grad: &[f32]) -> f64 {
+    grad.iter()
+        .map(|&g| g as f64 * g as f64)
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Scales `grad` to global norm `max` if it is larger; returns the norm before clipping.
+pub fn clip_norm(grad: &mut [f32], max: f64) -> f64 {
+    let n = grad_norm(grad);
+    if n > max && n.is_finite() {
+        let s = (max / n) as f32;
+        grad.iter_mut().for_each(|g| *g *= s);
+    }
+    n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::nets::{critic, eoi_classifier, NetGrads};
+    use dfdx::prelude::*;
+
+    #[test]
+    fn tanh_approx_is_accurate() {
+        let mut worst = 0.0f64;
+        for i in -20000..=20000 {
+            let x = i as f32 * 1e-3;
+            let e = (tanh_approx(x) as f64 - (x as f64).tanh()).abs();
+            worst = worst.max(e);
+        }
+        assert!(worst < 4e-7, "worst {worst}");
+        assert_eq!(tanh_approx(0.0), 0.0);
+        assert!((tanh_approx(50.0) - 1.0).abs() < 1e-6);
+    }
+
+    fn batch(b: usize, d: usize) -> Vec<f32> {
+        (0..b * d)
+            .map(|i| (((i * 7919) % 23) as f32 - 11.0) / 9.0)
+            .collect()
+    }
+
+    /// Every network of a bank computes the same function and the same parameter gradients as
+    /// the dfdx [`HeadNet`] it was imported from (loss Σ y·w for fixed weights w).
+    #[test]
+    fn bank_matches_dfdx_headnets() {
+        let dev = Cpu::default();
+        for (hidden, mk) in [
+            (
+                Hidden::Tanh,
+                critic as fn(&Cpu, usize, usize, u64) -> HeadNet,
+            ),
+            (Hidden::Relu, |dev: &Cpu, d, h, s| {
+                eoi_classifier(dev, d, h, 1, s)
+            }),
+        ] {
+            let (b, d, h) = (5, 7, 6);
+            let nets: Vec<HeadNet> = (0..3).map(|s| mk(&dev, d, h, 10 + s)).collect();
+            let mut bank = MlpBank::new(3, d, h, 1, hidden, 0);
+            for (k, n) in nets.iter().enumerate() {
+                bank.import_headnet(k, n).unwrap();
+                assert_eq!(bank.export_layers(k)[..2], n.export()[..2]);
+            }
+            let x = batch(b, d);
+            let mut s = BankScratch::default();
+            bank.forward(&x, b, &mut s);
+            let wts: Vec<f32> = (0..3 * b).map(|i| 0.3 + i as f32 * 0.1).collect();
+            let mut grad = vec![0.0; bank.num_params()];
+            bank.backward(&x, &wts, &mut s, &mut grad);
+            let mut mine = bank.clone();
+            mine.params = grad;
+            for (k, n) in nets.iter().enumerate() {
+                let xt = dev.tensor_from_vec(x.clone(), (b, d));
+                let y = n.forward_flat(xt.trace(n.alloc_grads()));
+                for (r, v) in y.as_vec().iter().enumerate() {
+                    assert!((v - s.y[k * b + r]).abs() < 1e-5, "{hidden:?} out {k} {r}");
+                }
+                let w = dev.tensor_from_vec(wts[k * b..(k + 1) * b].to_vec(), (b,));
+                let g = NetGrads::collect(n, &(y * w).sum::<(), _>().backward());
+                let want = g.layers;
+                let got = mine.export_layers(k);
+                for (li, (gw, gb)) in want.iter().enumerate() {
+                    for (a, e) in got[li].weight.iter().zip(gw) {
+                        assert!((a - e).abs() < 1e-4, "{hidden:?} net {k} layer {li} w");
+                    }
+                    for (a, e) in got[li].bias.iter().zip(gb) {
+                        assert!((a - e).abs() < 1e-4, "{hidden:?} net {k} layer {li} b");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn adam_l2_and_clip() {
+        let bank = MlpBank::new(2, 3, 4, 1, Hidden::Tanh, 1);
+        let n = bank.num_params();
+        assert_eq!(n, 3 * 8 + 8 + 2 * 16 + 8 + 2 * 4 + 2);
+        let mut g = vec![0.0; n];
+        add_l2(&bank, &mut g, 0.5);
+        for r in bank.weight_ranges() {
+            for i in r {
+                assert_eq!(g[i], bank.params[i]);
+            }
+        }
+        assert!(
+            g[3 * 8..3 * 8 + 8].iter().all(|&v| v == 0.0),
+            "biases untouched"
+        );
+        let mut v = vec![3.0f32, 4.0];
+        assert_eq!(clip_norm(&mut v, 1.0), 5.0);
+        assert!((v[0] - 0.6).abs() < 1e-6 && (v[1] - 0.8).abs() < 1e-6);
+        // First Adam step moves every parameter by lr against the gradient sign.
+        let mut p = vec![1.0f32, 1.0];
+        let mut opt = FlatAdam::new(2, 0.01);
+        opt.step(&mut p, &[2.0, -0.5]);
+        assert!((p[0] - 0.99).abs() < 1e-6 && (p[1] - 1.01).abs() < 1e-6);
+    }
+}

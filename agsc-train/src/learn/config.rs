@@ -1,0 +1,360 @@
+//! The one training configuration ([`TrainConfig`]), its defaults (ALGORITHMS.md §0) and the
+//! algorithm presets of `agsc train --algo`.
+//!
+//! A TOML file may set any subset of the fields (missing ones keep their defaults; unknown
+//! keys are an error), e.g.
+//! ```toml
+//! algo = "ippo"
+//! envs = 16
+//! k_epochs = 4
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// The algorithm presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// h/i-MADRL: IPPO + i-EOI + h-CoPO (critics V, V_uav, V_car, V_global).
+    HiMadrl,
+    /// h/i-MADRL(CoPO): IPPO + i-EOI + CoPO (one neighbourhood, one angle; V, V_nei, V_global).
+    HiMadrlCopo,
+    /// Independent PPO with local critics.
+    Ippo,
+    /// IPPO + i-EOI.
+    IppoEoi,
+    /// IPPO + h-CoPO (no i-EOI).
+    IppoHcopo,
+    /// MAPPO: IPPO actors, centralised critic on the max-pooled state with value normalisation.
+    Mappo,
+}
+
+/// Which coordination plug-in an algorithm uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coop {
+    /// None: only the own critic V.
+    None,
+    /// CoPO (copo_kind 1): V, V_nei, V_global.
+    Copo,
+    /// h-CoPO (copo_kind 2): V, V_uav, V_car, V_global.
+    Hcopo,
+}
+
+impl Algo {
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::HiMadrl => "hi-madrl",
+            Algo::HiMadrlCopo => "hi-madrl-copo",
+            Algo::Ippo => "ippo",
+            Algo::IppoEoi => "ippo-eoi",
+            Algo::IppoHcopo => "ippo-hcopo",
+            Algo::Mappo => "mappo",
+        }
+    }
+
+    /// Uses the i-EOI intrinsic reward.
+    pub fn eoi(self) -> bool {
+        matches!(self, Algo::HiMadrl | Algo::HiMadrlCopo | Algo::IppoEoi)
+    }
+
+    /// Coordination plug-in.
+    pub fn coop(self) -> Coop {
+        match self {
+            Algo::HiMadrl | Algo::IppoHcopo => Coop::Hcopo,
+            Algo::HiMadrlCopo => Coop::Copo,
+            _ => Coop::None,
+        }
+    }
+
+    /// Critics read the max-pooled union state and V is value-normalised (MAPPO).
+    pub fn centralised(self) -> bool {
+        self == Algo::Mappo
+    }
+
+    /// Number of critics per agent.
+    pub fn num_critics(self) -> usize {
+        match self.coop() {
+            Coop::None => 1,
+            Coop::Copo => 3,
+            Coop::Hcopo => 4,
+        }
+    }
+}
+
+/// Every knob of a training run. Defaults are the reference code's (ALGORITHMS.md §0) unless
+/// noted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Campus dataset, `"purdue"` or `"ncsu"`. Default `"purdue"`.
+    pub campus: String,
+    /// Algorithm preset. Default `hi-madrl`.
+    pub algo: Algo,
+    /// Master seed of every random stream (network init, action sampling, shuffles). Default 0.
+    pub seed: u64,
+    /// Parallel environments E (`n_rollout_threads`). Default 32.
+    pub envs: usize,
+    /// Transition budget (over envs, not agents); training runs `ceil(steps / t_horizon)`
+    /// updates. Default 1,000,000 (489 updates at the default horizon).
+    pub steps: u64,
+    /// Transitions per update, summed over envs (`T_horizon`); must be a multiple of `envs`.
+    /// Default 2048.
+    pub t_horizon: usize,
+    /// Discount γ. Default 0.99.
+    pub gamma: f32,
+    /// GAE λ. Default 0.95.
+    pub gae_lambda: f32,
+    /// PPO clip ε (`clip_rate`). Default 0.2.
+    pub clip: f64,
+    /// PPO epochs per update (`K_epochs`). Default 10.
+    pub k_epochs: usize,
+    /// Minibatch size for actors, critics and LCFs (`batch_size`). Default 64.
+    pub minibatch: usize,
+    /// Hidden width of actors and critics (`net_width`). Default 150.
+    pub width: usize,
+    /// Actor Adam learning rate (`a_lr`). Default 2e-4.
+    pub actor_lr: f32,
+    /// Critic Adam learning rate (`c_lr`). Default 2e-4.
+    pub critic_lr: f32,
+    /// L2 coefficient on critic weight matrices (`l2_reg`). Default 1e-3.
+    pub critic_l2: f32,
+    /// Initial entropy coefficient. Default 1e-3.
+    pub entropy_coef: f64,
+    /// Multiplicative entropy decay applied at the start of every update. Default 0.99.
+    pub entropy_decay: f64,
+    /// Actor gradient clip (global L2 norm). Default 40.
+    pub actor_grad_clip: f64,
+    /// Use the action mask in the UGV update (ratio, entropy, meta-gradient) as in the rollout
+    /// (decision on §11.A.6). `false` reproduces the reference's unmasked update. Default true.
+    pub mask_in_update: bool,
+    /// Intrinsic-reward weight ω_in (`eoi3_coef`). Default 0.003.
+    pub eoi_coef: f64,
+    /// Multiplicative decay of ω_in per update (`eoi_coef_decay`). Default 1.0.
+    pub eoi_coef_decay: f64,
+    /// Weight ε of the EOI entropy regulariser. Default 0.1.
+    pub eoi_entropy: f64,
+    /// EOI classifier minibatch. Default 256.
+    pub eoi_minibatch: usize,
+    /// EOI classifier hidden width. Default 128.
+    pub eoi_width: usize,
+    /// EOI classifier learning rate (= `a_lr`). Default 2e-4.
+    pub eoi_lr: f32,
+    /// LCF meta-gradient epochs per update (`W_epochs`). Default 5.
+    pub w_epochs: usize,
+    /// LCF Adam learning rate (`svo_lr`). Default 1e-4.
+    pub lcf_lr: f64,
+    /// Initial h-CoPO φ in degrees (0 or 90). Default 0.
+    pub hcopo_phi_deg: f64,
+    /// Initial h-CoPO θ (χ) in degrees (45, 135 or 315). Default 45.
+    pub hcopo_theta_deg: f64,
+    /// The √2 factor on the UAV-neighbour term of A_CO (`hcopo_sqrt2_scale`). Default true.
+    pub hcopo_sqrt2_scale: bool,
+    /// Skip the LCF meta-gradient (`svo_frozen`). Default false.
+    pub lcf_frozen: bool,
+    /// MAPPO ValueNorm decay β (running mean / mean-square with debiasing). Default 0.99999.
+    pub value_norm_beta: f64,
+    /// Write a checkpoint every this many updates (and always at the end). Default 10.
+    pub checkpoint_every: u64,
+    /// Worker threads (0 = all cores). Default 0.
+    pub threads: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            campus: "purdue".into(),
+            algo: Algo::HiMadrl,
+            seed: 0,
+            envs: 32,
+            steps: 1_000_000,
+            t_horizon: 2048,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            k_epochs: 10,
+            minibatch: 64,
+            width: 150,
+            actor_lr: 2e-4,
+            critic_lr: 2e-4,
+            critic_l2: 1e-3,
+            entropy_coef: 1e-3,
+            entropy_decay: 0.99,
+            actor_grad_clip: 40.0,
+            mask_in_update: true,
+            eoi_coef: 0.003,
+            eoi_coef_decay: 1.0,
+            eoi_entropy: 0.1,
+            eoi_minibatch: 256,
+            eoi_width: 128,
+            eoi_lr: 2e-4,
+            w_epochs: 5,
+            lcf_lr: 1e-4,
+            hcopo_phi_deg: 0.0,
+            hcopo_theta_deg: 45.0,
+            hcopo_sqrt2_scale: true,
+            lcf_frozen: false,
+            value_norm_beta: 0.99999,
+            checkpoint_every: 10,
+            threads: 0,
+        }
+    }
+}
+
+/// A configuration that cannot be read or is inconsistent.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for [`TrainConfig`].
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// Parser message (with line and column).
+        message: String,
+    },
+    /// A value is out of range or inconsistent with another.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+impl TrainConfig {
+    /// Reads a TOML file (a subset of the fields; the rest keep their defaults).
+    ///
+    /// # Errors
+    /// [`ConfigError::Io`] / [`ConfigError::Parse`] naming the file, or
+    /// [`ConfigError::Invalid`] from [`Self::validate`].
+    pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Ok(cfg)
+    }
+
+    /// The configuration as TOML (what a run directory's `config.toml` holds).
+    pub fn to_toml(&self) -> String {
+        // Every field is a plain scalar or string: serialisation cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Number of updates the budget buys: `ceil(steps / t_horizon)`.
+    pub fn total_updates(&self) -> u64 {
+        self.steps.div_ceil(self.t_horizon as u64)
+    }
+
+    /// Vectorised steps per update, `t_horizon / envs`.
+    pub fn steps_per_update(&self) -> usize {
+        self.t_horizon / self.envs
+    }
+
+    /// The campus.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] for an unknown name.
+    pub fn campus(&self) -> Result<agsc_core::Campus, ConfigError> {
+        agsc_core::Campus::from_name(&self.campus).ok_or_else(|| {
+            ConfigError::Invalid(format!(
+                "campus `{}` (expected purdue or ncsu)",
+                self.campus
+            ))
+        })
+    }
+
+    /// Checks ranges and consistency.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the offending field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        self.campus()?;
+        if self.envs == 0 {
+            return bad("envs must be at least 1".into());
+        }
+        if self.t_horizon == 0 || self.t_horizon % self.envs != 0 {
+            return bad(format!(
+                "t_horizon ({}) must be a positive multiple of envs ({})",
+                self.t_horizon, self.envs
+            ));
+        }
+        if self.minibatch == 0 || self.eoi_minibatch == 0 {
+            return bad("minibatch sizes must be at least 1".into());
+        }
+        if self.width == 0 || self.eoi_width == 0 {
+            return bad("network widths must be at least 1".into());
+        }
+        if !(self.clip > 0.0 && self.clip < 1.0) {
+            return bad(format!("clip ({}) must be in (0, 1)", self.clip));
+        }
+        if !(self.gamma > 0.0
+            && self.gamma <= 1.0
+            && self.gae_lambda >= 0.0
+            && self.gae_lambda <= 1.0)
+        {
+            return bad("gamma must be in (0, 1] and gae_lambda in [0, 1]".into());
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every must be at least 1".into());
+        }
+        if self.algo.coop() == Coop::Hcopo {
+            crate::learn::lcf::Lcf::hcopo(
+                self.hcopo_phi_deg,
+                self.hcopo_theta_deg,
+                self.hcopo_sqrt2_scale,
+            )
+            .map_err(|e| ConfigError::Invalid(format!("hcopo_phi_deg / hcopo_theta_deg: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_and_partial_files() {
+        let d = TrainConfig::default();
+        assert_eq!(d.total_updates(), 489);
+        assert_eq!(d.steps_per_update(), 64);
+        let back: TrainConfig = toml::from_str(&d.to_toml()).unwrap();
+        assert_eq!(back, d);
+        let p: TrainConfig = toml::from_str("algo = \"mappo\"\nenvs = 8\n").unwrap();
+        assert_eq!(p.algo, Algo::Mappo);
+        assert_eq!(p.envs, 8);
+        assert_eq!(p.k_epochs, 10);
+        assert!(toml::from_str::<TrainConfig>("nonsense = 1\n").is_err());
+        d.validate().unwrap();
+        let bad = TrainConfig {
+            envs: 30,
+            ..d.clone()
+        };
+        assert!(matches!(bad.validate(), Err(ConfigError::Invalid(_))));
+        let bad = TrainConfig {
+            hcopo_phi_deg: 30.0,
+            ..d
+        };
+        assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn presets() {
+        assert_eq!(Algo::HiMadrl.num_critics(), 4);
+        assert!(Algo::HiMadrl.eoi() && !Algo::IppoHcopo.eoi());
+        assert_eq!(Algo::HiMadrlCopo.coop(), Coop::Copo);
+        assert!(Algo::Mappo.centralised() && Algo::Mappo.num_critics() == 1);
+    }
+}

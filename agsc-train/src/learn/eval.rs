@@ -1,0 +1,146 @@
+//! Evaluation of a trained run (ALGORITHMS.md §9): one deterministic episode (Beta mean,
+//! masked argmax; §4 eval mode) whose actions can be saved as an action file that
+//! `agsc replay` reproduces exactly, plus N stochastic episodes (§4 run mode) on a separate
+//! RNG stream (decision on §11.A.7: evaluation never touches the training streams).
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::agent::{mix_seed, Agent};
+use super::rollout::{actor_outputs, choose, EnvActions};
+use crate::sim::replay::{ActionFile, ActionRow};
+use crate::sim::{Env, StepError};
+
+/// What `agsc eval --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Campus name.
+    pub campus: &'static str,
+    /// ψ of the deterministic episode.
+    pub psi: f64,
+    /// σ.
+    pub sigma: f64,
+    /// ξ.
+    pub xi: f64,
+    /// κ.
+    pub kappa: f64,
+    /// λ.
+    pub lambda: f64,
+    /// Per-agent extrinsic returns of the deterministic episode.
+    pub returns: Vec<f64>,
+    /// Number of stochastic episodes.
+    pub episodes: usize,
+    /// Mean λ over the stochastic episodes (null if none).
+    pub lambda_mean: Option<f64>,
+    /// Unbiased standard deviation of λ over the stochastic episodes (null if fewer than 2).
+    pub lambda_std: Option<f64>,
+}
+
+/// Runs one episode from a reset with `seed`; stochastic if `rng` is given. Returns the actions.
+///
+/// # Errors
+/// A refused action (cannot happen for policy actions, which respect the masks).
+pub fn episode(
+    agents: &[Agent],
+    env: &mut Env,
+    seed: u64,
+    mut rng: Option<&mut ChaCha8Rng>,
+) -> Result<ActionFile, StepError> {
+    env.reset(seed);
+    let sc = *env.scenario();
+    let mut rows = Vec::with_capacity(sc.num_slots);
+    let mut a = EnvActions::default();
+    loop {
+        let ys = actor_outputs(agents, std::slice::from_ref(env));
+        choose(agents, &ys, env, 0, rng.as_deref_mut(), &mut a);
+        rows.push(ActionRow {
+            uav: a.uav.clone(),
+            ugv: a.ugv.clone(),
+        });
+        if env.step(&a.uav, &a.ugv)? {
+            break;
+        }
+    }
+    Ok(ActionFile {
+        num_uav: sc.num_uav,
+        num_ugv: sc.num_ugv,
+        rows,
+    })
+}
+
+/// The deterministic episode plus `n` stochastic ones (seeded from `seed`).
+///
+/// # Errors
+/// As [`episode`].
+pub fn evaluate(
+    agents: &[Agent],
+    template: &Env,
+    n: usize,
+    seed: u64,
+) -> Result<(EvalReport, ActionFile), StepError> {
+    let mut env = template.clone();
+    let file = episode(agents, &mut env, 0, None)?;
+    let m = env.metrics();
+    let returns = env.returns().to_vec();
+    let mut lambdas = Vec::with_capacity(n);
+    for ep in 0..n {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed, 2022));
+        rng.set_stream(ep as u64);
+        episode(agents, &mut env, ep as u64 + 1, Some(&mut rng))?;
+        lambdas.push(env.metrics().lambda);
+    }
+    let mean = lambdas.iter().sum::<f64>() / n.max(1) as f64;
+    let var = lambdas.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
+    Ok((
+        EvalReport {
+            campus: template.scenario().campus.name(),
+            psi: m.psi,
+            sigma: m.sigma,
+            xi: m.xi,
+            kappa: m.kappa,
+            lambda: m.lambda,
+            returns,
+            episodes: n,
+            lambda_mean: (n > 0).then_some(mean),
+            lambda_std: (n > 1).then_some(var.sqrt()),
+        },
+        file,
+    ))
+}
+
+/// Runs `agsc eval` on a run directory: loads its checkpoint, evaluates, and optionally
+/// writes the deterministic episode as an action file.
+///
+/// # Errors
+/// A missing or corrupt checkpoint (naming the file), or an unwritable action file.
+pub fn eval_run_dir(
+    dir: &std::path::Path,
+    episodes: usize,
+    save_actions: Option<&std::path::Path>,
+) -> Result<EvalReport, super::train::TrainError> {
+    use super::train::TrainError;
+    let path = dir.join(super::checkpoint::CHECKPOINT_FILE);
+    let (cfg, state) = super::checkpoint::read(&path)?;
+    let env = super::train::template_env(&cfg)?;
+    let sc = env.scenario();
+    if state.agents.len() != sc.num_agents()
+        || state.agents.iter().any(|a| a.actor.d != env.obs_dim())
+    {
+        return Err(TrainError::Mismatch(format!(
+            "{}: networks do not fit the {} scenario",
+            path.display(),
+            sc.campus.name()
+        )));
+    }
+    let (report, file) = evaluate(&state.agents, &env, episodes, cfg.seed)?;
+    if let Some(p) = save_actions {
+        std::fs::write(p, crate::sim::replay::format_action_file(&file)).map_err(|source| {
+            TrainError::Io {
+                path: p.to_path_buf(),
+                source,
+            }
+        })?;
+    }
+    Ok(report)
+}

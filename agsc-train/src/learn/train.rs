@@ -1,0 +1,747 @@
+//! The training loop (ALGORITHMS.md §2) and one update (§5.1), readable top to bottom:
+//!
+//! ```text
+//! repeat until the update budget is spent:
+//!     64 vectorised steps (E = 32) of stochastic actions      -> fragment of 2048 transitions
+//!         (at an episode end: bookkeeping, explicit reset of all envs)
+//!     update:
+//!         entropy_coef *= 0.99;  ω_in *= eoi_coef_decay
+//!         [i-EOI]  train p_μ on o′, r̃ = r + ω_in·p_μ(k | o^k)
+//!         [MAPPO]  critic input = union (max-pooled) state
+//!         per agent, in parallel: GAE per stream, A / A_CO, K PPO epochs, W LCF epochs
+//!     log one JSON line, checkpoint every `checkpoint_every` updates and at the end
+//! ```
+//!
+//! The budget is `ceil(steps / t_horizon)` updates; training stops right after the last update
+//! (the reference finishes the outer round and discards the rest of the buffer, §2 step 3, which
+//! does not change what is learned). Stopping at an update boundary is what makes `--resume`
+//! exact: the checkpoint holds no partial fragment.
+
+use std::fs::OpenOptions;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::agent::{mix_seed, Agent, AgentKind, AgentStats, UpdateInputs};
+use super::checkpoint::{self, CheckpointError, EnvProgress, TrainState, CHECKPOINT_FILE};
+use super::config::{ConfigError, Coop, TrainConfig};
+use super::eoi::{Eoi, EoiStats};
+use super::rollout::{RngState, Rollout, VecEnv};
+use super::LearnError;
+use crate::sim::replay::ActionRow;
+use crate::sim::{Env, SimError, StepError};
+
+/// Errors of training, evaluation and checkpoint handling.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Configuration problem.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Checkpoint problem.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// Building the environment failed.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// An environment refused an action.
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// A learner building block failed.
+    #[error(transparent)]
+    Learn(#[from] LearnError),
+    /// Writing the run directory failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The checkpoint does not fit the environment (e.g. another campus).
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+/// Metrics of a finished training episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EpisodeLog {
+    /// Outer round (1-based).
+    pub round: u64,
+    /// Extrinsic return (sum over agents) of the best env of the round.
+    pub best_return: f64,
+    /// ψ of that episode.
+    pub psi: f64,
+    /// σ.
+    pub sigma: f64,
+    /// ξ.
+    pub xi: f64,
+    /// κ.
+    pub kappa: f64,
+    /// λ.
+    pub lambda: f64,
+    /// Mean λ over the E episodes of the round.
+    pub lambda_mean: f64,
+}
+
+/// One JSON line of `log.jsonl`.
+#[derive(Debug, Clone, Serialize)]
+pub struct UpdateLog {
+    /// Update number (1-based).
+    pub update: u64,
+    /// Transitions collected so far.
+    pub total_steps: u64,
+    /// Entropy coefficient used in this update.
+    pub entropy_coef: f64,
+    /// ω_in used in this update (null without i-EOI).
+    pub eoi_coef: Option<f64>,
+    /// EOI classifier diagnostics.
+    pub eoi: Option<EoiStats>,
+    /// Per-agent diagnostics (agent order uav1.., ugv1..).
+    pub agents: Vec<AgentStats>,
+    /// The last round that finished during this update's rollout.
+    pub episode: Option<EpisodeLog>,
+    /// Best training-episode λ so far.
+    pub best_lambda: f64,
+    /// Wall-clock seconds of this update's rollout.
+    pub rollout_s: f64,
+    /// Wall-clock seconds of the update itself.
+    pub update_s: f64,
+    /// Transitions per second over rollout + update.
+    pub transitions_per_s: f64,
+}
+
+/// A training run in memory.
+pub struct Trainer {
+    /// Configuration.
+    pub cfg: TrainConfig,
+    /// Learners, counters, coefficients.
+    pub agents: Vec<Agent>,
+    /// EOI classifier.
+    pub eoi: Option<Eoi>,
+    venv: VecEnv,
+    update_rng: ChaCha8Rng,
+    buf: Rollout,
+    total_steps: u64,
+    updates: u64,
+    rounds: u64,
+    entropy_coef: f64,
+    eoi_coef: f64,
+    best_return: f64,
+    best_lambda: f64,
+    last_episode: Option<EpisodeLog>,
+    pool: std::sync::Arc<rayon::ThreadPool>,
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if threads > 0 {
+        b = b.num_threads(threads);
+    }
+    // Building a pool only fails if threads cannot be spawned at all.
+    b.build().expect("rayon thread pool")
+}
+
+impl Trainer {
+    /// A fresh run of `cfg` on copies of `template` (which must be `cfg`'s campus).
+    ///
+    /// # Errors
+    /// An invalid configuration or campus mismatch.
+    pub fn new(cfg: TrainConfig, template: &Env) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let sc = *template.scenario();
+        if sc.campus != cfg.campus()? {
+            return Err(TrainError::Mismatch(format!(
+                "configuration is for {}, environment is {}",
+                cfg.campus,
+                sc.campus.name()
+            )));
+        }
+        let d = template.obs_dim();
+        let mut agents = Vec::new();
+        for k in 0..sc.num_agents() {
+            let kind = if k < sc.num_uav {
+                AgentKind::Uav
+            } else {
+                AgentKind::Ugv
+            };
+            agents.push(Agent::new(&cfg, k, kind, d, sc.ugv_actions)?);
+        }
+        let eoi = cfg.algo.eoi().then(|| {
+            Eoi::new(
+                d,
+                cfg.eoi_width,
+                sc.num_agents(),
+                cfg.eoi_lr,
+                mix_seed(cfg.seed, 400),
+            )
+        });
+        let mut venv = VecEnv::new(template, cfg.envs, cfg.seed);
+        for e in 0..cfg.envs {
+            venv.reset(e, Self::reset_seed(&cfg, 0, e));
+        }
+        Ok(Self {
+            buf: Rollout::new(sc.num_agents(), cfg.envs, d),
+            update_rng: ChaCha8Rng::seed_from_u64(mix_seed(cfg.seed, 500)),
+            entropy_coef: cfg.entropy_coef,
+            eoi_coef: cfg.eoi_coef,
+            pool: std::sync::Arc::new(pool(cfg.threads)),
+            cfg,
+            agents,
+            eoi,
+            venv,
+            total_steps: 0,
+            updates: 0,
+            rounds: 0,
+            best_return: f64::NEG_INFINITY,
+            best_lambda: f64::NEG_INFINITY,
+            last_episode: None,
+        })
+    }
+
+    /// Restores a run from a checkpoint (`cfg` may differ from the stored one in `steps`,
+    /// `checkpoint_every` and `threads` only; the caller decides).
+    ///
+    /// # Errors
+    /// A mismatch between checkpoint and environment, or a recorded action the env refuses.
+    pub fn restore(
+        cfg: TrainConfig,
+        state: TrainState,
+        template: &Env,
+    ) -> Result<Self, TrainError> {
+        let mut t = Self::new(cfg, template)?;
+        let bad = |m: &str| TrainError::Mismatch(format!("checkpoint does not fit: {m}"));
+        if state.agents.len() != t.agents.len() || state.envs.len() != t.cfg.envs {
+            return Err(bad("agent or env count"));
+        }
+        for (a, b) in state.agents.iter().zip(&t.agents) {
+            if a.actor.num_params() != b.actor.num_params()
+                || a.critics.num_params() != b.critics.num_params()
+            {
+                return Err(bad("network sizes"));
+            }
+        }
+        t.agents = state.agents;
+        t.eoi = state.eoi;
+        t.venv.rngs = state.env_rngs.iter().map(RngState::restore).collect();
+        t.update_rng = state.update_rng.restore();
+        for (e, p) in state.envs.iter().enumerate() {
+            t.venv.reset_seeds[e] = p.reset_seed;
+            t.venv.history[e] = p
+                .actions
+                .iter()
+                .map(|(u, g)| ActionRow {
+                    uav: u.clone(),
+                    ugv: g.clone(),
+                })
+                .collect();
+        }
+        t.venv.replay_histories()?;
+        t.total_steps = state.total_steps;
+        t.updates = state.updates;
+        t.rounds = state.rounds;
+        t.entropy_coef = state.entropy_coef;
+        t.eoi_coef = state.eoi_coef;
+        t.best_return = state.best_return;
+        t.best_lambda = state.best_lambda;
+        Ok(t)
+    }
+
+    fn reset_seed(cfg: &TrainConfig, round: u64, e: usize) -> u64 {
+        mix_seed(cfg.seed, 1_000_000 + round * cfg.envs as u64 + e as u64)
+    }
+
+    /// The resumable state.
+    pub fn state(&self) -> TrainState {
+        TrainState {
+            total_steps: self.total_steps,
+            updates: self.updates,
+            rounds: self.rounds,
+            entropy_coef: self.entropy_coef,
+            eoi_coef: self.eoi_coef,
+            agents: self.agents.clone(),
+            eoi: self.eoi.clone(),
+            env_rngs: self.venv.rngs.iter().map(RngState::of).collect(),
+            update_rng: RngState::of(&self.update_rng),
+            envs: (0..self.cfg.envs)
+                .map(|e| EnvProgress {
+                    reset_seed: self.venv.reset_seeds[e],
+                    actions: self.venv.history[e]
+                        .iter()
+                        .map(|r| (r.uav.clone(), r.ugv.clone()))
+                        .collect(),
+                })
+                .collect(),
+            best_return: self.best_return,
+            best_lambda: self.best_lambda,
+        }
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Transitions collected so far.
+    pub fn total_steps(&self) -> u64 {
+        self.total_steps
+    }
+
+    /// Best training-episode λ so far.
+    pub fn best_lambda(&self) -> f64 {
+        self.best_lambda
+    }
+
+    fn end_round(&mut self) {
+        self.rounds += 1;
+        let n = self.venv.envs.len();
+        let mut best = 0;
+        let mut lam_sum = 0.0;
+        for e in 0..n {
+            let m = self.venv.envs[e].metrics();
+            lam_sum += m.lambda;
+            self.best_lambda = self.best_lambda.max(m.lambda);
+            if self.venv.ep_return[e] > self.venv.ep_return[best] {
+                best = e;
+            }
+        }
+        let m = self.venv.envs[best].metrics();
+        let r = self.venv.ep_return[best];
+        self.best_return = self.best_return.max(r);
+        self.last_episode = Some(EpisodeLog {
+            round: self.rounds,
+            best_return: r,
+            psi: m.psi,
+            sigma: m.sigma,
+            xi: m.xi,
+            kappa: m.kappa,
+            lambda: m.lambda,
+            lambda_mean: lam_sum / n as f64,
+        });
+        for e in 0..n {
+            let s = Self::reset_seed(&self.cfg, self.rounds, e);
+            self.venv.reset(e, s);
+        }
+    }
+
+    /// Collects one fragment (`t_horizon / envs` vectorised steps).
+    ///
+    /// # Errors
+    /// A refused action.
+    pub fn collect(&mut self) -> Result<(), TrainError> {
+        self.buf.clear();
+        for _ in 0..self.cfg.steps_per_update() {
+            let done = self.venv.step(&self.agents, &mut self.buf)?;
+            self.total_steps += self.cfg.envs as u64;
+            if done {
+                self.end_round();
+            }
+        }
+        Ok(())
+    }
+
+    /// One update on the collected fragment (§5.1).
+    ///
+    /// # Errors
+    /// Inconsistent buffers (a bug) surface as [`LearnError`].
+    pub fn update(&mut self) -> Result<(Option<EoiStats>, Vec<AgentStats>), TrainError> {
+        let cfg = &self.cfg;
+        self.entropy_coef *= cfg.entropy_decay;
+        if self.eoi.is_some() {
+            self.eoi_coef *= cfg.eoi_coef_decay;
+        }
+        let buf = &self.buf;
+        let n = buf.samples();
+        let d = buf.obs_dim;
+        let k_n = self.agents.len();
+        // Centralised critic input (MAPPO): the max-pooled union of the agents' observations.
+        let union = |src: &Vec<Vec<f32>>| -> Vec<f32> {
+            let mut out = vec![0.0f32; n * d];
+            let mut all = vec![0.0f32; k_n * d];
+            for i in 0..n {
+                for k in 0..k_n {
+                    all[k * d..(k + 1) * d].copy_from_slice(&src[k][i * d..(i + 1) * d]);
+                }
+                // Buffer sizes match by construction.
+                agsc_core::obs::union_state(&all, &mut out[i * d..(i + 1) * d])
+                    .expect("union state buffer sizes");
+            }
+            out
+        };
+        let central = cfg
+            .algo
+            .centralised()
+            .then(|| (union(&buf.obs), union(&buf.next_obs)));
+        // i-EOI: train the classifier on o′, then the intrinsic reward on o.
+        let mut eoi_stats = None;
+        let mut intrinsic = None;
+        if let Some(eoi) = &mut self.eoi {
+            let mut st = eoi.train(
+                &buf.next_obs,
+                cfg.eoi_entropy,
+                cfg.eoi_minibatch,
+                &mut self.update_rng,
+            );
+            let r = eoi.intrinsic(&buf.obs);
+            st.intrinsic_mean =
+                r.iter().flatten().map(|&v| v as f64).sum::<f64>() / (n * k_n).max(1) as f64;
+            eoi_stats = Some(st);
+            intrinsic = Some(r);
+        }
+        // Reward streams per agent, in critic order.
+        let streams: Vec<Vec<Vec<f32>>> = (0..k_n)
+            .map(|k| {
+                let mut own = buf.reward[k].clone();
+                if let Some(r) = &intrinsic {
+                    let w = self.eoi_coef as f32;
+                    own.iter_mut().zip(&r[k]).for_each(|(o, &ri)| *o += w * ri);
+                }
+                match cfg.algo.coop() {
+                    Coop::None => vec![own],
+                    Coop::Copo => vec![own, buf.nei[k].clone(), buf.global.clone()],
+                    Coop::Hcopo => vec![
+                        own,
+                        buf.uav[k].clone(),
+                        buf.car[k].clone(),
+                        buf.global.clone(),
+                    ],
+                }
+            })
+            .collect();
+        // Permutations shared by all agents (§5.4), drawn in a fixed order.
+        let perm = |rng: &mut ChaCha8Rng| {
+            let mut p: Vec<u32> = (0..n as u32).collect();
+            p.shuffle(rng);
+            p
+        };
+        let perms: Vec<Vec<u32>> = (0..cfg.k_epochs)
+            .map(|_| perm(&mut self.update_rng))
+            .collect();
+        let meta = cfg.algo.coop() != Coop::None && !cfg.lcf_frozen;
+        let meta_perms: Vec<Vec<u32>> = if meta {
+            (0..cfg.w_epochs)
+                .map(|_| perm(&mut self.update_rng))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let t_len = buf.len;
+        let n_envs = buf.n_envs;
+        let entropy_coef = self.entropy_coef;
+        let agents = &mut self.agents;
+        let stats: Result<Vec<AgentStats>, LearnError> = self.pool.install(|| {
+            agents
+                .par_iter_mut()
+                .enumerate()
+                .map(|(k, a)| {
+                    let (cx, cxn) = match &central {
+                        Some((u, un)) => (&u[..], &un[..]),
+                        None => (&buf.obs[k][..], &buf.next_obs[k][..]),
+                    };
+                    let inp = UpdateInputs {
+                        t_len,
+                        n_envs,
+                        obs: &buf.obs[k],
+                        critic_x: cx,
+                        critic_x_next: cxn,
+                        act_u: &buf.act_u[k],
+                        act_g: &buf.act_g[k],
+                        masks: &buf.masks[k],
+                        logp_old: &buf.logp[k],
+                        rewards: &streams[k],
+                        dones: &buf.dones,
+                        perms: &perms,
+                        meta_perms: &meta_perms,
+                        entropy_coef,
+                    };
+                    a.update(cfg, &inp)
+                })
+                .collect()
+        });
+        self.updates += 1;
+        Ok((eoi_stats, stats?))
+    }
+
+    /// One fragment plus one update, timed; returns the log line.
+    ///
+    /// # Errors
+    /// As [`Self::collect`] and [`Self::update`].
+    pub fn iterate(&mut self) -> Result<UpdateLog, TrainError> {
+        let t0 = Instant::now();
+        self.last_episode = None;
+        let pool = self.pool.clone();
+        pool.install(|| self.collect())?;
+        let t1 = Instant::now();
+        let eoi_coef = self.eoi_coef * self.cfg.eoi_coef_decay;
+        let (eoi, agents) = self.update()?;
+        let t2 = Instant::now();
+        let rollout_s = (t1 - t0).as_secs_f64();
+        let update_s = (t2 - t1).as_secs_f64();
+        Ok(UpdateLog {
+            update: self.updates,
+            total_steps: self.total_steps,
+            entropy_coef: self.entropy_coef,
+            eoi_coef: self.eoi.is_some().then_some(eoi_coef),
+            eoi,
+            agents,
+            episode: self.last_episode,
+            best_lambda: self.best_lambda,
+            rollout_s,
+            update_s,
+            transitions_per_s: self.cfg.t_horizon as f64 / (rollout_s + update_s),
+        })
+    }
+
+    /// Writes the checkpoint into `dir`.
+    ///
+    /// # Errors
+    /// [`CheckpointError`] naming the file.
+    pub fn save(&self, dir: &Path) -> Result<(), TrainError> {
+        checkpoint::write(&dir.join(CHECKPOINT_FILE), &self.cfg, &self.state())?;
+        Ok(())
+    }
+
+    /// Trains until the update budget is spent, logging to `dir/log.jsonl` and checkpointing
+    /// into `dir` (if given). `progress` draws an indicatif bar on stderr.
+    ///
+    /// # Errors
+    /// Any training or I/O error.
+    pub fn run(&mut self, dir: Option<&Path>, progress: bool) -> Result<(), TrainError> {
+        let total = self.cfg.total_updates();
+        let mut log = match dir {
+            Some(d) => {
+                let p = d.join("log.jsonl");
+                let f = OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&p)
+                    .map_err(|source| TrainError::Io {
+                        path: p.clone(),
+                        source,
+                    })?;
+                Some((p, f))
+            }
+            None => None,
+        };
+        let bar = progress.then(|| {
+            let b = indicatif::ProgressBar::new(total * self.cfg.t_horizon as u64);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} transitions, {msg}, eta {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            b.set_position(self.updates * self.cfg.t_horizon as u64);
+            b
+        });
+        while self.updates < total {
+            let line = self.iterate()?;
+            if let Some((p, f)) = &mut log {
+                let s = serde_json::to_string(&line).unwrap_or_default();
+                writeln!(f, "{s}").map_err(|source| TrainError::Io {
+                    path: p.clone(),
+                    source,
+                })?;
+            }
+            if let Some(b) = &bar {
+                b.set_position(self.updates * self.cfg.t_horizon as u64);
+                b.set_message(format!(
+                    "{:.0} transitions/s, best λ {:.3}",
+                    line.transitions_per_s, self.best_lambda
+                ));
+            }
+            if let Some(d) = dir {
+                if self.updates % self.cfg.checkpoint_every == 0 || self.updates == total {
+                    self.save(d)?;
+                }
+            }
+        }
+        if let Some(b) = bar {
+            b.finish();
+        }
+        Ok(())
+    }
+}
+
+/// Creates (if needed) a run directory and writes its `config.toml`.
+///
+/// # Errors
+/// [`TrainError::Io`] naming the path.
+pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), TrainError> {
+    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let p = dir.join("config.toml");
+    std::fs::write(&p, cfg.to_toml()).map_err(|source| TrainError::Io { path: p, source })
+}
+
+/// Result of `agsc bench train`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct TrainBench {
+    /// Updates timed.
+    pub updates: u64,
+    /// Transitions collected.
+    pub transitions: u64,
+    /// Seconds in rollouts.
+    pub rollout_s: f64,
+    /// Seconds in updates.
+    pub update_s: f64,
+    /// Transitions per second, rollout + update.
+    pub transitions_per_s: f64,
+    /// Projected wall-clock minutes for 1,000,000 transitions (489 updates at 2048).
+    pub projected_1m_min: f64,
+}
+
+/// Times `updates` iterations (rollout + update) of `cfg` after one warm-up iteration.
+///
+/// # Errors
+/// As [`Trainer::iterate`].
+pub fn bench_train(
+    cfg: TrainConfig,
+    template: &Env,
+    updates: u64,
+) -> Result<TrainBench, TrainError> {
+    let mut t = Trainer::new(cfg, template)?;
+    t.iterate()?;
+    let (mut r, mut u) = (0.0, 0.0);
+    for _ in 0..updates {
+        let l = t.iterate()?;
+        r += l.rollout_s;
+        u += l.update_s;
+    }
+    let transitions = updates * t.cfg.t_horizon as u64;
+    let tps = transitions as f64 / (r + u);
+    let full = TrainConfig {
+        steps: 1_000_000,
+        ..t.cfg.clone()
+    };
+    Ok(TrainBench {
+        updates,
+        transitions,
+        rollout_s: r,
+        update_s: u,
+        transitions_per_s: tps,
+        projected_1m_min: (full.total_updates() * t.cfg.t_horizon as u64) as f64 / tps / 60.0,
+    })
+}
+
+/// What `agsc train` asks for; `None` fields keep the configuration file's (or default) value.
+#[derive(Debug, Clone, Default)]
+pub struct TrainRequest {
+    /// Campus name.
+    pub campus: Option<String>,
+    /// Algorithm.
+    pub algo: Option<super::config::Algo>,
+    /// Transition budget.
+    pub steps: Option<u64>,
+    /// Master seed.
+    pub seed: Option<u64>,
+    /// Number of envs.
+    pub envs: Option<usize>,
+    /// Run directory.
+    pub out: Option<PathBuf>,
+    /// TOML configuration file.
+    pub config: Option<PathBuf>,
+    /// Run directory to resume.
+    pub resume: Option<PathBuf>,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// Loads the environment of a configuration's campus (reference profile, built-in data).
+///
+/// # Errors
+/// [`TrainError::Config`] for an unknown campus, [`TrainError::Sim`] if the data fail to load.
+pub fn template_env(cfg: &TrainConfig) -> Result<Env, TrainError> {
+    Ok(crate::scenario::load_env(
+        cfg.campus()?,
+        agsc_core::Profile::Reference,
+        None,
+    )?)
+}
+
+/// Runs `agsc train`: a fresh run into `out` (default `runs/<algo>-<campus>-s<seed>`), or the
+/// continuation of the run in `resume` (whose stored configuration is kept; only `steps` may be
+/// raised). Returns the run directory.
+///
+/// # Errors
+/// Unreadable configuration or checkpoint (naming the file), flags that contradict a resumed
+/// run, or any training error.
+pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
+    if let Some(dir) = &req.resume {
+        let (mut cfg, state) = checkpoint::read(&dir.join(CHECKPOINT_FILE))?;
+        let clash = |what: &str| {
+            TrainError::Config(ConfigError::Invalid(format!(
+                "--{what} differs from the resumed run's configuration ({})",
+                dir.join("config.toml").display()
+            )))
+        };
+        if req.campus.as_ref().is_some_and(|c| *c != cfg.campus) {
+            return Err(clash("campus"));
+        }
+        if req.algo.is_some_and(|a| a != cfg.algo) {
+            return Err(clash("algo"));
+        }
+        if req.seed.is_some_and(|s| s != cfg.seed) {
+            return Err(clash("seed"));
+        }
+        if req.envs.is_some_and(|e| e != cfg.envs) {
+            return Err(clash("envs"));
+        }
+        if let Some(s) = req.steps {
+            cfg.steps = s;
+        }
+        let env = template_env(&cfg)?;
+        let mut t = Trainer::restore(cfg, state, &env)?;
+        prepare_run_dir(dir, &t.cfg)?;
+        t.run(Some(dir), req.progress)?;
+        return Ok(dir.clone());
+    }
+    let mut cfg = match &req.config {
+        Some(p) => TrainConfig::from_toml_file(p)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(c) = &req.campus {
+        cfg.campus = c.clone();
+    }
+    if let Some(a) = req.algo {
+        cfg.algo = a;
+    }
+    if let Some(s) = req.steps {
+        cfg.steps = s;
+    }
+    if let Some(s) = req.seed {
+        cfg.seed = s;
+    }
+    if let Some(e) = req.envs {
+        cfg.envs = e;
+    }
+    cfg.validate()?;
+    let dir = req.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/{}-{}-s{}",
+            cfg.algo.name(),
+            cfg.campus,
+            cfg.seed
+        ))
+    });
+    if dir.join(CHECKPOINT_FILE).exists() {
+        return Err(TrainError::Config(ConfigError::Invalid(format!(
+            "{} already holds a run; use --resume {} or another --out",
+            dir.display(),
+            dir.display()
+        ))));
+    }
+    let env = template_env(&cfg)?;
+    let mut t = Trainer::new(cfg, &env)?;
+    prepare_run_dir(&dir, &t.cfg)?;
+    t.run(Some(&dir), req.progress)?;
+    Ok(dir)
+}
