@@ -195,3 +195,188 @@ fn data_dir_errors_name_the_file() {
     let o = agsc(&["info", "--data-dir", dir.to_str().unwrap()]);
     assert!(stderr(&o).contains("human.csv"), "{}", stderr(&o));
 }
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("agsc-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A tiny but complete h/i-MADRL configuration (3 updates of 4 envs × 40 steps).
+const SMALL: &str = "envs = 4\nt_horizon = 160\nsteps = 480\nwidth = 24\nk_epochs = 2\nminibatch = 32\nw_epochs = 1\neoi_width = 16\ncheckpoint_every = 1\n";
+
+/// A log line without its wall-clock fields.
+fn log_without_timing(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let o = v.as_object_mut().unwrap();
+            for k in ["rollout_s", "update_s", "transitions_per_s"] {
+                o.remove(k).unwrap();
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn train_resume_eval_and_saved_actions_replay_exactly() {
+    let cfg = tmp_file("small.toml", SMALL);
+    let cfg = cfg.to_str().unwrap();
+    // Straight run of 3 updates.
+    let a = tmp_dir("straight");
+    let o = agsc(&[
+        "train",
+        "--config",
+        cfg,
+        "--out",
+        a.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(a.join("config.toml").exists() && a.join("checkpoint.bin").exists());
+    // 2 updates, then resume to 3.
+    let b = tmp_dir("resumed");
+    let o = agsc(&[
+        "train",
+        "--config",
+        cfg,
+        "--steps",
+        "320",
+        "--out",
+        b.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(log_without_timing(&b).len(), 2);
+    let o = agsc(&[
+        "train",
+        "--resume",
+        b.to_str().unwrap(),
+        "--steps",
+        "480",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (la, lb) = (log_without_timing(&a), log_without_timing(&b));
+    assert_eq!(la.len(), 3);
+    assert_eq!(la, lb);
+    let (_, sa) = agsc_train::learn::checkpoint::read(&a.join("checkpoint.bin")).unwrap();
+    let (_, sb) = agsc_train::learn::checkpoint::read(&b.join("checkpoint.bin")).unwrap();
+    assert!(sa == sb, "final states differ");
+    // Resuming with a contradicting flag is refused.
+    let o = agsc(&[
+        "train",
+        "--resume",
+        b.to_str().unwrap(),
+        "--algo",
+        "ippo",
+        "--quiet",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--algo"), "{}", stderr(&o));
+    // A second fresh run into the same directory is refused.
+    let o = agsc(&[
+        "train",
+        "--config",
+        cfg,
+        "--out",
+        a.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("--resume"),
+        "{}",
+        stderr(&o)
+    );
+
+    // Eval: JSON contract, and the saved deterministic episode replays to the same numbers.
+    let actions = a.join("det.csv");
+    let o = agsc(&[
+        "eval",
+        "--run",
+        a.to_str().unwrap(),
+        "--episodes",
+        "3",
+        "--json",
+        "--save-actions",
+        actions.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(out.lines().count(), 1);
+    let ev: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let mut keys: Vec<&str> = ev.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    keys.sort();
+    assert_eq!(
+        keys,
+        [
+            "campus",
+            "episodes",
+            "kappa",
+            "lambda",
+            "lambda_mean",
+            "lambda_std",
+            "psi",
+            "returns",
+            "sigma",
+            "xi"
+        ]
+    );
+    assert_eq!(ev["episodes"], 3);
+    let o = agsc(&[
+        "replay",
+        "--campus",
+        "purdue",
+        "--actions",
+        actions.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rp: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in ["campus", "psi", "sigma", "xi", "kappa", "lambda", "returns"] {
+        assert_eq!(ev[k], rp[k], "{k}");
+    }
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+}
+
+#[test]
+fn train_and_eval_errors_name_the_file() {
+    let bad = tmp_file("bad.toml", "envs = 4\nnot_a_key = 1\n");
+    let o = agsc(&["train", "--config", bad.to_str().unwrap(), "--quiet"]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("bad.toml") && e.contains("not_a_key"), "{e}");
+    let o = agsc(&["train", "--config", "/nonexistent/x.toml", "--quiet"]);
+    assert!(!o.status.success() && stderr(&o).contains("/nonexistent/x.toml"));
+    let inconsistent = tmp_file("odd.toml", "envs = 3\n");
+    let o = agsc(&[
+        "train",
+        "--config",
+        inconsistent.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("t_horizon"),
+        "{}",
+        stderr(&o)
+    );
+    let o = agsc(&["train", "--algo", "nope"]);
+    assert!(!o.status.success() && stderr(&o).contains("nope"));
+    let empty = tmp_dir("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("checkpoint.bin"), "{}", stderr(&o));
+    std::fs::write(empty.join("checkpoint.bin"), b"AGSCCKPT garbage").unwrap();
+    let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("checkpoint.bin") && e.contains("corrupt"), "{e}");
+    let o = agsc(&["train", "--resume", empty.to_str().unwrap(), "--quiet"]);
+    assert!(!o.status.success() && stderr(&o).contains("checkpoint.bin"));
+    std::fs::remove_dir_all(&empty).unwrap();
+}

@@ -316,6 +316,7 @@ impl Agent {
         cfg: &TrainConfig,
         inp: &UpdateInputs,
     ) -> Result<AgentStats, LearnError> {
+        super::bank::flush_denormals();
         let n = inp.t_len * inp.n_envs;
         let d = self.actor.d;
         let dc = self.critics.d;
@@ -531,5 +532,50 @@ impl Agent {
             }
         }
         Ok(stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// After one batch the debiased moments are the batch moments; normalise and
+    /// de-normalise are inverse; the variance floor applies to constant targets.
+    #[test]
+    fn value_norm_tracks_and_inverts() {
+        let mut vn = ValueNorm::new(0.99999);
+        let x: Vec<f32> = (0..1000)
+            .map(|i| 5.0 + 2.0 * ((i % 10) as f32 - 4.5))
+            .collect();
+        vn.update(&x);
+        let (m, v) = vn.mean_var();
+        let want_var = (0..10)
+            .map(|j| (2.0 * (j as f64 - 4.5)).powi(2))
+            .sum::<f64>()
+            / 10.0;
+        assert!((m - 5.0).abs() < 1e-6, "{m}");
+        assert!((v - want_var).abs() < 1e-4 * want_var, "{v}");
+        let mut y = x.clone();
+        vn.normalize(&mut y);
+        let mean: f64 = y.iter().map(|&v| v as f64).sum::<f64>() / 1000.0;
+        let var: f64 = y.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / 1000.0;
+        assert!(mean.abs() < 1e-5 && (var - 1.0).abs() < 1e-4);
+        vn.denormalize(&mut y);
+        assert!(y.iter().zip(&x).all(|(a, b)| (a - b).abs() < 1e-4));
+        // A second batch with another mean moves the running mean only slightly (β ≈ 1) but
+        // the debiasing keeps it an average of the batches seen.
+        vn.update(&vec![15.0; 1000]);
+        let (m2, _) = vn.mean_var();
+        assert!((m2 - 10.0).abs() < 1e-3, "{m2}");
+        let mut c = ValueNorm::new(0.99999);
+        c.update(&[3.0; 10]);
+        assert!((c.mean_var().1 - 1e-2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn seeds_are_mixed() {
+        assert_ne!(mix_seed(0, 1), mix_seed(0, 2));
+        assert_ne!(mix_seed(1, 1), mix_seed(0, 1));
+        assert_eq!(mix_seed(5, 9), mix_seed(5, 9));
     }
 }

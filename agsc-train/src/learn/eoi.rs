@@ -129,3 +129,50 @@ impl Eoi {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Agent k's observations carry a k-dependent feature: after a few epochs the classifier
+    /// tells the agents apart; the posterior over agents sums to 1 per row; the intrinsic
+    /// reward is [K][N] and equals the posterior's entry for the observing agent.
+    #[test]
+    fn classifier_learns_identities_and_rewards_are_posteriors() {
+        let (k, n, d) = (3, 64, 5);
+        let obs: Vec<Vec<f32>> = (0..k)
+            .map(|a| {
+                (0..n * d)
+                    .map(|i| {
+                        if i % d == a {
+                            1.0
+                        } else {
+                            ((i * 31 % 17) as f32) / 17.0
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut eoi = Eoi::new(d, 16, k, 1e-2, 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let first = eoi.train(&obs, 0.1, 32, &mut rng);
+        let mut last = first;
+        for _ in 0..30 {
+            last = eoi.train(&obs, 0.1, 32, &mut rng);
+        }
+        assert!(last.loss < first.loss, "{first:?} → {last:?}");
+        assert!(last.accuracy > 0.95, "{last:?}");
+        let r = eoi.intrinsic(&obs);
+        assert_eq!(r.len(), k);
+        for (a, ra) in r.iter().enumerate() {
+            assert_eq!(ra.len(), n);
+            let post = eoi.posterior(&obs[a]);
+            for (i, row) in post.chunks(k).enumerate() {
+                assert!((row.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+                assert!((row[a] as f32 - ra[i]).abs() < 1e-6);
+            }
+            assert!(ra.iter().all(|&p| p > 0.5), "agent {a} recognised");
+        }
+    }
+}

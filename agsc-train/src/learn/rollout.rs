@@ -97,6 +97,7 @@ pub fn choose(
     mut rng: Option<&mut ChaCha8Rng>,
     out: &mut EnvActions,
 ) {
+    super::bank::flush_denormals();
     let sc = env.scenario();
     out.uav.clear();
     out.ugv.clear();

@@ -282,6 +282,21 @@ impl Trainer {
         }
     }
 
+    /// The fragment collected by the last [`Self::collect`].
+    pub fn buffer(&self) -> &Rollout {
+        &self.buf
+    }
+
+    /// Env `e`'s actions since its last reset.
+    pub fn history(&self, e: usize) -> &[ActionRow] {
+        &self.venv.history[e]
+    }
+
+    /// Seed env `e` was last reset with.
+    pub fn reset_seed_of(&self, e: usize) -> u64 {
+        self.venv.reset_seeds[e]
+    }
+
     /// Updates done so far.
     pub fn updates(&self) -> u64 {
         self.updates
@@ -350,6 +365,7 @@ impl Trainer {
     /// # Errors
     /// Inconsistent buffers (a bug) surface as [`LearnError`].
     pub fn update(&mut self) -> Result<(Option<EoiStats>, Vec<AgentStats>), TrainError> {
+        super::bank::flush_denormals();
         let cfg = &self.cfg;
         self.entropy_coef *= cfg.entropy_decay;
         if self.eoi.is_some() {
@@ -393,26 +409,7 @@ impl Trainer {
             eoi_stats = Some(st);
             intrinsic = Some(r);
         }
-        // Reward streams per agent, in critic order.
-        let streams: Vec<Vec<Vec<f32>>> = (0..k_n)
-            .map(|k| {
-                let mut own = buf.reward[k].clone();
-                if let Some(r) = &intrinsic {
-                    let w = self.eoi_coef as f32;
-                    own.iter_mut().zip(&r[k]).for_each(|(o, &ri)| *o += w * ri);
-                }
-                match cfg.algo.coop() {
-                    Coop::None => vec![own],
-                    Coop::Copo => vec![own, buf.nei[k].clone(), buf.global.clone()],
-                    Coop::Hcopo => vec![
-                        own,
-                        buf.uav[k].clone(),
-                        buf.car[k].clone(),
-                        buf.global.clone(),
-                    ],
-                }
-            })
-            .collect();
+        let streams = reward_streams(cfg, buf, intrinsic.as_deref(), self.eoi_coef);
         // Permutations shared by all agents (§5.4), drawn in a fixed order.
         let perm = |rng: &mut ChaCha8Rng| {
             let mut p: Vec<u32> = (0..n as u32).collect();
@@ -567,6 +564,39 @@ impl Trainer {
         }
         Ok(())
     }
+}
+
+/// The reward streams of every agent in critic order (§5.1 steps 5–7): `[r̃]`,
+/// `[r̃, nei_r, global_r]` (CoPO) or `[r̃, uav_r, car_r, global_r]` (h-CoPO), where
+/// `r̃ = r + ω_in·r_in` with i-EOI (only the own stream is shaped) and `r` otherwise.
+///
+/// # Shapes
+/// `intrinsic`: `[K][N]`; result `[K][C][N]`.
+pub fn reward_streams(
+    cfg: &TrainConfig,
+    buf: &Rollout,
+    intrinsic: Option<&[Vec<f32>]>,
+    eoi_coef: f64,
+) -> Vec<Vec<Vec<f32>>> {
+    (0..buf.reward.len())
+        .map(|k| {
+            let mut own = buf.reward[k].clone();
+            if let Some(r) = intrinsic {
+                let w = eoi_coef as f32;
+                own.iter_mut().zip(&r[k]).for_each(|(o, &ri)| *o += w * ri);
+            }
+            match cfg.algo.coop() {
+                Coop::None => vec![own],
+                Coop::Copo => vec![own, buf.nei[k].clone(), buf.global.clone()],
+                Coop::Hcopo => vec![
+                    own,
+                    buf.uav[k].clone(),
+                    buf.car[k].clone(),
+                    buf.global.clone(),
+                ],
+            }
+        })
+        .collect()
 }
 
 /// Creates (if needed) a run directory and writes its `config.toml`.

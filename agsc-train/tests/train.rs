@@ -1,0 +1,309 @@
+//! The learner end to end on the real environment: rollout buffer contents, reward streams,
+//! determinism across thread counts, exact resume, EOI shapes, and a short run that beats the
+//! random policy.
+
+use agsc_core::{Campus, Profile};
+use agsc_train::bench::ActionRng;
+use agsc_train::learn::checkpoint;
+use agsc_train::learn::config::{Algo, TrainConfig};
+use agsc_train::learn::eval::evaluate;
+use agsc_train::learn::train::{reward_streams, Trainer, UpdateLog};
+use agsc_train::scenario::load_env;
+use agsc_train::sim::Env;
+
+fn env() -> Env {
+    load_env(Campus::Purdue, Profile::Reference, None).unwrap()
+}
+
+/// A small but complete configuration (every plug-in runs, sizes shrunk for speed).
+fn small(algo: Algo) -> TrainConfig {
+    TrainConfig {
+        algo,
+        envs: 4,
+        t_horizon: 4 * 16,
+        steps: 4 * 16 * 3,
+        width: 24,
+        k_epochs: 2,
+        minibatch: 16,
+        w_epochs: 1,
+        eoi_width: 16,
+        eoi_minibatch: 64,
+        ..TrainConfig::default()
+    }
+}
+
+/// A log line without its wall-clock fields.
+fn strip(l: &UpdateLog) -> serde_json::Value {
+    let mut v = serde_json::to_value(l).unwrap();
+    let o = v.as_object_mut().unwrap();
+    for k in ["rollout_s", "update_s", "transitions_per_s"] {
+        assert!(o.remove(k).is_some(), "{k}");
+    }
+    v
+}
+
+#[test]
+fn buffer_shapes_done_flags_and_explicit_resets() {
+    let template = env();
+    let d = template.obs_dim();
+    let cfg = TrainConfig {
+        envs: 2,
+        t_horizon: 2 * 60,
+        ..small(Algo::Ippo)
+    };
+    let mut t = Trainer::new(cfg, &template).unwrap();
+    t.collect().unwrap();
+    // Fragment 1 = steps 1..60 of episode 1: no done, buffer matches a replay of env 0.
+    let b = t.buffer();
+    let (n_e, n) = (2, 120);
+    assert_eq!(b.len, 60);
+    assert_eq!(b.samples(), n);
+    for k in 0..4 {
+        assert_eq!(b.obs[k].len(), n * d);
+        assert_eq!(b.next_obs[k].len(), n * d);
+        assert_eq!(b.logp[k].len(), n);
+        assert!(b.logp[k].iter().all(|v| v.is_finite()));
+        assert_eq!(b.reward[k].len(), n);
+    }
+    assert_eq!(b.act_u[0].len(), 2 * n);
+    assert!(b.act_u[0].iter().all(|&a| a > 0.0 && a < 1.0));
+    assert!(b.act_u[2].is_empty());
+    assert_eq!(b.act_g[2].len(), n);
+    assert_eq!(b.masks[3].len(), n * 10);
+    assert!(b.dones.iter().all(|&x| !x));
+    let mut replay = template.clone();
+    replay.reset(t.reset_seed_of(0));
+    for (s, row) in t.history(0).iter().enumerate() {
+        let i = s * n_e;
+        assert_eq!(&b.obs[0][i * d..(i + 1) * d], replay.observation(0));
+        for g in 0..2 {
+            assert_eq!(&b.masks[2 + g][i * 10..(i + 1) * 10], replay.mask(g));
+            assert!(replay.mask(g)[b.act_g[2 + g][i] as usize]);
+        }
+        replay.step(&row.uav, &row.ugv).unwrap();
+        assert_eq!(
+            row.uav[1],
+            [b.act_u[1][2 * i] as f64, b.act_u[1][2 * i + 1] as f64]
+        );
+        let aux = replay.aux_rewards();
+        for k in 0..4 {
+            assert_eq!(b.reward[k][i], replay.rewards()[k] as f32);
+            assert_eq!(b.nei[k][i], aux.nei[k] as f32);
+            assert_eq!(b.uav[k][i], aux.uav[k] as f32);
+            assert_eq!(b.car[k][i], aux.car[k] as f32);
+            assert_eq!(&b.next_obs[k][i * d..(i + 1) * d], replay.observation(k));
+        }
+        assert_eq!(b.global[i], aux.global as f32);
+    }
+    // Fragment 2 = steps 61..120: the episode ends at step 100 (t = 39) in every env, the
+    // stored next observation is the terminal one, and the next step starts from a reset.
+    t.collect().unwrap();
+    let b = t.buffer();
+    let fresh = template.clone();
+    for tt in 0..60 {
+        for e in 0..n_e {
+            assert_eq!(b.dones[tt * n_e + e], tt == 39, "t {tt} env {e}");
+        }
+    }
+    let (i_done, i_next) = (39 * n_e, 40 * n_e);
+    for k in 0..4 {
+        assert_eq!(
+            &b.obs[k][i_next * d..(i_next + 1) * d],
+            fresh.observation(k)
+        );
+        assert_ne!(
+            &b.next_obs[k][i_done * d..(i_done + 1) * d],
+            &b.obs[k][i_next * d..(i_next + 1) * d]
+        );
+    }
+    assert_eq!(t.history(0).len(), 20);
+    assert_eq!(t.total_steps(), 240);
+}
+
+#[test]
+#[allow(clippy::needless_range_loop)]
+fn hcopo_streams_feed_the_right_critics() {
+    let template = env();
+    for algo in [Algo::IppoHcopo, Algo::HiMadrlCopo, Algo::HiMadrl] {
+        let cfg = small(algo);
+        let mut t = Trainer::new(cfg.clone(), &template).unwrap();
+        assert_eq!(t.agents[0].critics.c, algo.num_critics());
+        t.collect().unwrap();
+        let b = t.buffer();
+        let n = b.samples();
+        let r_in: Vec<Vec<f32>> = (0..4).map(|k| vec![0.25 * k as f32; n]).collect();
+        let s = reward_streams(&cfg, b, algo.eoi().then_some(&r_in[..]), 0.5);
+        for k in 0..4 {
+            let shaped: Vec<f32> = b.reward[k]
+                .iter()
+                .map(|&r| {
+                    if algo.eoi() {
+                        r + 0.5 * 0.25 * k as f32
+                    } else {
+                        r
+                    }
+                })
+                .collect();
+            assert_eq!(s[k][0], shaped, "own stream of agent {k} ({algo:?})");
+            match algo {
+                Algo::HiMadrlCopo => {
+                    assert_eq!(s[k][1], b.nei[k]);
+                    assert_eq!(s[k][2], b.global);
+                }
+                _ => {
+                    assert_eq!(s[k][1], b.uav[k]);
+                    assert_eq!(s[k][2], b.car[k]);
+                    assert_eq!(s[k][3], b.global);
+                }
+            }
+        }
+        // The streams differ from each other in this rollout (otherwise the test is vacuous).
+        assert!(b.uav[0] != b.car[0] && b.car[0] != b.reward[0]);
+    }
+}
+
+#[test]
+fn same_seed_same_run_regardless_of_threads() {
+    let template = env();
+    let run = |threads: usize, seed: u64| {
+        let cfg = TrainConfig {
+            threads,
+            seed,
+            ..small(Algo::HiMadrl)
+        };
+        let mut t = Trainer::new(cfg, &template).unwrap();
+        let logs: Vec<_> = (0..2).map(|_| strip(&t.iterate().unwrap())).collect();
+        (logs, t.state())
+    };
+    let a = run(1, 7);
+    let b = run(2, 7);
+    assert_eq!(a.0, b.0);
+    assert!(a.1 == b.1, "states differ");
+    let c = run(2, 8);
+    assert_ne!(a.0, c.0);
+    // The LCFs moved (the meta-gradient ran) and the log names them.
+    let phi = a.0[1]["agents"][0]["phi_deg"].as_f64().unwrap();
+    assert!(
+        phi.is_finite()
+            && phi
+                != Trainer::new(small(Algo::HiMadrl), &template)
+                    .unwrap()
+                    .agents[0]
+                    .lcf
+                    .as_ref()
+                    .unwrap()
+                    .phi_deg()
+    );
+    assert!(a.0[1]["eoi"]["accuracy"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn resume_from_a_checkpoint_is_bit_identical() {
+    let template = env();
+    for algo in [Algo::HiMadrl, Algo::Mappo] {
+        let cfg = TrainConfig {
+            t_horizon: 4 * 40,
+            ..small(algo)
+        };
+        let mut straight = Trainer::new(cfg.clone(), &template).unwrap();
+        let logs: Vec<_> = (0..4)
+            .map(|_| strip(&straight.iterate().unwrap()))
+            .collect();
+        let dir = std::env::temp_dir().join(format!("agsc-resume-{}-{algo:?}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("checkpoint.bin");
+        let mut first = Trainer::new(cfg.clone(), &template).unwrap();
+        let mut resumed_logs: Vec<_> = (0..2).map(|_| strip(&first.iterate().unwrap())).collect();
+        first.save(&dir).unwrap();
+        drop(first);
+        let (cfg2, state) = checkpoint::read(&path).unwrap();
+        assert_eq!(cfg2, cfg);
+        // The checkpoint is mid-episode (80 of 100 steps): the env histories are replayed.
+        assert_eq!(state.envs[0].actions.len(), 80);
+        let mut second = Trainer::restore(cfg2, state, &template).unwrap();
+        resumed_logs.extend((0..2).map(|_| strip(&second.iterate().unwrap())));
+        assert_eq!(logs, resumed_logs, "{algo:?}");
+        assert!(straight.state() == second.state(), "{algo:?} states differ");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[test]
+fn corrupt_or_truncated_checkpoints_are_rejected() {
+    let template = env();
+    let t = Trainer::new(small(Algo::Ippo), &template).unwrap();
+    let dir = std::env::temp_dir().join(format!("agsc-corrupt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    t.save(&dir).unwrap();
+    let path = dir.join("checkpoint.bin");
+    let mut bytes = std::fs::read(&path).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&path, &bytes).unwrap();
+    let e = checkpoint::read(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("checkpoint.bin") && e.contains("checksum"),
+        "{e}"
+    );
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let e = checkpoint::read(&path).unwrap_err().to_string();
+    assert!(e.contains("truncated"), "{e}");
+    std::fs::write(&path, b"hello").unwrap();
+    assert!(checkpoint::read(&path)
+        .unwrap_err()
+        .to_string()
+        .contains("magic"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// λ of the random policy (uniform UAV actions, uniform valid UGV choices), mean of 8 episodes.
+fn random_lambda(template: &Env) -> f64 {
+    let mut e = template.clone();
+    let mut rng = ActionRng::new(11);
+    let mut uav = vec![[0.0; 2]; 2];
+    let mut ugv = vec![0; 2];
+    let mut sum = 0.0;
+    for ep in 0..8 {
+        e.reset(ep);
+        loop {
+            rng.actions(&e, &mut uav, &mut ugv);
+            if e.step(&uav, &ugv).unwrap() {
+                break;
+            }
+        }
+        sum += e.metrics().lambda;
+    }
+    sum / 8.0
+}
+
+#[test]
+fn a_short_run_beats_the_random_policy() {
+    let template = env();
+    let random = random_lambda(&template);
+    let cfg = TrainConfig {
+        algo: Algo::Ippo,
+        envs: 16,
+        t_horizon: 512,
+        steps: 512 * 40,
+        width: 64,
+        k_epochs: 4,
+        // A larger step size than the paper's 2e-4 so that 20k transitions show learning.
+        actor_lr: 1e-3,
+        critic_lr: 1e-3,
+        seed: 3,
+        ..TrainConfig::default()
+    };
+    let mut t = Trainer::new(cfg, &template).unwrap();
+    t.run(None, false).unwrap();
+    let (report, _) = evaluate(&t.agents, &template, 4, 3).unwrap();
+    eprintln!(
+        "random λ {random:.3}, trained λ deterministic {:.3}, stochastic {:.3}",
+        report.lambda,
+        report.lambda_mean.unwrap()
+    );
+    assert!(
+        report.lambda > 1.4 * random,
+        "trained λ {} vs random λ {random}",
+        report.lambda
+    );
+}
