@@ -362,6 +362,12 @@ fn run(cli: Cli) -> Result<()> {
                 );
                 println!("{:.0} transitions/s", b.transitions_per_s);
                 println!("projected 1M transitions: {:.1} min", b.projected_1m_min);
+                if let Some(c) = b.cpu_s {
+                    println!(
+                        "CPU time {c:.2} s ({:.2} cores busy on average)",
+                        c / (b.rollout_s + b.update_s)
+                    );
+                }
             }
         }
         Command::Bench {

@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::bank::{add_l2, clip_norm, BankScratch, FlatAdam, Hidden, MlpBank};
+use super::bank::{clip_norm, BankScratch, FlatAdam, Hidden, MlpBank};
 use super::config::{Coop, TrainConfig};
 use super::gae::{gae, moments, normalize, GaeParams};
 use super::heads::{
@@ -457,8 +457,8 @@ impl Agent {
                     );
                 }
                 self.critics.backward(&mb.cx, &cdy, &mut s, &mut cgrad);
-                add_l2(&self.critics, &mut cgrad, cfg.critic_l2);
-                self.critic_opt.step(&mut self.critics.params, &cgrad);
+                self.critic_opt
+                    .step_with_l2(&mut self.critics, &cgrad, cfg.critic_l2);
                 steps += 1;
             }
         }

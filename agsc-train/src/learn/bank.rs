@@ -91,6 +91,10 @@ pub struct BankScratch {
     dz1: Vec<f32>,
     da0: Vec<f32>,
     batch: usize,
+    sparse: bool,
+    nz_start: Vec<u32>,
+    nz_idx: Vec<u32>,
+    nz_val: Vec<f32>,
 }
 
 /// `dst[m×n] (+)= lhs[m×k]·rhs[k×n]` on strided views (row stride, column stride), through
@@ -213,9 +217,170 @@ pub fn tanh_approx(x: f32) -> f32 {
     p / q
 }
 
+/// Whether the CPU has AVX2 (std caches the answer).
+#[inline]
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `fn $name` that runs the `#[inline(always)]` body `$body` compiled for AVX2 when the
+/// CPU has it and for the baseline target otherwise. The bodies only use exactly rounded
+/// elementwise operations (no fused multiply-add, no reassociation), so both builds give
+/// bit-identical results and the choice never changes a number.
+macro_rules! simd_kernel {
+    ($(#[$m:meta])* fn $name:ident / $avx:ident ($($a:ident: $t:ty),* $(,)?) = $body:ident) => {
+        $(#[$m])*
+        fn $name($($a: $t),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn $avx($($a: $t),*) {
+                    $body($($a),*)
+                }
+                if has_avx2() {
+                    // SAFETY: the CPU supports AVX2 (checked just above).
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        $avx($($a),*)
+                    };
+                    return;
+                }
+            }
+            $body($($a),*)
+        }
+    };
+}
+
+#[inline(always)]
+fn tanh_body(v: &mut [f32]) {
+    v.iter_mut().for_each(|x| *x = tanh_approx(*x));
+}
+
+#[inline(always)]
+fn tanh_back_body(g: &mut [f32], a: &[f32]) {
+    g.iter_mut().zip(a).for_each(|(g, &a)| *g *= 1.0 - a * a);
+}
+
+simd_kernel!(
+    /// `v ← tanh(v)`.
+    fn tanh_inplace / tanh_avx2(v: &mut [f32]) = tanh_body
+);
+simd_kernel!(
+    /// `g ← g ⊙ (1 − a²)`.
+    fn tanh_back / tanh_back_avx2(g: &mut [f32], a: &[f32]) = tanh_back_body
+);
+
+/// Row-sparse first layer: `out[r] += Σ_{j ∈ nz(r)} val_j · w0[idx_j]` (rows of `w0` and `out`
+/// have width `n`; row r's nonzeros are `start[r]..start[r+1]`).
+#[inline(always)]
+fn sparse_fwd_body(start: &[u32], idx: &[u32], val: &[f32], w0: &[f32], n: usize, out: &mut [f32]) {
+    for r in 0..start.len() - 1 {
+        let o = &mut out[r * n..(r + 1) * n];
+        for j in start[r] as usize..start[r + 1] as usize {
+            let (i, x) = (idx[j] as usize, val[j]);
+            let w = &w0[i * n..(i + 1) * n];
+            o.iter_mut().zip(w).for_each(|(o, &w)| *o += x * w);
+        }
+    }
+}
+
+/// Row-sparse first-layer weight gradient: `dw0[idx_j] += val_j · dz[r]` over the nonzeros.
+#[inline(always)]
+fn sparse_bwd_body(start: &[u32], idx: &[u32], val: &[f32], dz: &[f32], n: usize, dw0: &mut [f32]) {
+    for r in 0..start.len() - 1 {
+        let g = &dz[r * n..(r + 1) * n];
+        for j in start[r] as usize..start[r + 1] as usize {
+            let (i, x) = (idx[j] as usize, val[j]);
+            let d = &mut dw0[i * n..(i + 1) * n];
+            d.iter_mut().zip(g).for_each(|(d, &g)| *d += x * g);
+        }
+    }
+}
+
+simd_kernel!(
+    /// See [`sparse_fwd_body`].
+    fn sparse_fwd / sparse_fwd_avx2(
+        start: &[u32],
+        idx: &[u32],
+        val: &[f32],
+        w0: &[f32],
+        n: usize,
+        out: &mut [f32],
+    ) = sparse_fwd_body
+);
+simd_kernel!(
+    /// See [`sparse_bwd_body`].
+    fn sparse_bwd / sparse_bwd_avx2(
+        start: &[u32],
+        idx: &[u32],
+        val: &[f32],
+        dz: &[f32],
+        n: usize,
+        dw0: &mut [f32],
+    ) = sparse_bwd_body
+);
+
+/// Adam moments and parameter step; `k = [β₁, β₂, eps, step size, √(1 − β₂ᵗ)]`.
+#[inline(always)]
+fn adam_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 5]) {
+    let [b1, b2, eps, step, bc2_sqrt] = k;
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
+    }
+}
+
+/// [`adam_body`] on the gradient `g + 2·l2·p` (L2 penalty on these parameters, fused).
+#[inline(always)]
+fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 6]) {
+    let [b1, b2, eps, step, bc2_sqrt, l2] = k;
+    let two_l2 = 2.0 * l2;
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let g = g + two_l2 * *p;
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
+    }
+}
+
+simd_kernel!(
+    /// See [`adam_l2_body`].
+    fn adam_l2_kernel / adam_l2_avx2(
+        p: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: [f32; 6],
+    ) = adam_l2_body
+);
+
+simd_kernel!(
+    /// See [`adam_body`].
+    fn adam_kernel / adam_avx2(
+        p: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: [f32; 5],
+    ) = adam_body
+);
+
+/// Inputs whose fraction of nonzeros is below this go through the row-sparse first layer
+/// (observations zero every entity outside the observation range: ≈ 7 % nonzero on Purdue,
+/// ≈ 23 % on NCSU); denser batches use the dense `gemm` kernel.
+pub const SPARSE_MAX_DENSITY: f64 = 0.3;
+
 fn activate(v: &mut [f32], hidden: Hidden) {
     match hidden {
-        Hidden::Tanh => v.iter_mut().for_each(|x| *x = tanh_approx(*x)),
+        Hidden::Tanh => tanh_inplace(v),
         Hidden::Relu => v.iter_mut().for_each(|x| *x = x.max(0.0)),
     }
 }
@@ -223,7 +388,7 @@ fn activate(v: &mut [f32], hidden: Hidden) {
 /// `g ← g ⊙ act'(a)` from the activation values `a`.
 fn activate_back(g: &mut [f32], a: &[f32], hidden: Hidden) {
     match hidden {
-        Hidden::Tanh => g.iter_mut().zip(a).for_each(|(g, &a)| *g *= 1.0 - a * a),
+        Hidden::Tanh => tanh_back(g, a),
         Hidden::Relu => g
             .iter_mut()
             .zip(a)
@@ -324,7 +489,26 @@ impl MlpBank {
         s.a1.resize(c * b * h, 0.0);
         s.y.resize(c * b * out, 0.0);
         fill_rows(&mut s.a0, b, &p[o.b0..o.w1]);
-        mm(b, ch, d, &mut s.a0, ch, true, x, d, 1, &p[..o.b0], ch, 1);
+        let nnz = x.iter().filter(|&&v| v != 0.0).count();
+        s.sparse = (nnz as f64) < SPARSE_MAX_DENSITY * (b * d) as f64;
+        if s.sparse {
+            s.nz_start.clear();
+            s.nz_idx.clear();
+            s.nz_val.clear();
+            s.nz_start.push(0);
+            for row in x.chunks_exact(d) {
+                for (i, &v) in row.iter().enumerate() {
+                    if v != 0.0 {
+                        s.nz_idx.push(i as u32);
+                        s.nz_val.push(v);
+                    }
+                }
+                s.nz_start.push(s.nz_idx.len() as u32);
+            }
+            sparse_fwd(&s.nz_start, &s.nz_idx, &s.nz_val, &p[..o.b0], ch, &mut s.a0);
+        } else {
+            mm(b, ch, d, &mut s.a0, ch, true, x, d, 1, &p[..o.b0], ch, 1);
+        }
         activate(&mut s.a0, self.hidden);
         for k in 0..c {
             let a1 = &mut s.a1[k * b * h..(k + 1) * b * h];
@@ -403,20 +587,32 @@ impl MlpBank {
         }
         activate_back(&mut s.da0, &s.a0, self.hidden);
         // dW0 = Xᵀ·dZ0, db0 = Σ_b dZ0.
-        mm(
-            d,
-            ch,
-            b,
-            &mut grad[..o.b0],
-            ch,
-            false,
-            x,
-            1,
-            d,
-            &s.da0,
-            ch,
-            1,
-        );
+        if s.sparse {
+            grad[..o.b0].fill(0.0);
+            sparse_bwd(
+                &s.nz_start,
+                &s.nz_idx,
+                &s.nz_val,
+                &s.da0,
+                ch,
+                &mut grad[..o.b0],
+            );
+        } else {
+            mm(
+                d,
+                ch,
+                b,
+                &mut grad[..o.b0],
+                ch,
+                false,
+                x,
+                1,
+                d,
+                &s.da0,
+                ch,
+                1,
+            );
+        }
         col_sums(&s.da0, b, ch, &mut grad[o.b0..o.w1]);
     }
 
@@ -578,15 +774,44 @@ impl FlatAdam {
         let bc1 = 1.0 - b1.powi(self.t);
         let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
         let step = self.lr / bc1;
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grad)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
+        adam_kernel(
+            params,
+            grad,
+            &mut self.m,
+            &mut self.v,
+            [b1, b2, eps, step, bc2_sqrt],
+        );
+    }
+}
+
+impl FlatAdam {
+    /// One step of [`Self::step`] on the gradient of `loss + l2·Σ_W ‖W‖²` over the bank's
+    /// weight matrices (biases excluded), i.e. [`add_l2`] and the step fused in one pass.
+    ///
+    /// Panics if the lengths differ from the state's.
+    pub fn step_with_l2(&mut self, bank: &mut MlpBank, grad: &[f32], l2: f32) {
+        assert_eq!(bank.params.len(), self.m.len(), "adam parameters");
+        assert_eq!(grad.len(), self.m.len(), "adam gradient");
+        self.t += 1;
+        let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
+        let bc1 = 1.0 - b1.powi(self.t);
+        let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
+        let step = self.lr / bc1;
+        let weights = bank.weight_ranges();
+        let mut start = 0;
+        for r in weights
+            .iter()
+            .cloned()
+            .chain(std::iter::once(bank.params.len()..bank.params.len()))
         {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
+            // The bias block before this weight block, then the weight block.
+            let (p, g) = (&mut bank.params[start..r.start], &grad[start..r.start]);
+            let (m, v) = (&mut self.m[start..r.start], &mut self.v[start..r.start]);
+            adam_kernel(p, g, m, v, [b1, b2, eps, step, bc2_sqrt]);
+            let (p, g) = (&mut bank.params[r.clone()], &grad[r.clone()]);
+            let (m, v) = (&mut self.m[r.clone()], &mut self.v[r.clone()]);
+            adam_l2_kernel(p, g, m, v, [b1, b2, eps, step, bc2_sqrt, l2]);
+            start = r.end;
         }
     }
 }
@@ -665,34 +890,72 @@ mod tests {
                 bank.import_headnet(k, n).unwrap();
                 assert_eq!(bank.export_layers(k)[..2], n.export()[..2]);
             }
-            let x = batch(b, d);
-            let mut s = BankScratch::default();
-            bank.forward(&x, b, &mut s);
-            let wts: Vec<f32> = (0..3 * b).map(|i| 0.3 + i as f32 * 0.1).collect();
-            let mut grad = vec![0.0; bank.num_params()];
-            bank.backward(&x, &wts, &mut s, &mut grad);
-            let mut mine = bank.clone();
-            mine.params = grad;
-            for (k, n) in nets.iter().enumerate() {
-                let xt = dev.tensor_from_vec(x.clone(), (b, d));
-                let y = n.forward_flat(xt.trace(n.alloc_grads()));
-                for (r, v) in y.as_vec().iter().enumerate() {
-                    assert!((v - s.y[k * b + r]).abs() < 1e-5, "{hidden:?} out {k} {r}");
-                }
-                let w = dev.tensor_from_vec(wts[k * b..(k + 1) * b].to_vec(), (b,));
-                let g = NetGrads::collect(n, &(y * w).sum::<(), _>().backward());
-                let want = g.layers;
-                let got = mine.export_layers(k);
-                for (li, (gw, gb)) in want.iter().enumerate() {
-                    for (a, e) in got[li].weight.iter().zip(gw) {
-                        assert!((a - e).abs() < 1e-4, "{hidden:?} net {k} layer {li} w");
+            for x in [batch(b, d), sparse_batch(b, d)] {
+                let mut s = BankScratch::default();
+                bank.forward(&x, b, &mut s);
+                let wts: Vec<f32> = (0..3 * b).map(|i| 0.3 + i as f32 * 0.1).collect();
+                let mut grad = vec![0.0; bank.num_params()];
+                bank.backward(&x, &wts, &mut s, &mut grad);
+                let mut mine = bank.clone();
+                mine.params = grad;
+                for (k, n) in nets.iter().enumerate() {
+                    let xt = dev.tensor_from_vec(x.clone(), (b, d));
+                    let y = n.forward_flat(xt.trace(n.alloc_grads()));
+                    for (r, v) in y.as_vec().iter().enumerate() {
+                        assert!((v - s.y[k * b + r]).abs() < 1e-5, "{hidden:?} out {k} {r}");
                     }
-                    for (a, e) in got[li].bias.iter().zip(gb) {
-                        assert!((a - e).abs() < 1e-4, "{hidden:?} net {k} layer {li} b");
+                    let w = dev.tensor_from_vec(wts[k * b..(k + 1) * b].to_vec(), (b,));
+                    let g = NetGrads::collect(n, &(y * w).sum::<(), _>().backward());
+                    let want = g.layers;
+                    let got = mine.export_layers(k);
+                    for (li, (gw, gb)) in want.iter().enumerate() {
+                        for (a, e) in got[li].weight.iter().zip(gw) {
+                            assert!((a - e).abs() < 1e-4, "{hidden:?} net {k} layer {li} w");
+                        }
+                        for (a, e) in got[li].bias.iter().zip(gb) {
+                            assert!((a - e).abs() < 1e-4, "{hidden:?} net {k} layer {li} b");
+                        }
                     }
                 }
             }
         }
+    }
+
+    /// 80 % zeros: the row-sparse first layer is taken (and gives the same answers above).
+    fn sparse_batch(b: usize, d: usize) -> Vec<f32> {
+        let x: Vec<f32> = batch(b, d)
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| if i % 5 == 2 { v } else { 0.0 })
+            .collect();
+        let bank = MlpBank::new(1, d, 3, 1, Hidden::Tanh, 0);
+        let mut s = BankScratch::default();
+        bank.forward(&x, b, &mut s);
+        assert!(s.sparse);
+        bank.forward(&batch(b, d), b, &mut s);
+        assert!(!s.sparse);
+        x
+    }
+
+    #[test]
+    fn fused_l2_step_equals_add_l2_then_step() {
+        let mut a = MlpBank::new(2, 5, 4, 3, Hidden::Tanh, 3);
+        let mut b = a.clone();
+        let g: Vec<f32> = (0..a.num_params())
+            .map(|i| ((i * 13 % 7) as f32 - 3.0) * 0.1)
+            .collect();
+        let (mut oa, mut ob) = (
+            FlatAdam::new(a.num_params(), 0.01),
+            FlatAdam::new(b.num_params(), 0.01),
+        );
+        for _ in 0..3 {
+            let mut g2 = g.clone();
+            add_l2(&a, &mut g2, 0.05);
+            oa.step(&mut a.params, &g2);
+            ob.step_with_l2(&mut b, &g, 0.05);
+        }
+        assert_eq!(a.params, b.params);
+        assert_eq!(oa, ob);
     }
 
     #[test]

@@ -627,6 +627,21 @@ pub struct TrainBench {
     pub transitions_per_s: f64,
     /// Projected wall-clock minutes for 1,000,000 transitions (489 updates at 2048).
     pub projected_1m_min: f64,
+    /// Process CPU seconds (all threads) over the timed updates; with other jobs on the
+    /// machine this is steadier than wall-clock time.
+    pub cpu_s: Option<f64>,
+}
+
+/// CPU seconds (user + system, all threads) of this process so far, from `/proc/self/stat`
+/// (Linux; `None` elsewhere).
+pub fn process_cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // USER_HZ is 100 on every Linux configuration in use.
+    Some(ticks / 100.0)
 }
 
 /// Times `updates` iterations (rollout + update) of `cfg` after one warm-up iteration.
@@ -640,6 +655,7 @@ pub fn bench_train(
 ) -> Result<TrainBench, TrainError> {
     let mut t = Trainer::new(cfg, template)?;
     t.iterate()?;
+    let cpu0 = process_cpu_seconds();
     let (mut r, mut u) = (0.0, 0.0);
     for _ in 0..updates {
         let l = t.iterate()?;
@@ -659,6 +675,7 @@ pub fn bench_train(
         update_s: u,
         transitions_per_s: tps,
         projected_1m_min: (full.total_updates() * t.cfg.t_horizon as u64) as f64 / tps / 60.0,
+        cpu_s: cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a),
     })
 }
 
