@@ -307,3 +307,33 @@ fn a_short_run_beats_the_random_policy() {
         report.lambda
     );
 }
+
+#[test]
+fn mappo_critics_read_the_union_state_and_normalise_values() {
+    use agsc_train::learn::train::union_states;
+    let template = env();
+    let d = template.obs_dim();
+    let mut t = Trainer::new(small(Algo::Mappo), &template).unwrap();
+    assert!(t
+        .agents
+        .iter()
+        .all(|a| a.value_norm.is_some() && a.critics.c == 1));
+    let before = t.agents[0].value_norm.clone().unwrap().mean_var();
+    t.iterate().unwrap();
+    let b = t.buffer();
+    let u = union_states(&b.obs, d);
+    assert_eq!(u.len(), b.samples() * d);
+    for i in 0..b.samples() {
+        for j in 0..d {
+            let m = (0..4).map(|k| b.obs[k][i * d + j]).fold(f32::MIN, f32::max);
+            assert_eq!(u[i * d + j], m);
+        }
+    }
+    // The union sees more than any single agent (partial observability).
+    let nz = |v: &[f32]| v.iter().filter(|&&x| x != 0.0).count();
+    assert!(nz(&u) > nz(&b.obs[0]));
+    // One update moved the normaliser to the scale of the λ-returns.
+    let after = t.agents[0].value_norm.clone().unwrap().mean_var();
+    assert_ne!(before, after);
+    assert!(after.0.is_finite() && after.1 >= 1e-2);
+}

@@ -376,23 +376,10 @@ impl Trainer {
         let d = buf.obs_dim;
         let k_n = self.agents.len();
         // Centralised critic input (MAPPO): the max-pooled union of the agents' observations.
-        let union = |src: &Vec<Vec<f32>>| -> Vec<f32> {
-            let mut out = vec![0.0f32; n * d];
-            let mut all = vec![0.0f32; k_n * d];
-            for i in 0..n {
-                for k in 0..k_n {
-                    all[k * d..(k + 1) * d].copy_from_slice(&src[k][i * d..(i + 1) * d]);
-                }
-                // Buffer sizes match by construction.
-                agsc_core::obs::union_state(&all, &mut out[i * d..(i + 1) * d])
-                    .expect("union state buffer sizes");
-            }
-            out
-        };
         let central = cfg
             .algo
             .centralised()
-            .then(|| (union(&buf.obs), union(&buf.next_obs)));
+            .then(|| (union_states(&buf.obs, d), union_states(&buf.next_obs, d)));
         // i-EOI: train the classifier on o′, then the intrinsic reward on o.
         let mut eoi_stats = None;
         let mut intrinsic = None;
@@ -564,6 +551,27 @@ impl Trainer {
         }
         Ok(())
     }
+}
+
+/// The centralised critic input of MAPPO: per sample, the element-wise maximum of the K
+/// agents' observations (`agsc_core::obs::union_state`).
+///
+/// # Shapes
+/// `per_agent[k]`: `[N][obs]` → `[N][obs]`.
+pub fn union_states(per_agent: &[Vec<f32>], d: usize) -> Vec<f32> {
+    let k_n = per_agent.len();
+    let n = per_agent.first().map_or(0, |v| v.len() / d);
+    let mut out = vec![0.0f32; n * d];
+    let mut all = vec![0.0f32; k_n * d];
+    for i in 0..n {
+        for (k, src) in per_agent.iter().enumerate() {
+            all[k * d..(k + 1) * d].copy_from_slice(&src[i * d..(i + 1) * d]);
+        }
+        // Buffer sizes match by construction.
+        agsc_core::obs::union_state(&all, &mut out[i * d..(i + 1) * d])
+            .expect("union state buffer sizes");
+    }
+    out
 }
 
 /// The reward streams of every agent in critic order (§5.1 steps 5–7): `[r̃]`,
@@ -789,6 +797,11 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
     let env = template_env(&cfg)?;
     let mut t = Trainer::new(cfg, &env)?;
     prepare_run_dir(&dir, &t.cfg)?;
+    // A log left by an earlier run that never wrote a checkpoint belongs to nothing.
+    let log = dir.join("log.jsonl");
+    if log.exists() {
+        std::fs::remove_file(&log).map_err(|source| TrainError::Io { path: log, source })?;
+    }
     t.run(Some(&dir), req.progress)?;
     Ok(dir)
 }
