@@ -59,7 +59,7 @@ enum Command {
         /// Parallel environments (default 32).
         #[arg(long)]
         envs: Option<usize>,
-        /// Run directory (default runs/<algo>-<campus>-s<seed>).
+        /// Run directory (default `runs/<algo>-<campus>-s<seed>`).
         #[arg(long)]
         out: Option<PathBuf>,
         /// TOML file with any subset of the training configuration.

@@ -27,7 +27,7 @@
 //! | `b2` | `C × [out]` | |
 //!
 //! Initialisation is PyTorch's `nn.Linear` default (U(−1/√fan_in, 1/√fan_in) for weights and
-//! biases). Network c of a bank is exactly the function of a [`HeadNet`](super::nets::HeadNet)
+//! biases). Network c of a bank is exactly the function of a [`HeadNet`]
 //! with the same weights ([`MlpBank::import_headnet`] converts).
 //!
 //! # Shapes

@@ -142,7 +142,7 @@ pub fn write(path: &Path, cfg: &TrainConfig, state: &TrainState) -> Result<(), C
     Ok(())
 }
 
-/// Reads a checkpoint written by [`write`].
+/// Reads a checkpoint written by [`write()`].
 ///
 /// # Errors
 /// [`CheckpointError::Io`] (e.g. missing file) or [`CheckpointError::Corrupt`], naming the file.

@@ -12,6 +12,19 @@
 //! | [`gae`] | GAE(γ, λ) over `[T, E]` fragments with done cuts; normalisation (§5.2, §5.3) |
 //! | [`ppo`] | clipped surrogate, entropy bonus, critic loss + L2, grad-norm clipping, diagnostics (§5.4) |
 //! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3, scalar Adam (§7.2–§7.4) |
+//! | [`bank`] | the training hot path: fused hand-differentiated MLP banks on `gemm`, flat Adam |
+//! | [`heads`] | losses on bank outputs (PPO surrogate, Beta / categorical, MSE, EOI) with analytic gradients |
+//! | [`config`] | [`TrainConfig`](config::TrainConfig) with documented defaults, `--algo` presets |
+//! | [`rollout`] | vectorised lock-step rollouts, seeded per-env sampling, the fragment buffer (§2, §4) |
+//! | [`eoi`] | i-EOI classifier training and intrinsic reward (§6) |
+//! | [`agent`] | one agent's update: GAE, A / A_CO, PPO epochs, critic bank, LCF meta-gradient (§5, §7) |
+//! | [`train`] | the loop, one update, JSON-lines log, progress bar, `agsc train`, `agsc bench train` |
+//! | [`checkpoint`] | atomic, checksummed, resumable checkpoints |
+//! | [`eval`] | deterministic + stochastic evaluation, replayable action files (§9) |
+//!
+//! The dfdx networks of [`nets`] (with [`dist`], [`ppo`], [`optim`]) are the readable reference
+//! implementation; the trainer runs the same functions through [`bank`] and [`heads`], whose
+//! tests check every output and gradient against them.
 //!
 //! # Using dfdx here
 //! * Parameters are plain runtime-shaped tensors (dfdx's `Linear` and optimisers want
@@ -23,7 +36,7 @@
 //!   `retaped` copies elsewhere; gradients meet through the tensor id). Never combine a tensor
 //!   with itself in one binary op (`x * x` panics in backward): use `square()`.
 //!
-//! # Measured cost (notes, not assertions)
+//! # Measured cost of the dfdx path (notes, not assertions)
 //! `cargo test --release -p agsc-train learn::ppo::tests::timing -- --ignored --nocapture`,
 //! `RAYON_NUM_THREADS=1`, one core of the 2-core dev machine (shared with other jobs, so the
 //! minimum over 100 iterations is reported), default sizes (obs 316, width 150), one 64-sample
@@ -49,7 +62,9 @@
 //! UGV, ≈ 5.4 s per update for 2 + 2 agents, ≈ 44 min single-threaded for 489 updates
 //! (1M transitions), ≈ 22 min with the agents spread over 2 cores, before rollouts and EOI.
 //! The critics are ≈ 65 % of it, so fusing the 4 critics of an agent (one batched matmul per
-//! layer) is the next lever toward the 20-minute target.
+//! layer) is the next lever toward the 20-minute target. That is what [`bank`] does (plus a
+//! row-sparse first layer and hand-written backward passes); its measured throughput is in
+//! `BENCHMARKS-train.md`.
 
 pub mod agent;
 pub mod bank;
