@@ -46,7 +46,7 @@
 //! * `std` (off by default): the `host` module, helpers for building blobs from plain `f32`
 //!   weights and quantising them. Vehicle builds leave it off; the crate is then `no_std` and alloc-free.
 
-#![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![cfg_attr(not(any(test, feature = "std", feature = "host")), no_std)]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
@@ -55,7 +55,14 @@ use core::fmt;
 pub use agsc_core::blob::{AgentKind, BlobError, Precision};
 use agsc_core::blob::{Head, Layer, PolicyBlob, Weights};
 
-#[cfg(feature = "std")]
+#[cfg(all(feature = "std", feature = "embedded"))]
+compile_error!(
+    "features `std` and `embedded` cannot be enabled together (mavlink's readers exclude each other)"
+);
+
+#[cfg(any(feature = "std", feature = "embedded"))]
+pub mod agent;
+#[cfg(feature = "host")]
 pub mod host;
 pub mod mlp;
 
