@@ -1,0 +1,117 @@
+//! Self-test: runs the embedded policies on the embedded observations, prints the actions over
+//! semihosting and exits 0 only if every action is bit-identical to the host runtime's.
+//! Also prints the cost of one forward (DWT cycles if modelled; SysTick ticks and calibrated
+//! instructions, exact under QEMU `-icount shift=0`) and the agent's memory.
+//!
+//! `cargo run --release` (QEMU runner in `.cargo/config.toml`).
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use cortex_m_semihosting::hprintln;
+use firmware_example::{data, Cases, Counters, Expected};
+use panic_semihosting as _;
+
+use agsc_infer::agent::DefaultAgent;
+use agsc_infer::{Action, Policy, Scratch};
+
+/// Runs one blob's cases; returns (cases, mismatches).
+fn run(name: &str, blob: &[u8], cases: &[u8], counters: &mut Counters) -> (usize, usize) {
+    let policy = match Policy::from_bytes(blob) {
+        Ok(p) => p,
+        Err(e) => {
+            hprintln!("{}: blob rejected: {}", name, e);
+            return (1, 1);
+        }
+    };
+    let cases = Cases::new(cases, policy.obs_dim(), policy.mask_len());
+    let mut scratch = Scratch::<316>::new();
+    let mut obs = [0.0f32; 316];
+    let mut mask = [false; 16];
+    let (dim, n) = (policy.obs_dim(), policy.mask_len());
+    let mut bad = 0;
+    for i in 0..cases.len() {
+        let Some(expected) = cases.get(i, &mut obs, &mut mask) else {
+            hprintln!("{} case {}: malformed", name, i);
+            bad += 1;
+            continue;
+        };
+        let mut result = None;
+        let cost = counters.measure(|| {
+            result = Some(policy.act(&obs[..dim], &mask[..n], &mut scratch));
+        });
+        let got = match result {
+            Some(Ok(Action::Uav { heading, speed })) => {
+                Some(Expected::Uav(heading.to_bits(), speed.to_bits()))
+            }
+            Some(Ok(Action::Ugv { choice })) => Some(Expected::Ugv(choice)),
+            _ => None,
+        };
+        let ok = got == Some(expected);
+        bad += usize::from(!ok);
+        match got {
+            Some(Expected::Uav(h, s)) => hprintln!(
+                "{} case {}: heading {:08x} ({}) speed {:08x} ({}) {} | {} ticks ≈ {} instr, dwt {}",
+                name, i, h, f32::from_bits(h), s, f32::from_bits(s),
+                if ok { "== host" } else { "!= HOST" },
+                cost.systick_ticks, counters.instructions(cost), cost.dwt_cycles
+            ),
+            Some(Expected::Ugv(c)) => hprintln!(
+                "{} case {}: choice {} {} | {} ticks ≈ {} instr, dwt {}",
+                name, i, c, if ok { "== host" } else { "!= HOST" },
+                cost.systick_ticks, counters.instructions(cost), cost.dwt_cycles
+            ),
+            None => hprintln!("{} case {}: policy error {:?} (host: {:?})", name, i, result, expected),
+        }
+    }
+    (cases.len(), bad)
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(cp) = cortex_m::Peripherals::take() else {
+        firmware_example::exit(false)
+    };
+    let mut counters = Counters::new(cp.SYST, cp.DCB, cp.DWT);
+    hprintln!(
+        "agsc firmware self-test (Cortex-M4F); calibration: {} instructions per SysTick tick",
+        counters.instructions_per_tick
+    );
+    hprintln!(
+        "memory: DefaultAgent {} B, Scratch<316> {} B (on the stack)",
+        core::mem::size_of::<DefaultAgent<'static>>(),
+        core::mem::size_of::<Scratch<316>>()
+    );
+    let mut total = 0;
+    let mut bad = 0;
+    for (name, blob, cases) in [
+        ("uav_i8", data::UAV_I8, data::UAV_I8_CASES),
+        ("uav_f32", data::UAV_F32, data::UAV_F32_CASES),
+        ("ugv_i8", data::UGV_I8, data::UGV_I8_CASES),
+    ] {
+        let (n, b) = run(name, blob, cases, &mut counters);
+        total += n;
+        bad += b;
+    }
+    let load = counters.measure(|| Policy::from_bytes(data::UAV_I8).is_ok());
+    hprintln!(
+        "Policy::from_bytes(uav_i8, {} B): {} ticks ≈ {} instr",
+        data::UAV_I8.len(),
+        load.systick_ticks,
+        counters.instructions(load)
+    );
+    if bad == 0 && total > 0 {
+        hprintln!(
+            "self-test PASSED: {} cases bit-identical to the host runtime",
+            total
+        );
+        firmware_example::exit(true)
+    } else {
+        hprintln!(
+            "self-test FAILED: {} of {} cases differ from the host runtime",
+            bad,
+            total
+        );
+        firmware_example::exit(false)
+    }
+}
