@@ -40,7 +40,9 @@ fn main() {
             .encode(precision)
             .expect("example blob encodes");
         fs::write(out.join(format!("{name}.agsc")), &bytes).expect("write blob");
-        fs::write(out.join(format!("{name}.cases")), cases(&bytes, seed)).expect("write cases");
+        let (obs, expected) = cases(&bytes, seed);
+        fs::write(out.join(format!("{name}.obs")), obs).expect("write observations");
+        fs::write(out.join(format!("{name}.expected")), expected).expect("write actions");
     }
     let fly = match env::var_os("AGSC_FIRMWARE_BLOB") {
         Some(path) => {
@@ -54,10 +56,12 @@ fn main() {
     fs::write(out.join("fly.agsc"), fly).expect("write fly blob");
 }
 
-/// `CASES` observations with the host runtime's actions:
-/// `u32 count`, then per case `obs_dim × f32`, `mask_len × u8`, `u8 tag` (0 UAV, 1 UGV),
-/// `u32, u32` (UAV: heading and speed bits; UGV: choice, 0). All little-endian.
-fn cases(bytes: &[u8], seed: u64) -> Vec<u8> {
+/// `CASES` observations and the host runtime's actions for them, as two files:
+/// observations `u32 count`, then per case `obs_dim × f32`, `mask_len × u8`; actions per case
+/// `u8 tag` (0 UAV, 1 UGV), `u32, u32` (UAV: heading and speed bits; UGV: choice, 0). All
+/// little-endian. The same agent and seed give the same observations (the f32 and int8 UAV
+/// blobs share theirs in flash).
+fn cases(bytes: &[u8], seed: u64) -> (Vec<u8>, Vec<u8>) {
     let policy = Policy::from_bytes(bytes).expect("valid blob");
     let blob = policy.blob();
     let params = blob.obs_params();
@@ -70,6 +74,7 @@ fn cases(bytes: &[u8], seed: u64) -> Vec<u8> {
     let mut rng = SplitMix64(seed ^ 0xF1F0);
     let mut scratch = Scratch::<316>::new();
     let mut out = (CASES as u32).to_le_bytes().to_vec();
+    let mut actions = Vec::new();
     for case in 0..CASES {
         // Cluster the vehicles around a random centre (so teammates and PoIs are in range) in
         // all but the first case, where they are spread over the campus.
@@ -127,9 +132,9 @@ fn cases(bytes: &[u8], seed: u64) -> Vec<u8> {
             Action::Uav { heading, speed } => (0u8, heading.to_bits(), speed.to_bits()),
             Action::Ugv { choice } => (1, u32::from(choice), 0),
         };
-        out.push(tag);
-        out.extend_from_slice(&a.to_le_bytes());
-        out.extend_from_slice(&b.to_le_bytes());
+        actions.push(tag);
+        actions.extend_from_slice(&a.to_le_bytes());
+        actions.extend_from_slice(&b.to_le_bytes());
     }
-    out
+    (out, actions)
 }

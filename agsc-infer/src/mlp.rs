@@ -17,13 +17,12 @@
 //! `tanhf`. On x86-64 (baseline SSE2) f32 takes ≈ 8 µs and int8 ≈ 10 µs (`benches/forward.rs`,
 //! `examples/forward_timing.rs`): without SSSE3/AVX2 the int8 path has to widen to 16 bits, so it
 //! is not faster than f32 on the host. On a Cortex-M4 (QEMU `mps2-an386` with `-icount`, so
-//! instructions rather than cycles) the int8 forward executes ≈ 310k instructions and the f32
-//! forward ≈ 380k, with bit-identical results to the host. The int8 inner loop is `ldrsb` +
-//! `smlabb`, one MAC at a time (≈ 3.4 instructions per MAC). Reaching ≤ 100k cycles needs the
-//! dual 16-bit MAC `smlad`: load 4 weight bytes with one `ldr`, split them with `sxtb16` /
-//! `sxtb16 ror #8` into (w0, w2) and (w1, w3), and keep the quantised activations in the scratch
-//! as `i16` in the matching (x0, x2), (x1, x3) order — no blob format change, but inline assembly
-//! (the Arm DSP intrinsics are unstable), so a small `#[allow(unsafe_code)]` kernel.
+//! instructions rather than cycles) the f32 forward executes ≈ 373k instructions. The int8
+//! forward was ≈ 317k with `ldrsb` + `smlabb` (one MAC at a time, ≈ 3.4 instructions per MAC);
+//! with the dual 16-bit MAC kernel [`dot_i8_rows3`] (`sxtb16` + `smlad`, 3 rows per block, the
+//! inputs split once per block) it is ≈ 180k, bit-identical to the host (`firmware-example`'s
+//! self-test, `BENCHMARKS.md`). What remains besides the ≈ 1.7 instructions per MAC is the
+//! input quantisation, the rescaling and the 300 `tanhf`.
 //!
 //! # Shapes
 //!
@@ -147,6 +146,115 @@ pub fn dot_i8_rows(rows: [&[u8]; I8_ROWS], q: &[i8]) -> [i32; I8_ROWS] {
     acc
 }
 
+/// Rows per block of the dual-MAC kernel [`dot_i8_rows3`] (32-bit Arm).
+pub const SMLAD_ROWS: usize = 3;
+
+/// [`dot_i8`] for three rows of `q.len()` bytes each: the portable definition of
+/// [`dot_i8_rows3`]. Returns zeros if a row is shorter than `q`.
+pub fn dot_i8_rows3_portable(rows: [&[u8]; SMLAD_ROWS], q: &[i8]) -> [i32; SMLAD_ROWS] {
+    let n = q.len();
+    if rows.iter().any(|r| r.len() < n) {
+        return [0; SMLAD_ROWS];
+    }
+    rows.map(|r| dot_i8(&r[..n], q))
+}
+
+/// [`dot_i8`] for three rows at once. On 32-bit Arm with the DSP extension (Cortex-M4/M7:
+/// `thumbv7em`) this is the dual 16-bit MAC kernel ([`smlad`]): per 4 inputs one `ldr` of the
+/// quantised inputs split by `sxtb16` / `sxtb16 ror #8` into (x0, x2), (x1, x3), and per row one
+/// `ldr` of 4 weight bytes, two `sxtb16` and two `smlad` — 4 MACs in 5 instructions, the input
+/// work shared by the 3 rows. Elsewhere it is [`dot_i8_rows3_portable`]. Integer sums are exact,
+/// so both give the same result (the firmware self-test checks it on the target).
+#[inline]
+pub fn dot_i8_rows3(rows: [&[u8]; SMLAD_ROWS], q: &[i8]) -> [i32; SMLAD_ROWS] {
+    #[cfg(target_arch = "arm")]
+    {
+        smlad::dot_i8_rows3(rows, q)
+    }
+    #[cfg(not(target_arch = "arm"))]
+    {
+        dot_i8_rows3_portable(rows, q)
+    }
+}
+
+/// The `smlad` kernel (inline assembly: the Arm DSP intrinsics are unstable in Rust).
+#[cfg(target_arch = "arm")]
+pub mod smlad {
+    use super::SMLAD_ROWS;
+
+    /// See [`super::dot_i8_rows3`]. Returns zeros if a row is shorter than `q`.
+    pub fn dot_i8_rows3(rows: [&[u8]; SMLAD_ROWS], q: &[i8]) -> [i32; SMLAD_ROWS] {
+        let n = q.len();
+        if rows.iter().any(|r| r.len() < n) {
+            return [0; SMLAD_ROWS];
+        }
+        let words = n / 4;
+        let mut acc = [0i32; SMLAD_ROWS];
+        if words > 0 {
+            acc = words_dot(rows, q, words);
+        }
+        for i in 4 * words..n {
+            let v = i32::from(q[i]);
+            for (a, r) in acc.iter_mut().zip(rows) {
+                *a += i32::from(r[i] as i8) * v;
+            }
+        }
+        acc
+    }
+
+    /// `Σ_{i < 4·words}` for the three rows, in assembly. Needs `words ≥ 1` and every slice at
+    /// least `4·words` bytes long (checked by the caller).
+    #[allow(unsafe_code)]
+    #[inline(always)]
+    fn words_dot(rows: [&[u8]; SMLAD_ROWS], q: &[i8], words: usize) -> [i32; SMLAD_ROWS] {
+        let (mut a0, mut a1, mut a2) = (0i32, 0i32, 0i32);
+        let qp = q.as_ptr();
+        // SAFETY: the loop reads `4·words` bytes from each of `q`, `rows[0..3]` (all at least
+        // that long, checked by `dot_i8_rows3`) with post-incremented word loads; unaligned
+        // `ldr` is allowed on ARMv7-M (the blob sits at any byte offset in flash). No stores,
+        // no stack use; the pointers and the scratch registers are declared clobbered.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {x}, [{q}], #4",
+                "sxtb16 {x02}, {x}",
+                "sxtb16 {x}, {x}, ror #8",
+                "ldr {w}, [{p0}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {x02}, {a0}",
+                "sxtb16 {t}, {w}, ror #8",
+                "smlad {a0}, {t}, {x}, {a0}",
+                "ldr {w}, [{p1}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {x02}, {a1}",
+                "sxtb16 {t}, {w}, ror #8",
+                "smlad {a1}, {t}, {x}, {a1}",
+                "ldr {w}, [{p2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {x02}, {a2}",
+                "sxtb16 {t}, {w}, ror #8",
+                "smlad {a2}, {t}, {x}, {a2}",
+                "cmp {q}, {end}",
+                "bne 2b",
+                q = inout(reg) qp => _,
+                end = in(reg) qp.wrapping_add(4 * words),
+                p0 = inout(reg) rows[0].as_ptr() => _,
+                p1 = inout(reg) rows[1].as_ptr() => _,
+                p2 = inout(reg) rows[2].as_ptr() => _,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                a2 = inout(reg) a2,
+                x = out(reg) _,
+                x02 = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                options(pure, readonly, nostack),
+            );
+        }
+        [a0, a1, a2]
+    }
+}
+
 /// [`dot_f32`] for two rows of `4·x.len()` bytes, loading each `x` chunk once.
 #[inline]
 fn dot2_f32(r0: &[u8], r1: &[u8], x: &[f32]) -> [f32; 2] {
@@ -268,6 +376,29 @@ fn dense_i8_impl(
     let q: &[i8] = q;
     let scale = |o: usize| le_f32_at(scales, o).unwrap_or(0.0) * s_x;
     let bias_at = |o: usize| le_f32_at(bias, o).unwrap_or(0.0);
+    let mut o = 0;
+    let mut weights = weights;
+    let mut y = y;
+    if row_blocked {
+        // Blocks of SMLAD_ROWS rows (the dual-MAC kernel on Arm), then I8_ROWS, then single rows.
+        let triples = (y.len() / SMLAD_ROWS * SMLAD_ROWS * n).min(weights.len()) / (SMLAD_ROWS * n);
+        let (tri, rest) = weights.split_at(triples * SMLAD_ROWS * n);
+        let (y3, y_rest) = y.split_at_mut(triples * SMLAD_ROWS);
+        for (block, ys) in tri
+            .chunks_exact(SMLAD_ROWS * n)
+            .zip(y3.chunks_exact_mut(SMLAD_ROWS))
+        {
+            let rows = core::array::from_fn(|k| block.get(k * n..(k + 1) * n).unwrap_or_default());
+            for (yo, acc) in ys.iter_mut().zip(dot_i8_rows3(rows, q)) {
+                *yo = bias_at(o) + acc as f32 * scale(o);
+                o += 1;
+            }
+        }
+        weights = rest;
+        y = y_rest;
+    }
+    // `y` now starts at output row `base`.
+    let base = o;
     // Rows handled in blocks of I8_ROWS (none unless row blocking pays on this target).
     let blocked_rows = if row_blocked {
         y.len() / I8_ROWS * I8_ROWS
@@ -275,7 +406,6 @@ fn dense_i8_impl(
         0
     };
     let (blocked, rest) = weights.split_at((blocked_rows * n).min(weights.len()));
-    let mut o = 0;
     for (block, ys) in blocked
         .chunks_exact(I8_ROWS * n)
         .zip(y.chunks_exact_mut(I8_ROWS))
@@ -286,7 +416,7 @@ fn dense_i8_impl(
             o += 1;
         }
     }
-    for (row, yo) in rest.chunks_exact(n).zip(y.iter_mut().skip(o)) {
+    for (row, yo) in rest.chunks_exact(n).zip(y.iter_mut().skip(o - base)) {
         *yo = bias_at(o) + dot_i8(row, q) as f32 * scale(o);
         o += 1;
     }
@@ -396,6 +526,20 @@ mod tests {
                 assert_eq!(blocked, [acc; I8_ROWS]);
             }
         }
+    }
+
+    #[test]
+    fn three_row_kernel_matches_single_rows() {
+        for n in 0..70 {
+            let w: std::vec::Vec<u8> = (0..3 * n).map(|i| (i * 97 % 256) as u8).collect();
+            let q: std::vec::Vec<i8> = (0..n).map(|i| (i as i32 * 53 % 255 - 127) as i8).collect();
+            let rows = [&w[..n], &w[n..2 * n], &w[2 * n..]];
+            let want = rows.map(|r| dot_i8(r, &q));
+            assert_eq!(dot_i8_rows3_portable(rows, &q), want, "{n}");
+            assert_eq!(dot_i8_rows3(rows, &q), want, "{n}");
+        }
+        // A row shorter than the input gives zeros rather than a panic.
+        assert_eq!(dot_i8_rows3([&[1u8][..], &[1], &[]], &[1]), [0; SMLAD_ROWS]);
     }
 
     #[test]

@@ -16,8 +16,8 @@ use agsc_infer::agent::mavlink::{
     self, calculate_crc, MAVLinkV2MessageRaw, MavHeader, MessageData,
 };
 use agsc_infer::agent::{
-    AgentConfig, AgentState, DefaultAgent, SerialLink, Setpoint, POI_CHUNK, TASK_SERVER_SYSID,
-    TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
+    AgentConfig, AgentState, DefaultAgent, Outbound, SerialLink, Setpoint, POI_CHUNK,
+    TASK_SERVER_SYSID, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
 };
 use agsc_infer::host::{BlobSpec, SplitMix64};
 use agsc_infer::{Action, InferError, Policy, Scratch};
@@ -797,7 +797,7 @@ fn heartbeat_once_per_second_of_the_callers_clock() {
         .filter(|&t| agent.poll(t).is_some())
         .collect();
     assert_eq!(beats, [0, 1000, 2000, 5000]);
-    let MavMessage::HEARTBEAT(hb) = agent.heartbeat() else {
+    let Outbound::Heartbeat(hb) = agent.heartbeat() else {
         panic!("not a heartbeat")
     };
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);

@@ -22,12 +22,19 @@ pub mod data {
     pub static UAV_F32: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/uav_f32.agsc"));
     /// Int8 UGV blob (with a 60-node synthetic road grid).
     pub static UGV_I8: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/ugv_i8.agsc"));
-    /// Self-test cases of [`UAV_I8`] (format: `build.rs`).
-    pub static UAV_I8_CASES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/uav_i8.cases"));
-    /// Self-test cases of [`UAV_F32`].
-    pub static UAV_F32_CASES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/uav_f32.cases"));
-    /// Self-test cases of [`UGV_I8`].
-    pub static UGV_I8_CASES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/ugv_i8.cases"));
+    /// Self-test observations of the UAV blobs (format: `build.rs`; the same for both).
+    pub static UAV_OBS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/uav_i8.obs"));
+    /// Host actions of [`UAV_I8`] on [`UAV_OBS`].
+    pub static UAV_I8_EXPECTED: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/uav_i8.expected"));
+    /// Host actions of [`UAV_F32`] on [`UAV_OBS`].
+    pub static UAV_F32_EXPECTED: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/uav_f32.expected"));
+    /// Self-test observations and masks of [`UGV_I8`].
+    pub static UGV_OBS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/ugv_i8.obs"));
+    /// Host actions of [`UGV_I8`] on [`UGV_OBS`].
+    pub static UGV_I8_EXPECTED: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/ugv_i8.expected"));
     /// The blob the `fly` binary flies (`$AGSC_FIRMWARE_BLOB` at build time, else [`UAV_I8`]).
     pub static FLY: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/fly.agsc"));
 }
@@ -237,9 +244,10 @@ impl Counters {
     }
 }
 
-/// Self-test cases of one blob (format: `build.rs`).
+/// Self-test cases of one blob (format: `build.rs`): observations and masks, host actions.
 pub struct Cases<'a> {
-    bytes: &'a [u8],
+    obs: &'a [u8],
+    expected: &'a [u8],
     obs_dim: usize,
     mask_len: usize,
 }
@@ -253,11 +261,15 @@ pub enum Expected {
     Ugv(u8),
 }
 
+/// Bytes of one expected action.
+const EXPECTED_LEN: usize = 9;
+
 impl<'a> Cases<'a> {
     /// Cases for a policy with `obs_dim` inputs and `mask_len` mask entries.
-    pub fn new(bytes: &'a [u8], obs_dim: usize, mask_len: usize) -> Self {
+    pub fn new(obs: &'a [u8], expected: &'a [u8], obs_dim: usize, mask_len: usize) -> Self {
         Cases {
-            bytes,
+            obs,
+            expected,
             obs_dim,
             mask_len,
         }
@@ -265,9 +277,10 @@ impl<'a> Cases<'a> {
 
     /// Number of cases.
     pub fn len(&self) -> usize {
-        self.bytes
+        self.obs
             .get(..4)
             .map_or(0, |b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+            .min(self.expected.len() / EXPECTED_LEN)
     }
 
     /// Whether there are none.
@@ -275,16 +288,13 @@ impl<'a> Cases<'a> {
         self.len() == 0
     }
 
-    fn stride(&self) -> usize {
-        4 * self.obs_dim + self.mask_len + 9
-    }
-
     /// Case `i`: fills `obs` and `mask`, returns the expected action (`None` if out of range or
     /// the buffers are too short).
     pub fn get(&self, i: usize, obs: &mut [f32], mask: &mut [bool]) -> Option<Expected> {
-        let start = 4 + i.checked_mul(self.stride())?;
-        let c = self.bytes.get(start..start + self.stride())?;
-        let (o, rest) = c.split_at(4 * self.obs_dim);
+        let stride = 4 * self.obs_dim + self.mask_len;
+        let start = 4 + i.checked_mul(stride)?;
+        let c = self.obs.get(start..start + stride)?;
+        let (o, m) = c.split_at(4 * self.obs_dim);
         for (v, b) in obs
             .get_mut(..self.obs_dim)?
             .iter_mut()
@@ -292,14 +302,16 @@ impl<'a> Cases<'a> {
         {
             *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
         }
-        let (m, rest) = rest.split_at(self.mask_len);
         for (v, &b) in mask.get_mut(..self.mask_len)?.iter_mut().zip(m) {
             *v = b != 0;
         }
+        let e = self
+            .expected
+            .get(i * EXPECTED_LEN..(i + 1) * EXPECTED_LEN)?;
         let word = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        match rest[0] {
-            0 => Some(Expected::Uav(word(&rest[1..5]), word(&rest[5..9]))),
-            _ => Some(Expected::Ugv(rest[1])),
+        match e[0] {
+            0 => Some(Expected::Uav(word(&e[1..5]), word(&e[5..9]))),
+            _ => Some(Expected::Ugv(e[1])),
         }
     }
 }

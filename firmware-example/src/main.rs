@@ -16,7 +16,12 @@ use agsc_infer::agent::DefaultAgent;
 use agsc_infer::{Action, Policy, Scratch};
 
 /// Runs one blob's cases; returns (cases, mismatches).
-fn run(name: &str, blob: &[u8], cases: &[u8], counters: &mut Counters) -> (usize, usize) {
+fn run(
+    name: &str,
+    blob: &[u8],
+    (obs, expected): (&[u8], &[u8]),
+    counters: &mut Counters,
+) -> (usize, usize) {
     let policy = match Policy::from_bytes(blob) {
         Ok(p) => p,
         Err(e) => {
@@ -24,7 +29,7 @@ fn run(name: &str, blob: &[u8], cases: &[u8], counters: &mut Counters) -> (usize
             return (1, 1);
         }
     };
-    let cases = Cases::new(cases, policy.obs_dim(), policy.mask_len());
+    let cases = Cases::new(obs, expected, policy.obs_dim(), policy.mask_len());
     let mut scratch = Scratch::<316>::new();
     let mut obs = [0.0f32; 316];
     let mut mask = [false; 16];
@@ -67,6 +72,65 @@ fn run(name: &str, blob: &[u8], cases: &[u8], counters: &mut Counters) -> (usize
     (cases.len(), bad)
 }
 
+/// The `smlad` kernel against the portable definition on pseudo-random rows of every length
+/// 0..=40 and the actor's widths; returns the number of mismatches.
+fn kernel_check() -> usize {
+    use agsc_infer::mlp::{dot_i8_rows3, dot_i8_rows3_portable};
+    let mut w = [0u8; 3 * 316];
+    let mut q = [0i8; 316];
+    let mut state = 0x2545_F491u32;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state
+    };
+    let mut bad = 0;
+    let mut checked = 0;
+    for n in (0..=40).chain([149, 150, 315, 316]) {
+        for _ in 0..4 {
+            w.iter_mut().for_each(|b| *b = next() as u8);
+            // Include the extremes −128 / 127 of the weights and ±127 of the inputs.
+            q.iter_mut()
+                .for_each(|v| *v = ((next() % 255) as i32 - 127) as i8);
+            w[0] = 0x80;
+            let rows = [&w[..n], &w[316..316 + n], &w[632..632 + n]];
+            let (fast, portable) = (
+                dot_i8_rows3(rows, &q[..n]),
+                dot_i8_rows3_portable(rows, &q[..n]),
+            );
+            bad += usize::from(fast != portable);
+            checked += 1;
+        }
+    }
+    hprintln!(
+        "kernel check: dot_i8_rows3 (smlad) == portable on {} of {} row triples",
+        checked - bad,
+        checked
+    );
+    bad
+}
+
+/// Where an int8 forward's instructions go besides the dot products.
+fn breakdown(counters: &mut Counters) {
+    use agsc_core::blob::Activation;
+    use agsc_infer::mlp::{activate, quantize_symmetric};
+    let mut v = [0.0f32; 316];
+    for (i, x) in v.iter_mut().enumerate() {
+        *x = (i as f32 * 0.37) % 3.0 - 1.5;
+    }
+    let mut q = [0i8; 316];
+    let quant = counters.measure(|| quantize_symmetric(&v, &mut q));
+    let mut h = [0.0f32; 300];
+    h.copy_from_slice(&v[..300]);
+    let tanh = counters.measure(|| activate(Activation::Tanh, &mut h));
+    hprintln!(
+        "breakdown: quantize 316 inputs ≈ {} instr, 300 tanhf ≈ {} instr",
+        counters.instructions(quant),
+        counters.instructions(tanh)
+    );
+}
+
 #[entry]
 fn main() -> ! {
     let Some(cp) = cortex_m::Peripherals::take() else {
@@ -82,17 +146,30 @@ fn main() -> ! {
         core::mem::size_of::<DefaultAgent<'static>>(),
         core::mem::size_of::<Scratch<316>>()
     );
-    let mut total = 0;
-    let mut bad = 0;
+    let mut total = 1;
+    let mut bad = kernel_check();
     for (name, blob, cases) in [
-        ("uav_i8", data::UAV_I8, data::UAV_I8_CASES),
-        ("uav_f32", data::UAV_F32, data::UAV_F32_CASES),
-        ("ugv_i8", data::UGV_I8, data::UGV_I8_CASES),
+        (
+            "uav_i8",
+            data::UAV_I8,
+            (data::UAV_OBS, data::UAV_I8_EXPECTED),
+        ),
+        (
+            "uav_f32",
+            data::UAV_F32,
+            (data::UAV_OBS, data::UAV_F32_EXPECTED),
+        ),
+        (
+            "ugv_i8",
+            data::UGV_I8,
+            (data::UGV_OBS, data::UGV_I8_EXPECTED),
+        ),
     ] {
         let (n, b) = run(name, blob, cases, &mut counters);
         total += n;
         bad += b;
     }
+    breakdown(&mut counters);
     let load = counters.measure(|| Policy::from_bytes(data::UAV_I8).is_ok());
     hprintln!(
         "Policy::from_bytes(uav_i8, {} B): {} ticks ≈ {} instr",

@@ -3,7 +3,7 @@
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
 
-use super::Inbound;
+use super::{Inbound, Outbound};
 
 /// A message transport for [`super::Agent::step`].
 pub trait Link {
@@ -15,7 +15,7 @@ pub trait Link {
     fn recv(&mut self) -> Result<Option<(MavHeader, Inbound)>, Self::Error>;
 
     /// Sends one message as MAVLink 2 with `header`.
-    fn send(&mut self, header: MavHeader, msg: &MavMessage) -> Result<(), Self::Error>;
+    fn send(&mut self, header: MavHeader, msg: &Outbound) -> Result<(), Self::Error>;
 }
 
 /// Error of a [`SerialLink`]: the byte stream's own error.
@@ -137,9 +137,12 @@ impl<R: embedded_io::Read, W: embedded_io::Write> Link for SerialLink<R, W> {
         }
     }
 
-    fn send(&mut self, header: MavHeader, msg: &MavMessage) -> Result<(), Self::Error> {
+    fn send(&mut self, header: MavHeader, msg: &Outbound) -> Result<(), Self::Error> {
         let mut raw = MAVLinkV2MessageRaw::new();
-        raw.serialize_message(header, msg);
+        match msg {
+            Outbound::Heartbeat(h) => raw.serialize_message_data(header, h),
+            Outbound::Setpoint(s) => raw.serialize_message_data(header, s),
+        }
         self.writer
             .write_all(raw.raw_bytes())
             .map_err(SerialError::Write)?;

@@ -254,6 +254,26 @@ pub struct Decision {
     pub setpoint: Setpoint,
 }
 
+/// A message the agent sends (kept apart from `MavMessage` so that a firmware links the encoders
+/// of these two messages only, not of the whole dialect).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outbound {
+    /// The agent's `HEARTBEAT`.
+    Heartbeat(HEARTBEAT_DATA),
+    /// A slot's `SET_POSITION_TARGET_LOCAL_NED`.
+    Setpoint(SET_POSITION_TARGET_LOCAL_NED_DATA),
+}
+
+impl Outbound {
+    /// As a dialect message (for `MavConnection::send` and friends).
+    pub fn to_message(&self) -> MavMessage {
+        match self {
+            Outbound::Heartbeat(h) => MavMessage::HEARTBEAT(h.clone()),
+            Outbound::Setpoint(s) => MavMessage::SET_POSITION_TARGET_LOCAL_NED(s.clone()),
+        }
+    }
+}
+
 /// Telemetry of one vehicle, as last received.
 #[derive(Clone, Copy, Debug)]
 struct Track {
@@ -486,7 +506,7 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
 
     /// Advances the clock: updates the state (telemetry loss) and returns a `HEARTBEAT` when one
     /// is due (the first call, then every [`AgentConfig::heartbeat_period_ms`]).
-    pub fn poll(&mut self, now_ms: u64) -> Option<MavMessage> {
+    pub fn poll(&mut self, now_ms: u64) -> Option<Outbound> {
         self.update_state(now_ms);
         let due = match self.last_heartbeat_ms {
             None => true,
@@ -502,8 +522,8 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
 
     /// The agent's `HEARTBEAT` (onboard controller; `system_status` `STANDBY` while waiting,
     /// `ACTIVE` while commanding, `CRITICAL` with telemetry lost).
-    pub fn heartbeat(&self) -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+    pub fn heartbeat(&self) -> Outbound {
+        Outbound::Heartbeat(HEARTBEAT_DATA {
             custom_mode: 0,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
@@ -518,12 +538,12 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
     }
 
     /// The `SET_POSITION_TARGET_LOCAL_NED` of a decision, addressed to the own autopilot.
-    pub fn setpoint_message(&self, d: &Decision) -> MavMessage {
+    pub fn setpoint_message(&self, d: &Decision) -> Outbound {
         let (x, y, vx, vy, mask) = match d.setpoint {
             Setpoint::Velocity { north, east } => (0.0, 0.0, north, east, TYPE_MASK_VELOCITY),
             Setpoint::Position { north, east } => (north, east, 0.0, 0.0, TYPE_MASK_POSITION),
         };
-        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        Outbound::Setpoint(SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms: d.slot_ms,
             x,
             y,

@@ -23,7 +23,7 @@ use mavlink::error::MessageReadError;
 use mavlink::{Connectable, MavConnection, MavHeader, MavlinkVersion, UdpConfig, UdpMode};
 
 use super::link::decode_raw;
-use super::{Agent, Decision, Inbound, Link};
+use super::{Agent, Decision, Inbound, Link, Outbound};
 
 /// How long [`UdpLink::recv`] waits for a datagram before reporting "nothing yet".
 pub const RECV_TIMEOUT: Duration = Duration::from_millis(2);
@@ -79,9 +79,9 @@ impl Link for UdpLink {
         }
     }
 
-    fn send(&mut self, header: MavHeader, msg: &MavMessage) -> Result<(), io::Error> {
+    fn send(&mut self, header: MavHeader, msg: &Outbound) -> Result<(), io::Error> {
         self.conn
-            .send(&header, msg)
+            .send(&header, &msg.to_message())
             .map(|_| ())
             .map_err(|e| io::Error::other(e.to_string()))
     }
