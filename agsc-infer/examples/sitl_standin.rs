@@ -1,0 +1,317 @@
+//! A minimal stand-in for `agsc sitl` on one TCP link, to test an onboard agent (the
+//! `firmware-example` `fly` binary in QEMU, `-serial tcp:127.0.0.1:PORT`) before the real SITL
+//! server exists.
+//!
+//! It listens on `127.0.0.1:PORT`, waits for the agent's heartbeat, then runs `SLOTS` lockstep
+//! slots: send slot t's burst in docs/mavlink.md order (PoI chunks, each vehicle's ATTITUDE /
+//! BATTERY_STATUS / GLOBAL_POSITION_INT / LOCAL_POSITION_NED, SYSTEM_TIME), wait for the agent's
+//! SET_POSITION_TARGET_LOCAL_NED for slot t, and check it bit for bit against `Policy::act` + the
+//! action codec on the observation `agsc_core::obs::build_observation` gives for the stand-in's
+//! world. The agent's UAV then moves by the commanded velocity (boundary rule of
+//! `agsc_core::action::uav_move`); the other vehicles stay. Exit status 0 iff every setpoint
+//! matched.
+//!
+//! The blob must be the one the agent flies: `AGSC_FIRMWARE_BLOB` if set (as for the firmware
+//! build), else the synthetic int8 UAV blob the firmware embeds by default
+//! (`BlobSpec::example(Uav, 7)`).
+//!
+//! ```sh
+//! cargo run -p agsc-infer --example sitl_standin -- 5760 5
+//! ```
+
+use std::io::Write;
+use std::net::TcpListener;
+use std::time::{Duration, Instant};
+
+use agsc_core::action::{uav_move, uav_velocity};
+use agsc_core::blob::{AgentKind, Precision};
+use agsc_core::frame::{CampusFrame, NedFrame};
+use agsc_core::obs::{build_observation, PoiState, VehicleState, WorldView};
+use agsc_infer::agent::inbound::ID_DEBUG_FLOAT_ARRAY;
+use agsc_infer::agent::mavlink::dialects::common::{
+    MavMessage, ATTITUDE_DATA, BATTERY_STATUS_DATA, DEBUG_FLOAT_ARRAY_DATA,
+    GLOBAL_POSITION_INT_DATA, LOCAL_POSITION_NED_DATA, SYSTEM_TIME_DATA,
+};
+use agsc_infer::agent::mavlink::{
+    calculate_crc, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MessageData,
+};
+use agsc_infer::agent::{
+    heading_from_yaw, AgentConfig, POI_CHUNK, TASK_SERVER_SYSID, TYPE_MASK_VELOCITY,
+};
+use agsc_infer::host::{BlobSpec, SplitMix64};
+use agsc_infer::{Action, Policy, Scratch};
+
+const TAU_MS: u32 = 10_000;
+
+fn frame(sysid: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
+    let mut raw = MAVLinkV2MessageRaw::new();
+    let header = MavHeader {
+        system_id: u32::from(sysid),
+        component_id: 1,
+        sequence: seq,
+    };
+    raw.serialize_message(header, msg);
+    raw.raw_bytes().to_vec()
+}
+
+/// DEBUG_FLOAT_ARRAY with its `data` extension, encoded by hand (see `agsc_infer::agent::inbound`).
+fn poi_chunk(seq: u8, time_usec: u64, chunk: u16, data: &[f32; POI_CHUNK]) -> Vec<u8> {
+    let mut payload = Vec::new();
+    payload.extend_from_slice(&time_usec.to_le_bytes());
+    payload.extend_from_slice(&chunk.to_le_bytes());
+    payload.extend_from_slice(b"POI_DATA\0\0");
+    data.iter()
+        .for_each(|v| payload.extend_from_slice(&v.to_le_bytes()));
+    while payload.last() == Some(&0) && payload.len() > 1 {
+        payload.pop();
+    }
+    let id = ID_DEBUG_FLOAT_ARRAY.to_le_bytes();
+    let mut f = vec![
+        0xFD,
+        payload.len() as u8,
+        0,
+        0,
+        seq,
+        TASK_SERVER_SYSID,
+        1,
+        id[0],
+        id[1],
+        id[2],
+    ];
+    f.extend_from_slice(&payload);
+    let crc = calculate_crc(&f[1..], DEBUG_FLOAT_ARRAY_DATA::EXTRA_CRC);
+    f.extend_from_slice(&crc.to_le_bytes());
+    f
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let port: u16 = args.next().as_deref().unwrap_or("5760").parse()?;
+    let slots: u32 = args.next().as_deref().unwrap_or("5").parse()?;
+    let bytes = match std::env::var_os("AGSC_FIRMWARE_BLOB") {
+        Some(path) => std::fs::read(path)?,
+        None => BlobSpec::example(AgentKind::Uav, 7).encode(Precision::Int8)?,
+    };
+    let policy = Policy::from_bytes(&bytes)?;
+    let blob = policy.blob();
+    if policy.kind() != AgentKind::Uav {
+        return Err("the stand-in flies UAV blobs only".into());
+    }
+    let me = usize::from(blob.agent.index);
+    let (nu, ng, np) = (
+        usize::from(blob.dims.num_uav),
+        usize::from(blob.dims.num_ugv),
+        usize::from(blob.dims.num_poi),
+    );
+    let config = AgentConfig::for_blob(blob);
+    let campus = CampusFrame::from(blob.frame);
+    let ned = NedFrame::CAMPUS_CORNER;
+
+    // The stand-in's world: vehicles near the campus centre, PoI data from a seeded generator.
+    let mut rng = SplitMix64(2024);
+    let mut vehicles: Vec<VehicleState> = (0..nu + ng)
+        .map(|k| VehicleState {
+            x: 600.0 + f64::from(rng.uniform(-100.0, 100.0)),
+            y: 800.0 + f64::from(rng.uniform(-100.0, 100.0)),
+            z: if k < nu { blob.obs.uav_height } else { 0.0 },
+            heading: 0.0,
+            energy: if k < nu {
+                blob.obs.e0_uav
+            } else {
+                blob.obs.e0_ugv
+            },
+        })
+        .collect();
+    let data: Vec<f64> = (0..np)
+        .map(|_| f64::from(rng.next_f32()) * blob.obs.d0)
+        .collect();
+
+    let listener = TcpListener::bind(("127.0.0.1", port))?;
+    println!(
+        "standin: listening on 127.0.0.1:{port} for agent {me} (sysid {})",
+        me + 1
+    );
+    let (mut stream, peer) = listener.accept()?;
+    println!("standin: connected: {peer}");
+    stream.set_read_timeout(Some(Duration::from_millis(200)))?;
+    let mut reader = MavlinkReader::new(stream.try_clone()?);
+    let mut seq = 0u8;
+    let mut next_seq = || {
+        seq = seq.wrapping_add(1);
+        seq
+    };
+
+    // Wait for the agent's heartbeat.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if Instant::now() > deadline {
+            return Err("no heartbeat from the agent within 30 s".into());
+        }
+        if let Ok((h, MavMessage::HEARTBEAT(_))) = reader.read_any_message::<MavMessage>() {
+            if h.system_id == me as u32 + 1 && h.component_id == 191 {
+                println!("standin: agent heartbeat");
+                break;
+            }
+        }
+    }
+
+    let mut scratch = Scratch::<1024>::new();
+    let mut matched = 0;
+    for t in 0..slots {
+        let ms = t * TAU_MS;
+        let mut burst = Vec::new();
+        for c in 0..np.div_ceil(POI_CHUNK) as u16 {
+            let mut chunk = [f32::NAN; POI_CHUNK];
+            for (j, v) in chunk.iter_mut().enumerate() {
+                if let Some(d) = data.get(usize::from(c) * POI_CHUNK + j) {
+                    *v = (d / blob.obs.d0) as f32;
+                }
+            }
+            burst.extend(poi_chunk(next_seq(), u64::from(ms) * 1000, c, &chunk));
+        }
+        for (k, v) in vehicles.iter().enumerate() {
+            let sys = k as u8 + 1;
+            let theta = (std::f64::consts::TAU - v.heading) % std::f64::consts::TAU;
+            let yaw = (std::f64::consts::PI - theta) as f32;
+            let attitude = ATTITUDE_DATA {
+                time_boot_ms: ms,
+                yaw,
+                ..Default::default()
+            };
+            burst.extend(frame(sys, next_seq(), &MavMessage::ATTITUDE(attitude)));
+            let e0 = if k < nu {
+                blob.obs.e0_uav
+            } else {
+                blob.obs.e0_ugv
+            };
+            let battery = BATTERY_STATUS_DATA {
+                energy_consumed: ((e0 - v.energy) / 100.0).round() as i32,
+                battery_remaining: 100,
+                ..Default::default()
+            };
+            burst.extend(frame(sys, next_seq(), &MavMessage::BATTERY_STATUS(battery)));
+            let (lon, lat) = campus.xy_to_lonlat(v.x, v.y);
+            let global = GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: ms,
+                lat: (lat * 1e7).round() as i32,
+                lon: (lon * 1e7).round() as i32,
+                relative_alt: (v.z * 1000.0) as i32,
+                ..Default::default()
+            };
+            burst.extend(frame(
+                sys,
+                next_seq(),
+                &MavMessage::GLOBAL_POSITION_INT(global),
+            ));
+            let [n, e, d] = ned.campus_to_ned(v.x, v.y, v.z);
+            let local = LOCAL_POSITION_NED_DATA {
+                time_boot_ms: ms,
+                x: n as f32,
+                y: e as f32,
+                z: d as f32,
+                ..Default::default()
+            };
+            burst.extend(frame(
+                sys,
+                next_seq(),
+                &MavMessage::LOCAL_POSITION_NED(local),
+            ));
+        }
+        let time = SYSTEM_TIME_DATA {
+            time_boot_ms: ms,
+            time_unix_usec: 0,
+        };
+        burst.extend(frame(
+            TASK_SERVER_SYSID,
+            next_seq(),
+            &MavMessage::SYSTEM_TIME(time),
+        ));
+        stream.write_all(&burst)?;
+
+        // What the agent must answer: the builder's observation of what was sent (positions
+        // as the f32 telemetry carries them), Policy::act, the codec.
+        let sent: Vec<VehicleState> = vehicles
+            .iter()
+            .map(|v| {
+                let [n, e, d] = ned.campus_to_ned(v.x, v.y, v.z);
+                let [x, y, z] = ned.ned_to_campus(
+                    f64::from(n as f32),
+                    f64::from(e as f32),
+                    f64::from(d as f32),
+                );
+                let theta = (std::f64::consts::TAU - v.heading) % std::f64::consts::TAU;
+                let heading = heading_from_yaw((std::f64::consts::PI - theta) as f32);
+                VehicleState {
+                    x,
+                    y,
+                    z,
+                    heading,
+                    ..*v
+                }
+            })
+            .collect();
+        let pois: Vec<PoiState> = (0..np)
+            .map(|i| {
+                let [x, y] = blob.poi(i).unwrap_or([f32::NAN; 2]);
+                PoiState {
+                    x: f64::from(x),
+                    y: f64::from(y),
+                    data: f64::from((data[i] / blob.obs.d0) as f32) * blob.obs.d0,
+                }
+            })
+            .collect();
+        let view = WorldView {
+            uavs: &sent[..nu],
+            ugvs: &sent[nu..],
+            pois: &pois,
+        };
+        let mut obs = vec![0.0f32; policy.obs_dim()];
+        build_observation(&blob.obs_params(), &view, me, &mut obs)?;
+        let Action::Uav { heading, speed } = policy.act(&obs, &[], &mut scratch)? else {
+            return Err("UAV policy gave a UGV action".into());
+        };
+        let a = [f64::from(heading), f64::from(speed)];
+        let (vx, vy) = uav_velocity(&config.uav_limits, a);
+        let [want_n, want_e] = NedFrame::velocity_to_ned(vx, vy);
+        let (want_n, want_e) = (want_n as f32, want_e as f32);
+
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let sp = loop {
+            if Instant::now() > deadline {
+                return Err(format!("slot {t}: no setpoint within 20 s").into());
+            }
+            match reader.read_any_message::<MavMessage>() {
+                Ok((h, MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp)))
+                    if h.system_id == me as u32 + 1 && sp.time_boot_ms == ms =>
+                {
+                    break sp
+                }
+                _ => continue,
+            }
+        };
+        let ok = sp.type_mask.bits() == TYPE_MASK_VELOCITY
+            && sp.target_system == me as u8 + 1
+            && sp.vx.to_bits() == want_n.to_bits()
+            && sp.vy.to_bits() == want_e.to_bits()
+            && sp.vz == 0.0;
+        println!(
+            "standin: slot {t}: setpoint v = ({}, {}) m/s, expected ({want_n}, {want_e}): {}",
+            sp.vx,
+            sp.vy,
+            if ok { "match" } else { "MISMATCH" }
+        );
+        matched += usize::from(ok);
+        // Move the agent's vehicle as the simulator would.
+        let v = &mut vehicles[me];
+        let m = uav_move(&config.uav_limits, v.x, v.y, a);
+        v.x += m.dx;
+        v.y += m.dy;
+        v.heading = m.heading;
+    }
+    println!("standin: {matched} of {slots} setpoints matched");
+    if matched == slots as usize {
+        Ok(())
+    } else {
+        Err("setpoint mismatch".into())
+    }
+}
