@@ -20,7 +20,7 @@ use agsc_infer::host::{BlobSpec, SplitMix64};
 use agsc_infer::{Action, Policy, Scratch};
 
 /// Observations per blob.
-const CASES: usize = 4;
+const CASES: usize = 6;
 
 fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));

@@ -82,6 +82,55 @@ mod mmio {
     }
 }
 
+/// Stack high-water measurement by painting the free RAM between the statics and the stack.
+pub mod stack {
+    const PAINT: u32 = 0x5EA5_C0DE;
+    /// Bytes left unpainted below the current stack pointer (this function's own frame).
+    const MARGIN: usize = 256;
+
+    extern "C" {
+        // cortex-m-rt's linker script: start of the free RAM after .bss/.uninit, and the initial
+        // stack pointer (top of RAM).
+        static __sheap: u32;
+        static _stack_start: u32;
+    }
+
+    fn bounds() -> (usize, usize) {
+        // Only the symbols' addresses are taken, never their values.
+        let bottom = core::ptr::addr_of!(__sheap) as usize;
+        let top = core::ptr::addr_of!(_stack_start) as usize;
+        (bottom, top)
+    }
+
+    /// Fills the unused stack (from the end of the statics up to just below the current stack
+    /// pointer) with a pattern.
+    #[allow(unsafe_code)]
+    #[inline(never)]
+    pub fn paint() {
+        let (bottom, _) = bounds();
+        let sp = cortex_m::register::msp::read() as usize;
+        let mut p = bottom;
+        while p + 4 <= sp.saturating_sub(MARGIN) {
+            // SAFETY: [bottom, sp − MARGIN) is RAM that nothing uses: no heap, the statics end
+            // at `bottom`, the stack is above `sp`.
+            unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+            p += 4;
+        }
+    }
+
+    /// Most stack ever used since [`paint`], bytes (the deepest overwritten pattern word).
+    #[allow(unsafe_code)]
+    pub fn high_water() -> usize {
+        let (bottom, top) = bounds();
+        let mut p = bottom;
+        // SAFETY: reads of RAM between the statics and the stack top, all mapped.
+        while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
+            p += 4;
+        }
+        top - p
+    }
+}
+
 const DATA: usize = 0x00;
 const STATE: usize = 0x04;
 const CTRL: usize = 0x08;

@@ -56,8 +56,8 @@ fn run(
         bad += usize::from(!ok);
         match got {
             Some(Expected::Uav(h, s)) => hprintln!(
-                "{} case {}: heading {:08x} ({}) speed {:08x} ({}) {} | {} ticks ≈ {} instr, dwt {}",
-                name, i, h, f32::from_bits(h), s, f32::from_bits(s),
+                "{} case {}: heading {:08x} speed {:08x} (f32 bits) {} | {} ticks ≈ {} instr, dwt {}",
+                name, i, h, s,
                 if ok { "== host" } else { "!= HOST" },
                 cost.systick_ticks, counters.instructions(cost), cost.dwt_cycles
             ),
@@ -66,7 +66,10 @@ fn run(
                 name, i, c, if ok { "== host" } else { "!= HOST" },
                 cost.systick_ticks, counters.instructions(cost), cost.dwt_cycles
             ),
-            None => hprintln!("{} case {}: policy error {:?} (host: {:?})", name, i, result, expected),
+            None => match result {
+                Some(Err(e)) => hprintln!("{} case {}: policy error: {}", name, i, e),
+                _ => hprintln!("{} case {}: wrong action kind", name, i),
+            },
         }
     }
     (cases.len(), bad)
@@ -138,14 +141,19 @@ fn main() -> ! {
     };
     let mut counters = Counters::new(cp.SYST, cp.DCB, cp.DWT);
     hprintln!(
-        "agsc firmware self-test (Cortex-M4F); calibration: {} instructions per SysTick tick",
-        counters.instructions_per_tick
+        "agsc firmware self-test (Cortex-M4F); calibration: {} instructions per 1000 SysTick ticks",
+        (counters.instructions_per_tick * 1000.0) as u32
     );
     hprintln!(
         "memory: DefaultAgent {} B, Scratch<316> {} B (on the stack)",
         core::mem::size_of::<DefaultAgent<'static>>(),
         core::mem::size_of::<Scratch<316>>()
     );
+    if (counters.instructions_per_tick - 40.0).abs() > 0.5 {
+        hprintln!(
+            "note: not under QEMU -icount shift=0: the instruction figures are not meaningful"
+        );
+    }
     let mut total = 1;
     let mut bad = kernel_check();
     for (name, blob, cases) in [

@@ -6,7 +6,7 @@
 
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::hprintln;
-use firmware_example::{data, millis, on_systick, start_millis, Uart0};
+use firmware_example::{data, millis, on_systick, stack, start_millis, Uart0};
 use panic_semihosting as _;
 
 use agsc_infer::agent::{AgentConfig, DefaultAgent, SerialLink, Setpoint};
@@ -24,6 +24,8 @@ fn fail(what: &str) -> ! {
 
 #[entry]
 fn main() -> ! {
+    // Everything below main's frame is unused yet: paint it to report the stack high-water mark.
+    stack::paint();
     let Some(mut cp) = cortex_m::Peripherals::take() else {
         fail("peripherals taken")
     };
@@ -55,12 +57,13 @@ fn main() -> ! {
             let (Setpoint::Velocity { north, east } | Setpoint::Position { north, east }) =
                 d.setpoint;
             hprintln!(
-                "fly: slot {} ms: {:?} -> ({}, {}); faults {}",
+                "fly: slot {} ms: {:?} -> ({}, {}); faults {}; stack high-water {} B",
                 d.slot_ms,
                 d.action,
                 north,
                 east,
-                agent.stats().faults
+                agent.stats().faults,
+                stack::high_water()
             );
         }
     }
