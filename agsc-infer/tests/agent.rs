@@ -968,3 +968,76 @@ proptest! {
         }
     }
 }
+
+/// The UDP companion mode against a loopback "autopilot": the agent's first heartbeat tells the
+/// server where it is; one burst (one frame per datagram, as MAVLink over UDP) gives one setpoint.
+#[test]
+fn udp_link_flies_one_slot_over_loopback() {
+    use agsc_infer::agent::udp::UdpLink;
+    use std::net::UdpSocket;
+    use std::time::{Duration, Instant};
+
+    let bytes = blob(AgentKind::Uav, Precision::Int8);
+    let policy = Policy::from_bytes(&bytes).expect("valid");
+    let mut agent = Box::new(
+        DefaultAgent::new(policy.clone(), AgentConfig::for_blob(policy.blob())).expect("fits"),
+    );
+    let server = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    server
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .expect("timeout");
+    let addr = server.local_addr().expect("addr");
+    let mut link = UdpLink::connect(&format!("udpout:{addr}")).expect("connect");
+    assert!(
+        UdpLink::connect("tcpout:127.0.0.1:1").is_err(),
+        "only UDP addresses"
+    );
+
+    // The agent's first step sends its heartbeat.
+    let mut buf = [0u8; 600];
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let peer = loop {
+        assert!(Instant::now() < deadline, "no heartbeat over UDP");
+        agent.step(&mut link, 0).expect("step");
+        if let Ok((n, peer)) = server.recv_from(&mut buf) {
+            let (h, m) = mavlink::MavlinkReader::new(&buf[..n])
+                .read_any_message::<MavMessage>()
+                .expect("frame");
+            assert!(matches!(m, MavMessage::HEARTBEAT(_)) && h.component_id == 191);
+            break peer;
+        }
+    };
+    let w = exact_world(42);
+    let burst = burst(&policy, &w, 0, Omit::default());
+    let mut reader = mavlink::MavlinkReader::new(&burst[..]);
+    while let Ok(mavlink::MAVLinkMessageRaw::V2(raw)) = reader.read_any_raw_message::<MavMessage>()
+    {
+        server.send_to(raw.raw_bytes(), peer).expect("send");
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let decision = loop {
+        assert!(Instant::now() < deadline, "no decision over UDP");
+        if let Some(d) = agent.step(&mut link, 1).expect("step") {
+            break d;
+        }
+    };
+    let obs = sim_observation(&policy, &w, None, 0..0);
+    let want = expected_setpoint(&policy, &obs, (w.vehicles[0].x, w.vehicles[0].y));
+    assert_eq!(decision.setpoint, want);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        assert!(Instant::now() < deadline, "setpoint not received over UDP");
+        let Ok((n, _)) = server.recv_from(&mut buf) else {
+            continue;
+        };
+        if let Ok((_, MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp))) =
+            mavlink::MavlinkReader::new(&buf[..n]).read_any_message::<MavMessage>()
+        {
+            let Setpoint::Velocity { north, east } = want else {
+                unreachable!()
+            };
+            assert_eq!((sp.vx, sp.vy, sp.time_boot_ms), (north, east, 0));
+            break;
+        }
+    }
+}
