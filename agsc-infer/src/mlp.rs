@@ -20,9 +20,10 @@
 //! instructions rather than cycles) the f32 forward executes ≈ 373k instructions. The int8
 //! forward was ≈ 317k with `ldrsb` + `smlabb` (one MAC at a time, ≈ 3.4 instructions per MAC);
 //! with the dual 16-bit MAC kernel [`dot_i8_rows3`] (`sxtb16` + `smlad`, 3 rows per block, the
-//! inputs split once per block) it is ≈ 180k, bit-identical to the host (`firmware-example`'s
-//! self-test, `BENCHMARKS.md`). What remains besides the ≈ 1.7 instructions per MAC is the
-//! input quantisation, the rescaling and the 300 `tanhf`.
+//! inputs split once per block) and the input quantisation free of `f32::max` calls it is
+//! ≈ 174k, bit-identical to the host (`firmware-example`'s self-test, `BENCHMARKS.md`). What
+//! remains besides the ≈ 1.7 instructions per MAC is the input quantisation (≈ 16k), the
+//! rescaling and the 300 `tanhf` (≈ 28k).
 //!
 //! # Shapes
 //!
@@ -326,7 +327,16 @@ pub fn dense_f32(weights: &[u8], bias: &[u8], x: &[f32], y: &mut [f32]) {
 /// Returns `s` (0 when `x` is all zeros, in which case `q` is all zeros). Rounds half away from
 /// zero. `x` must be finite.
 pub fn quantize_symmetric(x: &[f32], q: &mut [i8]) -> f32 {
-    let amax = x.iter().fold(0.0f32, |m, v| m.max(libm::fabsf(*v)));
+    // A comparison rather than `f32::max`: the same result (NaN is skipped either way), but
+    // `max` is a libm call per element on a Cortex-M4 (≈ 20 instructions), `>` a `vcmp`.
+    let amax = x.iter().fold(0.0f32, |m, v| {
+        let a = libm::fabsf(*v);
+        if a > m {
+            a
+        } else {
+            m
+        }
+    });
     if amax <= 0.0 || !amax.is_finite() {
         q.iter_mut().for_each(|v| *v = 0);
         return 0.0;

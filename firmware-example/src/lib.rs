@@ -274,11 +274,17 @@ impl Counters {
 
     /// Runs `f` once and returns its cost (at most 2²⁴ ticks are measurable).
     pub fn measure<R>(&mut self, f: impl FnOnce() -> R) -> Cost {
+        use core::sync::atomic::{compiler_fence, Ordering};
+        // Keep the compiler from moving the closure's inputs or outputs across the counters.
+        compiler_fence(Ordering::SeqCst);
         let t0 = SYST::get_current();
         let c0 = DWT::cycle_count();
+        compiler_fence(Ordering::SeqCst);
         let r = f();
+        compiler_fence(Ordering::SeqCst);
         let c1 = DWT::cycle_count();
         let t1 = SYST::get_current();
+        compiler_fence(Ordering::SeqCst);
         core::hint::black_box(r);
         Cost {
             dwt_cycles: c1.wrapping_sub(c0),

@@ -123,14 +123,34 @@ fn breakdown(counters: &mut Counters) {
         *x = (i as f32 * 0.37) % 3.0 - 1.5;
     }
     let mut q = [0i8; 316];
+    core::hint::black_box(&mut v);
     let quant = counters.measure(|| quantize_symmetric(&v, &mut q));
     let mut h = [0.0f32; 300];
     h.copy_from_slice(&v[..300]);
+    core::hint::black_box(&mut h);
     let tanh = counters.measure(|| activate(Activation::Tanh, &mut h));
+    // The first layer (316 → 150, int8) of the UAV blob, without its activation.
+    let mut y = [0.0f32; 150];
+    let layer1 =
+        Policy::from_bytes(data::UAV_I8).ok().and_then(|p| {
+            let blob = p.blob().clone();
+            let first = blob.actor.trunk.first().copied()?;
+            match first.weights {
+                agsc_core::blob::Weights::Int8 {
+                    weights,
+                    scales,
+                    bias,
+                } => Some(counters.measure(|| {
+                    agsc_infer::mlp::dense_i8(weights, scales, bias, &v, &mut q, &mut y)
+                })),
+                _ => None,
+            }
+        });
     hprintln!(
-        "breakdown: quantize 316 inputs ≈ {} instr, 300 tanhf ≈ {} instr",
+        "breakdown: quantize 316 inputs ≈ {} instr, 300 tanhf ≈ {} instr, int8 dense 316 → 150 ≈ {} instr",
         counters.instructions(quant),
-        counters.instructions(tanh)
+        counters.instructions(tanh),
+        layer1.map_or(0, |c| counters.instructions(c))
     );
 }
 
