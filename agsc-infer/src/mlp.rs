@@ -20,9 +20,9 @@
 //! instructions rather than cycles) the f32 forward executes ≈ 373k instructions. The int8
 //! forward was ≈ 317k with `ldrsb` + `smlabb` (one MAC at a time, ≈ 3.4 instructions per MAC);
 //! with the dual 16-bit MAC kernel [`dot_i8_rows3`] (`sxtb16` + `smlad`, 3 rows per block, the
-//! inputs split once per block) and the input quantisation free of `f32::max` calls it is
-//! ≈ 174k, bit-identical to the host (`firmware-example`'s self-test, `BENCHMARKS.md`). What
-//! remains besides the ≈ 1.7 instructions per MAC is the input quantisation (≈ 16k), the
+//! inputs split once per block, 8 inputs per loop round) and the input quantisation free of
+//! `f32::max` calls it is ≈ 170k, bit-identical to the host (`firmware-example`'s self-test, `BENCHMARKS.md`). What
+//! remains besides the ≈ 1.6 instructions per MAC is the input quantisation (≈ 16k), the
 //! rescaling and the 300 `tanhf` (≈ 28k).
 //!
 //! # Shapes
@@ -164,7 +164,7 @@ pub fn dot_i8_rows3_portable(rows: [&[u8]; SMLAD_ROWS], q: &[i8]) -> [i32; SMLAD
 /// `thumbv7em`) this is the dual 16-bit MAC kernel ([`smlad`]): per 4 inputs one `ldr` of the
 /// quantised inputs split by `sxtb16` / `sxtb16 ror #8` into (x0, x2), (x1, x3), and per row one
 /// `ldr` of 4 weight bytes, two `sxtb16` and two `smlad` — 4 MACs in 5 instructions, the input
-/// work shared by the 3 rows. Elsewhere it is [`dot_i8_rows3_portable`]. Integer sums are exact,
+/// work shared by the 3 rows, 8 inputs per loop round. Elsewhere it is [`dot_i8_rows3_portable`]. Integer sums are exact,
 /// so both give the same result (the firmware self-test checks it on the target).
 #[inline]
 pub fn dot_i8_rows3(rows: [&[u8]; SMLAD_ROWS], q: &[i8]) -> [i32; SMLAD_ROWS] {
@@ -189,12 +189,14 @@ pub mod smlad {
         if rows.iter().any(|r| r.len() < n) {
             return [0; SMLAD_ROWS];
         }
-        let words = n / 4;
+        // The assembly takes 8 inputs per round; the last 0–7 inputs are summed here (a 4-input
+        // assembly step for them measured slower: 175.8k vs 170.2k instructions per forward).
+        let rounds = n / 8;
         let mut acc = [0i32; SMLAD_ROWS];
-        if words > 0 {
-            acc = words_dot(rows, q, words);
+        if rounds > 0 {
+            acc = rounds_dot(rows, q, rounds);
         }
-        for i in 4 * words..n {
+        for i in 8 * rounds..n {
             let v = i32::from(q[i]);
             for (a, r) in acc.iter_mut().zip(rows) {
                 *a += i32::from(r[i] as i8) * v;
@@ -203,17 +205,19 @@ pub mod smlad {
         acc
     }
 
-    /// `Σ_{i < 4·words}` for the three rows, in assembly. Needs `words ≥ 1` and every slice at
-    /// least `4·words` bytes long (checked by the caller).
+    /// `Σ_{i < 8·rounds}` for the three rows, in assembly. Needs `rounds ≥ 1` and every slice
+    /// at least `8·rounds` bytes long (checked by the caller).
     #[allow(unsafe_code)]
     #[inline(always)]
-    fn words_dot(rows: [&[u8]; SMLAD_ROWS], q: &[i8], words: usize) -> [i32; SMLAD_ROWS] {
+    fn rounds_dot(rows: [&[u8]; SMLAD_ROWS], q: &[i8], rounds: usize) -> [i32; SMLAD_ROWS] {
         let (mut a0, mut a1, mut a2) = (0i32, 0i32, 0i32);
         let qp = q.as_ptr();
-        // SAFETY: the loop reads `4·words` bytes from each of `q`, `rows[0..3]` (all at least
+        // SAFETY: the loop reads `8·rounds` bytes from each of `q`, `rows[0..3]` (all at least
         // that long, checked by `dot_i8_rows3`) with post-incremented word loads; unaligned
         // `ldr` is allowed on ARMv7-M (the blob sits at any byte offset in flash). No stores,
         // no stack use; the pointers and the scratch registers are declared clobbered.
+        // One round = two 4-input steps: split 4 inputs into (x0, x2), (x1, x3) with `sxtb16`,
+        // then per row one weight word, split the same way, into two `smlad`s.
         unsafe {
             core::arch::asm!(
                 "2:",
@@ -235,10 +239,28 @@ pub mod smlad {
                 "smlad {a2}, {t}, {x02}, {a2}",
                 "sxtb16 {t}, {w}, ror #8",
                 "smlad {a2}, {t}, {x}, {a2}",
+                "ldr {x}, [{q}], #4",
+                "sxtb16 {x02}, {x}",
+                "sxtb16 {x}, {x}, ror #8",
+                "ldr {w}, [{p0}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {x02}, {a0}",
+                "sxtb16 {t}, {w}, ror #8",
+                "smlad {a0}, {t}, {x}, {a0}",
+                "ldr {w}, [{p1}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {x02}, {a1}",
+                "sxtb16 {t}, {w}, ror #8",
+                "smlad {a1}, {t}, {x}, {a1}",
+                "ldr {w}, [{p2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {x02}, {a2}",
+                "sxtb16 {t}, {w}, ror #8",
+                "smlad {a2}, {t}, {x}, {a2}",
                 "cmp {q}, {end}",
                 "bne 2b",
                 q = inout(reg) qp => _,
-                end = in(reg) qp.wrapping_add(4 * words),
+                end = in(reg) qp.wrapping_add(8 * rounds),
                 p0 = inout(reg) rows[0].as_ptr() => _,
                 p1 = inout(reg) rows[1].as_ptr() => _,
                 p2 = inout(reg) rows[2].as_ptr() => _,
