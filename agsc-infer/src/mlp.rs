@@ -21,9 +21,9 @@
 //! forward was ≈ 317k with `ldrsb` + `smlabb` (one MAC at a time, ≈ 3.4 instructions per MAC);
 //! with the dual 16-bit MAC kernel [`dot_i8_rows3`] (`sxtb16` + `smlad`, 3 rows per block, the
 //! inputs split once per block, 8 inputs per loop round) and the input quantisation free of
-//! `f32::max` calls it is ≈ 170k, bit-identical to the host (`firmware-example`'s self-test, `BENCHMARKS.md`). What
-//! remains besides the ≈ 1.6 instructions per MAC is the input quantisation (≈ 16k), the
-//! rescaling and the 300 `tanhf` (≈ 28k).
+//! `f32::max` calls it is ≈ 170k, bit-identical to the host (`firmware-example`'s self-test,
+//! `BENCHMARKS.md`). What remains besides the ≈ 1.6 instructions per MAC is the input
+//! quantisation (≈ 16k), the rescaling and the 300 `tanhf` (≈ 28k).
 //!
 //! # Shapes
 //!
