@@ -7,16 +7,16 @@
 //! BATTERY_STATUS / GLOBAL_POSITION_INT / LOCAL_POSITION_NED, SYSTEM_TIME), wait for the agent's
 //! SET_POSITION_TARGET_LOCAL_NED for slot t, and check it bit for bit against `Policy::act` + the
 //! action codec on the observation `agsc_core::obs::build_observation` gives for the stand-in's
-//! world. The agent's UAV then moves by the commanded velocity (boundary rule of
-//! `agsc_core::action::uav_move`); the other vehicles stay. Exit status 0 iff every setpoint
-//! matched.
+//! world. The agent's vehicle then moves as commanded — a UAV by the velocity (boundary rule of
+//! `agsc_core::action::uav_move`), a UGV to the commanded grid node; the other vehicles stay.
+//! Exit status 0 iff every setpoint matched.
 //!
 //! The blob must be the one the agent flies: `AGSC_FIRMWARE_BLOB` if set (as for the firmware
-//! build), else the synthetic int8 UAV blob the firmware embeds by default
-//! (`BlobSpec::example(Uav, 7)`).
+//! build), else the synthetic int8 blob the firmware embeds (`BlobSpec::example(Uav, 7)` for
+//! `uav`, the default, as in `fly`; `BlobSpec::example(Ugv, 8)` for `ugv`, as in `fly-ugv`).
 //!
 //! ```sh
-//! cargo run -p agsc-infer --example sitl_standin -- 5760 5
+//! cargo run -p agsc-infer --example sitl_standin -- 5760 5 [uav|ugv]
 //! ```
 
 use std::io::Write;
@@ -36,12 +36,21 @@ use agsc_infer::agent::mavlink::{
     calculate_crc, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MessageData,
 };
 use agsc_infer::agent::{
-    heading_from_yaw, AgentConfig, POI_CHUNK, TASK_SERVER_SYSID, TYPE_MASK_VELOCITY,
+    heading_from_yaw, AgentConfig, POI_CHUNK, TASK_SERVER_SYSID, TYPE_MASK_POSITION,
+    TYPE_MASK_VELOCITY,
 };
 use agsc_infer::host::{BlobSpec, SplitMix64};
 use agsc_infer::{Action, Policy, Scratch};
 
 const TAU_MS: u32 = 10_000;
+
+/// The setpoint the agent must send, and what it does to the stand-in's world.
+enum Expected {
+    /// UAV: NED velocity, and the action for the move.
+    Velocity(f32, f32, [f64; 2]),
+    /// UGV: NED position, and the node's campus position.
+    Position(f32, f32, [f64; 2]),
+}
 
 fn frame(sysid: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
     let mut raw = MAVLinkV2MessageRaw::new();
@@ -88,15 +97,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let port: u16 = args.next().as_deref().unwrap_or("5760").parse()?;
     let slots: u32 = args.next().as_deref().unwrap_or("5").parse()?;
+    let (kind, seed) = match args.next().as_deref() {
+        None | Some("uav") => (AgentKind::Uav, 7),
+        Some("ugv") => (AgentKind::Ugv, 8),
+        Some(other) => return Err(format!("kind must be uav or ugv, not {other}").into()),
+    };
     let bytes = match std::env::var_os("AGSC_FIRMWARE_BLOB") {
         Some(path) => std::fs::read(path)?,
-        None => BlobSpec::example(AgentKind::Uav, 7).encode(Precision::Int8)?,
+        None => BlobSpec::example(kind, seed).encode(Precision::Int8)?,
     };
     let policy = Policy::from_bytes(&bytes)?;
     let blob = policy.blob();
-    if policy.kind() != AgentKind::Uav {
-        return Err("the stand-in flies UAV blobs only".into());
-    }
     let me = usize::from(blob.agent.index);
     let (nu, ng, np) = (
         usize::from(blob.dims.num_uav),
@@ -267,13 +278,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let mut obs = vec![0.0f32; policy.obs_dim()];
         build_observation(&blob.obs_params(), &view, me, &mut obs)?;
-        let Action::Uav { heading, speed } = policy.act(&obs, &[], &mut scratch)? else {
-            return Err("UAV policy gave a UGV action".into());
+        let own = sent[me];
+        let expected = match policy.kind() {
+            AgentKind::Uav => {
+                let Action::Uav { heading, speed } = policy.act(&obs, &[], &mut scratch)? else {
+                    return Err("UAV policy gave a UGV action".into());
+                };
+                let a = [f64::from(heading), f64::from(speed)];
+                let (vx, vy) = uav_velocity(&config.uav_limits, a);
+                let [n, e] = NedFrame::velocity_to_ned(vx, vy);
+                Expected::Velocity(n as f32, e as f32, a)
+            }
+            AgentKind::Ugv => {
+                let road = blob.road.ok_or("UGV blob without a road grid")?;
+                let node = road.nearest_node(own.x, own.y).ok_or("empty grid")?;
+                let mut mask = vec![false; policy.mask_len()];
+                road.fill_mask(usize::from(node), &mut mask).ok_or("mask")?;
+                let Action::Ugv { choice } = policy.act(&obs, &mask, &mut scratch)? else {
+                    return Err("UGV policy gave a UAV action".into());
+                };
+                let dest = road
+                    .candidate(usize::from(node), usize::from(choice))
+                    .ok_or("candidate")?
+                    .node;
+                let [x, y] = road.node(usize::from(dest)).ok_or("node")?;
+                let [n, e, _] = ned.campus_to_ned(x, y, 0.0);
+                Expected::Position(n as f32, e as f32, [x, y])
+            }
         };
-        let a = [f64::from(heading), f64::from(speed)];
-        let (vx, vy) = uav_velocity(&config.uav_limits, a);
-        let [want_n, want_e] = NedFrame::velocity_to_ned(vx, vy);
-        let (want_n, want_e) = (want_n as f32, want_e as f32);
 
         let deadline = Instant::now() + Duration::from_secs(20);
         let sp = loop {
@@ -289,24 +321,43 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 _ => continue,
             }
         };
-        let ok = sp.type_mask.bits() == TYPE_MASK_VELOCITY
-            && sp.target_system == me as u8 + 1
-            && sp.vx.to_bits() == want_n.to_bits()
-            && sp.vy.to_bits() == want_e.to_bits()
-            && sp.vz == 0.0;
-        println!(
-            "standin: slot {t}: setpoint v = ({}, {}) m/s, expected ({want_n}, {want_e}): {}",
-            sp.vx,
-            sp.vy,
-            if ok { "match" } else { "MISMATCH" }
-        );
-        matched += usize::from(ok);
-        // Move the agent's vehicle as the simulator would.
+        let same = |a: f32, b: f32| a.to_bits() == b.to_bits();
+        let addressed = sp.target_system == me as u8 + 1 && sp.target_component == 1;
         let v = &mut vehicles[me];
-        let m = uav_move(&config.uav_limits, v.x, v.y, a);
-        v.x += m.dx;
-        v.y += m.dy;
-        v.heading = m.heading;
+        let ok = match expected {
+            Expected::Velocity(n, e, a) => {
+                println!(
+                    "standin: slot {t}: velocity ({}, {}) m/s, expected ({n}, {e})",
+                    sp.vx, sp.vy
+                );
+                let m = uav_move(&config.uav_limits, v.x, v.y, a);
+                v.x += m.dx;
+                v.y += m.dy;
+                v.heading = m.heading;
+                sp.type_mask.bits() == TYPE_MASK_VELOCITY
+                    && same(sp.vx, n)
+                    && same(sp.vy, e)
+                    && sp.vz == 0.0
+            }
+            Expected::Position(n, e, [x, y]) => {
+                println!(
+                    "standin: slot {t}: position ({}, {}) m, expected ({n}, {e})",
+                    sp.x, sp.y
+                );
+                let (dx, dy) = (x - v.x, y - v.y);
+                if dx != 0.0 || dy != 0.0 {
+                    v.heading = agsc_core::action::stored_heading(dx, dy);
+                }
+                v.x = x;
+                v.y = y;
+                sp.type_mask.bits() == TYPE_MASK_POSITION && same(sp.x, n) && same(sp.y, e)
+            }
+        };
+        let ok = ok && addressed;
+        if !ok {
+            println!("standin: slot {t}: MISMATCH");
+        }
+        matched += usize::from(ok);
     }
     println!("standin: {matched} of {slots} setpoints matched");
     if matched == slots as usize {

@@ -161,7 +161,7 @@ pub fn dot_i8_rows3_portable(rows: [&[u8]; SMLAD_ROWS], q: &[i8]) -> [i32; SMLAD
 }
 
 /// [`dot_i8`] for three rows at once. On 32-bit Arm with the DSP extension (Cortex-M4/M7:
-/// `thumbv7em`) this is the dual 16-bit MAC kernel ([`smlad`]): per 4 inputs one `ldr` of the
+/// `thumbv7em`) this is the dual 16-bit MAC kernel (module `smlad`): per 4 inputs one `ldr` of the
 /// quantised inputs split by `sxtb16` / `sxtb16 ror #8` into (x0, x2), (x1, x3), and per row one
 /// `ldr` of 4 weight bytes, two `sxtb16` and two `smlad` — 4 MACs in 5 instructions, the input
 /// work shared by the 3 rows, 8 inputs per loop round. Elsewhere it is [`dot_i8_rows3_portable`]. Integer sums are exact,

@@ -371,6 +371,70 @@ impl<'a> Cases<'a> {
     }
 }
 
+/// The flight loop of the `fly` binaries.
+pub mod flight {
+    use agsc_infer::agent::{AgentConfig, DefaultAgent, SerialLink, Setpoint};
+    use agsc_infer::Policy;
+    use cortex_m_semihosting::hprintln;
+
+    use super::{millis, stack, start_millis, Uart0};
+
+    fn fail(what: &str) -> ! {
+        hprintln!("fly: {}", what);
+        super::exit(false)
+    }
+
+    /// Flies `blob`'s vehicle over UART0 forever: paints the stack, starts the millisecond
+    /// clock (the binary must call [`super::on_systick`] from its `SysTick` handler), and runs
+    /// the agent, printing each decision and the stack high-water mark over semihosting.
+    #[inline(always)]
+    pub fn fly(blob: &'static [u8]) -> ! {
+        // Everything below this frame is unused yet: paint it for the high-water mark.
+        stack::paint();
+        let Some(mut cp) = cortex_m::Peripherals::take() else {
+            fail("peripherals taken")
+        };
+        let Some(uart) = Uart0::take() else {
+            fail("UART0 taken")
+        };
+        let (rx, tx) = uart.split(115_200);
+        start_millis(&mut cp.SYST);
+        let policy = match Policy::from_bytes(blob) {
+            Ok(p) => p,
+            Err(_) => fail("embedded blob rejected"),
+        };
+        let config = AgentConfig::for_blob(policy.blob());
+        let mut agent = match DefaultAgent::new(policy, config) {
+            Ok(a) => a,
+            Err(_) => fail("blob does not fit the agent (4 agents, 100 PoIs, width 316)"),
+        };
+        hprintln!(
+            "fly: agent {} (sysid {}), {:?}, {} B blob; MAVLink on UART0",
+            agent.system_id() - 1,
+            agent.system_id(),
+            agent.policy().kind(),
+            blob.len()
+        );
+        let mut link = SerialLink::new(rx, tx);
+        loop {
+            let Ok(decision) = agent.step(&mut link, millis());
+            if let Some(d) = decision {
+                let (Setpoint::Velocity { north, east } | Setpoint::Position { north, east }) =
+                    d.setpoint;
+                hprintln!(
+                    "fly: slot {} ms: {:?} -> ({}, {}); faults {}; stack high-water {} B",
+                    d.slot_ms,
+                    d.action,
+                    north,
+                    east,
+                    agent.stats().faults,
+                    stack::high_water()
+                );
+            }
+        }
+    }
+}
+
 /// Ends the program through semihosting (QEMU exits with 0 on success, 1 on failure); never
 /// returns (waits for interrupts if the debugger does not stop it).
 pub fn exit(success: bool) -> ! {
