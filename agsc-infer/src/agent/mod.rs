@@ -7,9 +7,10 @@
 //!   slot decisions and the heartbeats to send. Its clock is a caller-supplied monotonic time in
 //!   milliseconds, so the same code runs on the firmware (a tick counter) and on a host.
 //! * [`Link`] is the transport: something that yields checked frames, decoded to [`Inbound`]
-//!   (only the fields the agent reads), when it has one, and sends mavlink `MavMessage`s. [`SerialLink`] runs MAVLink over any `embedded_io::{Read, Write}` byte stream (a
+//!   (only the fields the agent reads), when it has one, and sends the agent's [`Outbound`]
+//!   messages. [`SerialLink`] runs MAVLink over any `embedded_io::{Read, Write}` byte stream (a
 //!   UART, a TCP socket, a test buffer) with mavlink's `MavlinkReader`; with feature `std`,
-//!   `udp::UdpLink` is the UDP companion-computer mode (`mavlink::connect("udpout:…")`).
+//!   `udp::UdpLink` is the UDP companion-computer mode (mavlink's std UDP transport).
 //! * [`Agent::step`] glues the two: one received message (if any), the decision it triggers, the
 //!   heartbeat if due.
 //!
