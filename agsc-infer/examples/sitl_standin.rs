@@ -16,7 +16,7 @@
 //! `uav`, the default, as in `fly`; `BlobSpec::example(Ugv, 8)` for `ugv`, as in `fly-ugv`).
 //!
 //! ```sh
-//! cargo run -p agsc-infer --example sitl_standin -- 5760 5 [uav|ugv]
+//! cargo run -p agsc-infer --example sitl_standin -- PORT SLOTS [uav|ugv]   # PORT 0: any free one
 //! ```
 
 use std::io::Write;
@@ -137,7 +137,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|_| f64::from(rng.next_f32()) * blob.obs.d0)
         .collect();
 
+    // Port 0: any free port (printed below, for the caller to hand to QEMU).
     let listener = TcpListener::bind(("127.0.0.1", port))?;
+    let port = listener.local_addr()?.port();
     println!(
         "standin: listening on 127.0.0.1:{port} for agent {me} (sysid {})",
         me + 1
