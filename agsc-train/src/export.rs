@@ -265,3 +265,82 @@ pub fn fly_episode(
     }
     Ok((env.metrics(), env.returns().to_vec()))
 }
+
+/// A trained agent's actor as exported layers in the order [`blob_spec`] expects: the trunk, then
+/// for a UAV the α and β heads (the learner keeps them stacked as one `[α…, β…]` head), for a UGV
+/// the logits head.
+pub fn actor_layers(agent: &crate::learn::agent::Agent) -> Vec<LayerExport> {
+    let mut layers = agent.actor.export_layers(0);
+    if agent.kind == crate::learn::agent::AgentKind::Uav {
+        if let Some(head) = layers.pop() {
+            let half = head.out / 2;
+            let rows = |r: std::ops::Range<usize>, name| LayerExport {
+                name,
+                inp: head.inp,
+                out: r.len(),
+                activation: head.activation,
+                weight: head.weight[r.start * head.inp..r.end * head.inp].to_vec(),
+                bias: head.bias[r.clone()].to_vec(),
+            };
+            layers.push(rows(0..half, "alpha"));
+            layers.push(rows(half..head.out, "beta"));
+        }
+    }
+    layers
+}
+
+/// One exported blob of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExportedBlob {
+    /// Agent index.
+    pub agent: usize,
+    /// Agent name (`uav1`, `ugv2`, …).
+    pub name: String,
+    /// Blob bytes.
+    pub bytes: Vec<u8>,
+}
+
+/// Blobs of the agents `agents` (all if `None`) of the run in `dir` (its `checkpoint.bin`).
+pub fn export_run(
+    dir: &std::path::Path,
+    agents: Option<usize>,
+    precision: Precision,
+) -> Result<Vec<ExportedBlob>, crate::learn::train::TrainError> {
+    use crate::learn::train::TrainError;
+    let path = dir.join(crate::learn::checkpoint::CHECKPOINT_FILE);
+    let (cfg, state) = crate::learn::checkpoint::read(&path)?;
+    let env = crate::learn::train::template_env(&cfg)?;
+    let sc = *env.scenario();
+    let names = crate::scenario::agent_names(&sc);
+    if state.agents.len() != sc.num_agents() {
+        return Err(TrainError::Mismatch(format!(
+            "{}: {} agents in the checkpoint, the scenario has {}",
+            path.display(),
+            state.agents.len(),
+            sc.num_agents()
+        )));
+    }
+    let which: Vec<usize> = match agents {
+        Some(k) if k < sc.num_agents() => vec![k],
+        Some(k) => {
+            return Err(TrainError::Mismatch(format!(
+                "agent {k} does not exist (the run has agents 0..{})",
+                sc.num_agents()
+            )))
+        }
+        None => (0..sc.num_agents()).collect(),
+    };
+    which
+        .into_iter()
+        .map(|k| {
+            let layers = actor_layers(&state.agents[k]);
+            let bytes = policy_blob(&sc, env.campus(), k, &layers, precision)
+                .map_err(|e| TrainError::Mismatch(format!("{}: {e}", path.display())))?;
+            Ok(ExportedBlob {
+                agent: k,
+                name: names[k].clone(),
+                bytes,
+            })
+        })
+        .collect()
+}
