@@ -8,6 +8,7 @@
 //! * [`learn`] — learner building blocks on dfdx: networks, Beta / masked categorical
 //!   distributions, GAE, PPO losses, h-CoPO coordination factors.
 //! * [`bench`] — throughput measurements.
+//! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
@@ -16,3 +17,4 @@ pub mod data;
 pub mod learn;
 pub mod scenario;
 pub mod sim;
+pub mod sitl;

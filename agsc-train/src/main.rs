@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -10,6 +11,7 @@ use agsc_core::{Campus, Profile};
 use agsc_train::bench;
 use agsc_train::scenario::load_env;
 use agsc_train::sim::replay;
+use agsc_train::sitl;
 
 /// Train and fly multi-agent air-ground crowdsourcing policies (h/i-MADRL).
 #[derive(Parser, Debug)]
@@ -40,6 +42,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the simulator as MAVLink vehicles (SITL) for onboard agents; see docs/mavlink.md.
+    Sitl(SitlOpts),
     /// Measure throughput.
     Bench {
         #[command(subcommand)]
@@ -66,6 +70,36 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct SitlOpts {
+    #[command(flatten)]
+    scenario: ScenarioOpts,
+    /// UDP port of vehicle 1 (uav1); vehicle k listens on 127.0.0.1:(udp-base + k - 1).
+    /// 0 picks ephemeral ports (printed on stderr).
+    #[arg(long, default_value_t = 14540)]
+    udp_base: u16,
+    /// TCP listener ports on 127.0.0.1, one per vehicle in agent order (e.g. for QEMU's
+    /// `-serial tcp:127.0.0.1:PORT`).
+    #[arg(long, num_args = 1..)]
+    tcp: Vec<u16>,
+    /// Simulated seconds per wall-clock second (clock mode): a slot lasts tau/speedup seconds.
+    #[arg(long, default_value_t = 1.0)]
+    speedup: f64,
+    /// Advance when every vehicle's setpoint for the current slot has arrived (speedup is not used).
+    #[arg(long)]
+    lockstep: bool,
+    /// Lockstep: wall-clock seconds to wait for a slot's setpoints before the missing vehicles
+    /// hover / stay.
+    #[arg(long, default_value_t = 30.0)]
+    slot_timeout: f64,
+    /// Episodes to run; the printed metrics are their means.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Print exactly one JSON object on stdout (the keys of `agsc replay --json`).
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -126,6 +160,39 @@ fn main() -> ExitCode {
     }
 }
 
+fn sitl(o: SitlOpts) -> Result<()> {
+    let mut env = o.scenario.env()?;
+    let mode = if o.lockstep {
+        let t = Duration::try_from_secs_f64(o.slot_timeout)
+            .ok()
+            .filter(|t| !t.is_zero())
+            .with_context(|| {
+                format!(
+                    "--slot-timeout {} is not a positive duration",
+                    o.slot_timeout
+                )
+            })?;
+        sitl::Mode::Lockstep { slot_timeout: t }
+    } else {
+        sitl::Mode::Clock { speedup: o.speedup }
+    };
+    let config = sitl::SitlConfig {
+        udp_base: o.udp_base,
+        tcp_ports: o.tcp,
+        mode,
+        episodes: o.episodes,
+    };
+    let server = sitl::Server::bind(config, &env).context("starting the SITL server")?;
+    let report = server.run(&mut env)?;
+    let mean = report.mean().context("no episode ran")?;
+    if o.json {
+        println!("{}", sitl::outcome_json(env.scenario(), &mean));
+    } else {
+        print!("{}", sitl::outcome_text(env.scenario(), &mean));
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info { scenario, json } => {
@@ -176,6 +243,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
         }
+        Command::Sitl(opts) => sitl(opts)?,
         Command::Bench {
             what:
                 BenchWhat::Env {

@@ -1,0 +1,826 @@
+//! The I/O of `agsc sitl`: sockets, reader threads, the router and the slot loop.
+//!
+//! Threads: one reader per UDP socket, one acceptor per TCP port and one reader per TCP
+//! connection turn incoming bytes into [`Event`]s on a channel; the calling thread owns the
+//! environment and the [`SitlWorld`], consumes the events, decides when to advance and writes
+//! every outgoing message to every link (each UDP peer that has sent a valid MAVLink message,
+//! each open TCP connection).
+
+use std::io::{self, Write};
+use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use agsc_core::metrics::Metrics;
+use mavlink::dialects::common::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::{MavHeader, MavlinkReader};
+
+use super::world::{Advance, Fallback, Handled, Outgoing, SitlWorld};
+use super::SitlError;
+use crate::scenario::agent_names;
+use crate::sim::Env;
+
+/// How often readers look at the stop flag.
+const POLL: Duration = Duration::from_millis(100);
+/// Heartbeat period (wall clock).
+const HEARTBEAT: Duration = Duration::from_secs(1);
+/// UDP peers kept per socket (the most recently heard).
+const MAX_UDP_PEERS: usize = 8;
+/// TCP write timeout; a connection that cannot take a burst within it is closed.
+const TCP_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
+/// Occurrences of one kind of warning printed before the rest are only counted.
+const WARN_LIMIT: u32 = 5;
+
+/// How the server advances the simulation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mode {
+    /// Advance once every vehicle's setpoint for the current slot has arrived, or after
+    /// `slot_timeout` of wall-clock time (missing setpoints: hover / stay).
+    Lockstep {
+        /// Wall-clock time to wait for the setpoints of one slot.
+        slot_timeout: Duration,
+    },
+    /// Advance every `τ / speedup` seconds of wall-clock time with each vehicle's latest setpoint.
+    Clock {
+        /// Simulated seconds per wall-clock second.
+        speedup: f64,
+    },
+}
+
+/// Where and how `agsc sitl` runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SitlConfig {
+    /// UDP port of vehicle 0; vehicle k listens on `udp_base + k`. 0: every socket gets an
+    /// ephemeral port (see [`Server::udp_addrs`]).
+    pub udp_base: u16,
+    /// TCP ports, one per vehicle in agent order (may be fewer than the vehicles; 0 = ephemeral).
+    pub tcp_ports: Vec<u16>,
+    /// Lockstep or clock.
+    pub mode: Mode,
+    /// Episodes to run (reset with seed = episode index).
+    pub episodes: usize,
+}
+
+impl Default for SitlConfig {
+    fn default() -> Self {
+        SitlConfig {
+            udp_base: 14540,
+            tcp_ports: Vec::new(),
+            mode: Mode::Clock { speedup: 1.0 },
+            episodes: 1,
+        }
+    }
+}
+
+/// The result of one episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeOutcome {
+    /// Final metrics.
+    pub metrics: Metrics,
+    /// Per-agent returns (UAVs then UGVs).
+    pub returns: Vec<f64>,
+}
+
+/// What a run produced and what it had to ignore or replace.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SitlReport {
+    /// One entry per episode.
+    pub episodes: Vec<EpisodeOutcome>,
+    /// Setpoint bookkeeping of the world.
+    pub counters: super::world::Counters,
+    /// Lockstep slots that advanced on the timeout.
+    pub timeouts: u64,
+    /// CRC-valid frames that did not decode (unknown message id, bad enum value).
+    pub undecodable: u64,
+}
+
+impl SitlReport {
+    /// Mean metrics and returns over the episodes (the episode itself for one).
+    pub fn mean(&self) -> Option<EpisodeOutcome> {
+        let n = self.episodes.len();
+        let first = self.episodes.first()?;
+        let nf = n as f64;
+        let mut m = Metrics {
+            psi: 0.0,
+            sigma: 0.0,
+            xi: 0.0,
+            kappa: 0.0,
+            lambda: 0.0,
+        };
+        let mut returns = vec![0.0; first.returns.len()];
+        for e in &self.episodes {
+            m.psi += e.metrics.psi / nf;
+            m.sigma += e.metrics.sigma / nf;
+            m.xi += e.metrics.xi / nf;
+            m.kappa += e.metrics.kappa / nf;
+            m.lambda += e.metrics.lambda / nf;
+            for (r, x) in returns.iter_mut().zip(&e.returns) {
+                *r += x / nf;
+            }
+        }
+        if n == 1 {
+            return Some(first.clone());
+        }
+        Some(EpisodeOutcome {
+            metrics: m,
+            returns,
+        })
+    }
+}
+
+/// What the reader threads report.
+#[derive(Debug)]
+enum Event {
+    /// A decoded message from link `link`.
+    Message { header: MavHeader, msg: MavMessage },
+    /// A CRC-valid frame that did not decode.
+    Undecodable { link: String, error: String },
+    /// A new peer on a link.
+    Peer { link: String, addr: SocketAddr },
+    /// A TCP connection closed.
+    Closed { link: String, addr: SocketAddr },
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+struct UdpLink {
+    name: String,
+    socket: UdpSocket,
+    /// Peers, most recently heard last.
+    peers: Arc<Mutex<Vec<SocketAddr>>>,
+}
+
+struct TcpConn {
+    id: u64,
+    stream: TcpStream,
+}
+
+struct TcpPort {
+    name: String,
+    listener: TcpListener,
+}
+
+/// A bound SITL server: sockets open, not yet running.
+pub struct Server {
+    config: SitlConfig,
+    names: Vec<String>,
+    udp: Vec<UdpLink>,
+    tcp: Vec<TcpPort>,
+}
+
+impl Server {
+    /// Binds the UDP sockets (`127.0.0.1:udp_base + k` for each vehicle k of `env`) and the TCP
+    /// listeners.
+    pub fn bind(config: SitlConfig, env: &Env) -> Result<Server, SitlError> {
+        let sc = env.scenario();
+        let k_n = sc.num_agents();
+        let names = agent_names(sc);
+        if config.tcp_ports.len() > k_n {
+            return Err(SitlError::Config(format!(
+                "{} TCP ports for {k_n} vehicles (one port per vehicle at most)",
+                config.tcp_ports.len()
+            )));
+        }
+        if config.episodes == 0 {
+            return Err(SitlError::Config("episodes must be at least 1".into()));
+        }
+        match config.mode {
+            Mode::Clock { speedup } if !(speedup > 0.0 && speedup.is_finite()) => {
+                return Err(SitlError::Config(format!(
+                    "speedup must be positive and finite, got {speedup}"
+                )));
+            }
+            Mode::Lockstep { slot_timeout } if slot_timeout.is_zero() => {
+                return Err(SitlError::Config("slot timeout must be positive".into()));
+            }
+            _ => {}
+        }
+        let mut udp = Vec::with_capacity(k_n);
+        for (k, name) in names.iter().enumerate() {
+            let port = if config.udp_base == 0 {
+                0
+            } else {
+                u16::try_from(usize::from(config.udp_base) + k).map_err(|_| {
+                    SitlError::Config(format!(
+                        "UDP base {} + {k} vehicles exceeds port 65535",
+                        config.udp_base
+                    ))
+                })?
+            };
+            let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
+            let socket =
+                UdpSocket::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
+            socket
+                .set_read_timeout(Some(POLL))
+                .map_err(|source| SitlError::Bind { addr, source })?;
+            udp.push(UdpLink {
+                name: format!("udp/{name}"),
+                socket,
+                peers: Arc::new(Mutex::new(Vec::new())),
+            });
+        }
+        let mut tcp = Vec::with_capacity(config.tcp_ports.len());
+        for (k, &port) in config.tcp_ports.iter().enumerate() {
+            let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
+            let listener =
+                TcpListener::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
+            listener
+                .set_nonblocking(true)
+                .map_err(|source| SitlError::Bind { addr, source })?;
+            tcp.push(TcpPort {
+                name: format!("tcp/{}", names[k]),
+                listener,
+            });
+        }
+        Ok(Server {
+            config,
+            names,
+            udp,
+            tcp,
+        })
+    }
+
+    /// The bound UDP addresses, vehicle k at index k.
+    pub fn udp_addrs(&self) -> Vec<SocketAddr> {
+        self.udp
+            .iter()
+            .filter_map(|l| l.socket.local_addr().ok())
+            .collect()
+    }
+
+    /// The bound TCP addresses, in agent order.
+    pub fn tcp_addrs(&self) -> Vec<SocketAddr> {
+        self.tcp
+            .iter()
+            .filter_map(|l| l.listener.local_addr().ok())
+            .collect()
+    }
+
+    /// Runs the configured episodes on `env` and returns the outcome. Blocks until done; the
+    /// reader threads are stopped and joined before it returns.
+    pub fn run(self, env: &mut Env) -> Result<SitlReport, SitlError> {
+        for (k, (name, addr)) in self.names.iter().zip(self.udp_addrs()).enumerate() {
+            eprintln!("sitl: {name} = sysid {}: udp {addr}", k + 1);
+        }
+        for (name, addr) in self.names.iter().zip(self.tcp_addrs()) {
+            eprintln!("sitl: {name}: tcp {addr}");
+        }
+        eprintln!(
+            "sitl: task server = sysid {}; {}; waiting for the first peer",
+            super::world::TASK_SERVER_SYSID,
+            match self.config.mode {
+                Mode::Lockstep { slot_timeout } => format!(
+                    "lockstep (slot timeout {:.1} s)",
+                    slot_timeout.as_secs_f64()
+                ),
+                Mode::Clock { speedup } => format!(
+                    "clock mode, {:.3} s per slot",
+                    env.scenario().tau_move / speedup
+                ),
+            }
+        );
+        let (tx, rx) = mpsc::channel();
+        let stop = Arc::new(AtomicBool::new(false));
+        let tcp_conns: Arc<Mutex<Vec<TcpConn>>> = Arc::new(Mutex::new(Vec::new()));
+        let mut threads = Vec::new();
+        let mut udp_out = Vec::with_capacity(self.udp.len());
+        for link in &self.udp {
+            let socket = link.socket.try_clone().map_err(|source| SitlError::Io {
+                what: "clone a UDP socket",
+                source,
+            })?;
+            udp_out.push((socket, Arc::clone(&link.peers)));
+        }
+        for link in self.udp {
+            threads.push(spawn_udp_reader(link, tx.clone(), Arc::clone(&stop))?);
+        }
+        for port in self.tcp {
+            threads.push(spawn_tcp_acceptor(
+                port,
+                tx.clone(),
+                Arc::clone(&stop),
+                Arc::clone(&tcp_conns),
+            )?);
+        }
+        drop(tx);
+        let links = Links {
+            udp: udp_out,
+            tcp: tcp_conns,
+        };
+        let mut run = Runner {
+            config: &self.config,
+            names: &self.names,
+            links,
+            rx,
+            warn: Warnings::default(),
+            timeouts: 0,
+            undecodable: 0,
+            peers_seen: false,
+            next_heartbeat: Instant::now(),
+        };
+        let result = run.episodes(env);
+        stop.store(true, Ordering::Relaxed);
+        for t in threads {
+            // A reader that panicked has nothing more to say; the run's result stands.
+            let _ = t.join();
+        }
+        result
+    }
+}
+
+/// Outgoing side of every link.
+struct Links {
+    udp: Vec<(UdpSocket, Arc<Mutex<Vec<SocketAddr>>>)>,
+    tcp: Arc<Mutex<Vec<TcpConn>>>,
+}
+
+impl Links {
+    fn any_peer(&self) -> bool {
+        self.udp.iter().any(|(_, p)| !lock(p).is_empty()) || !lock(&self.tcp).is_empty()
+    }
+
+    /// Sends every message to every peer: one datagram per message on UDP, one write per batch
+    /// on TCP.
+    fn send(&self, msgs: &[Outgoing]) {
+        let mut frames = Vec::with_capacity(msgs.len());
+        for (h, m) in msgs {
+            let mut buf = Vec::with_capacity(64);
+            // Writing to a Vec cannot fail.
+            if mavlink::write_v2_msg(&mut buf, *h, m).is_ok() {
+                frames.push(buf);
+            }
+        }
+        for (socket, peers) in &self.udp {
+            let peers: Vec<SocketAddr> = lock(peers).clone();
+            for p in peers {
+                for f in &frames {
+                    // A peer that went away (ICMP unreachable) is not an error of the run.
+                    let _ = socket.send_to(f, p);
+                }
+            }
+        }
+        let batch: Vec<u8> = frames.concat();
+        let mut conns = lock(&self.tcp);
+        conns.retain_mut(|c| match c.stream.write_all(&batch) {
+            Ok(()) => true,
+            Err(e) => {
+                eprintln!("sitl: closing TCP connection {}: {e}", c.id);
+                let _ = c.stream.shutdown(std::net::Shutdown::Both);
+                false
+            }
+        });
+    }
+}
+
+#[derive(Default)]
+struct Warnings {
+    counts: std::collections::HashMap<&'static str, u32>,
+}
+
+impl Warnings {
+    /// Prints the first few warnings of each kind to stderr.
+    fn warn(&mut self, kind: &'static str, text: impl FnOnce() -> String) {
+        let n = self.counts.entry(kind).or_insert(0);
+        *n += 1;
+        if *n <= WARN_LIMIT {
+            eprintln!("sitl: warning: {}", text());
+            if *n == WARN_LIMIT {
+                eprintln!("sitl: further `{kind}` warnings are only counted");
+            }
+        }
+    }
+}
+
+struct Runner<'a> {
+    config: &'a SitlConfig,
+    names: &'a [String],
+    links: Links,
+    rx: Receiver<Event>,
+    warn: Warnings,
+    timeouts: u64,
+    undecodable: u64,
+    peers_seen: bool,
+    next_heartbeat: Instant,
+}
+
+impl Runner<'_> {
+    fn episodes(&mut self, env: &mut Env) -> Result<SitlReport, SitlError> {
+        let advance = match self.config.mode {
+            Mode::Lockstep { .. } => Advance::Lockstep,
+            Mode::Clock { .. } => Advance::Clock,
+        };
+        let mut world = SitlWorld::new(env, advance)?;
+        let mut outcomes = Vec::with_capacity(self.config.episodes);
+        for ep in 0..self.config.episodes {
+            env.reset(ep as u64);
+            world.begin_episode(env);
+            self.episode(env, &mut world)?;
+            let out = EpisodeOutcome {
+                metrics: env.metrics(),
+                returns: env.returns().to_vec(),
+            };
+            let m = &out.metrics;
+            eprintln!(
+                "sitl: episode {} done: psi {:.6} sigma {:.6} xi {:.6} kappa {:.6} lambda {:.6}",
+                ep + 1,
+                m.psi,
+                m.sigma,
+                m.xi,
+                m.kappa,
+                m.lambda
+            );
+            outcomes.push(out);
+        }
+        let c = *world.counters();
+        eprintln!(
+            "sitl: {} setpoints; stale {}, wrong target {}, wrong type_mask/frame {}, \
+             missing {}, not finite {}, masked {}, not a candidate {}; \
+             lockstep timeouts {}, undecodable frames {}",
+            c.setpoints,
+            c.stale,
+            c.wrong_target,
+            c.wrong_kind,
+            c.missing,
+            c.not_finite,
+            c.masked,
+            c.not_a_candidate,
+            self.timeouts,
+            self.undecodable
+        );
+        Ok(SitlReport {
+            episodes: outcomes,
+            counters: c,
+            timeouts: self.timeouts,
+            undecodable: self.undecodable,
+        })
+    }
+
+    fn episode(&mut self, env: &mut Env, world: &mut SitlWorld) -> Result<(), SitlError> {
+        let tau = env.scenario().tau_move;
+        // Nothing can be sent before a peer is known: wait for the first one.
+        while !self.peers_seen {
+            self.wait_event(env, world, None)?;
+        }
+        let mut episode_start = Instant::now();
+        loop {
+            let burst = world.burst(env);
+            self.links.send(&burst);
+            self.heartbeat(world, true);
+            if env.done() {
+                return Ok(());
+            }
+            let slot_start = Instant::now();
+            if env.t() == 0 {
+                episode_start = slot_start;
+            }
+            let deadline = match self.config.mode {
+                Mode::Lockstep { slot_timeout } => slot_start + slot_timeout,
+                Mode::Clock { speedup } => {
+                    episode_start + Duration::from_secs_f64((env.t() + 1) as f64 * tau / speedup)
+                }
+            };
+            loop {
+                let lockstep = matches!(self.config.mode, Mode::Lockstep { .. });
+                if lockstep && world.all_current(env) {
+                    break;
+                }
+                let now = Instant::now();
+                if now >= deadline {
+                    if lockstep {
+                        self.timeouts += 1;
+                        let missing: Vec<&str> = world
+                            .missing_current(env)
+                            .into_iter()
+                            .map(|k| self.names[k].as_str())
+                            .collect();
+                        let t = env.t();
+                        self.warn.warn("timeout", || {
+                            format!(
+                                "slot {t}: no setpoint from {} within the slot timeout: hover / stay",
+                                missing.join(", ")
+                            )
+                        });
+                    }
+                    break;
+                }
+                if now >= self.next_heartbeat {
+                    self.heartbeat(world, false);
+                    if lockstep {
+                        // A peer that lost (or missed) the burst gets it again.
+                        let burst = world.burst(env);
+                        self.links.send(&burst);
+                    }
+                }
+                let until = deadline.min(self.next_heartbeat);
+                self.wait_event(env, world, Some(until))?;
+            }
+            let t = env.t();
+            let (_, acts) = world.advance(env)?;
+            for (k, f) in acts.fallbacks.iter().enumerate() {
+                let Some(f) = f else { continue };
+                let name = &self.names[k];
+                match f {
+                    // Reported with the timeout (lockstep) or expected before a first setpoint.
+                    Fallback::Missing => {}
+                    Fallback::NotFinite => self.warn.warn("not finite", || {
+                        format!("slot {t}: {name}: non-finite setpoint: hover / stay")
+                    }),
+                    Fallback::Masked => self.warn.warn("masked", || {
+                        format!("slot {t}: {name}: target is a masked candidate: stay")
+                    }),
+                    Fallback::NotACandidate => self.warn.warn("not a candidate", || {
+                        format!("slot {t}: {name}: target is no candidate's node: stay")
+                    }),
+                }
+            }
+        }
+    }
+
+    fn heartbeat(&mut self, world: &mut SitlWorld, reset: bool) {
+        let hb = world.heartbeats();
+        self.links.send(&hb);
+        let now = Instant::now();
+        self.next_heartbeat = if reset || self.next_heartbeat + HEARTBEAT <= now {
+            now + HEARTBEAT
+        } else {
+            self.next_heartbeat + HEARTBEAT
+        };
+    }
+
+    /// Waits for one event (until `until`, or forever with `None`) and handles it.
+    fn wait_event(
+        &mut self,
+        env: &Env,
+        world: &mut SitlWorld,
+        until: Option<Instant>,
+    ) -> Result<(), SitlError> {
+        let ev = match until {
+            Some(u) => match self
+                .rx
+                .recv_timeout(u.saturating_duration_since(Instant::now()))
+            {
+                Ok(ev) => ev,
+                Err(RecvTimeoutError::Timeout) => return Ok(()),
+                Err(RecvTimeoutError::Disconnected) => return Err(SitlError::ReadersGone),
+            },
+            None => self.rx.recv().map_err(|_| SitlError::ReadersGone)?,
+        };
+        self.handle(env, world, ev);
+        Ok(())
+    }
+
+    fn handle(&mut self, env: &Env, world: &mut SitlWorld, ev: Event) {
+        match ev {
+            Event::Message { header, msg } => match world.handle(env, &header, &msg) {
+                Handled::WrongTarget { system, component } => {
+                    self.warn.warn("wrong target", || {
+                        format!(
+                            "setpoint for system {system} component {component} from sysid {}: ignored",
+                            header.system_id
+                        )
+                    })
+                }
+                Handled::WrongKind { vehicle, type_mask } => {
+                    let name = &self.names[vehicle];
+                    self.warn.warn("wrong kind", || {
+                        format!(
+                            "{name}: setpoint with type_mask {type_mask} or a frame other than \
+                             MAV_FRAME_LOCAL_NED: ignored"
+                        )
+                    })
+                }
+                Handled::Setpoint { vehicle, current } => {
+                    if !current && world.mode() == Advance::Lockstep {
+                        let name = &self.names[vehicle];
+                        self.warn.warn("stale", || {
+                            format!("{name}: setpoint stamped for another slot: ignored")
+                        })
+                    }
+                }
+                Handled::Heartbeat { .. } | Handled::Ignored => {}
+            },
+            Event::Undecodable { link, error } => {
+                self.undecodable += 1;
+                self.warn
+                    .warn("undecodable", || format!("{link}: ignored frame: {error}"));
+            }
+            Event::Peer { link, addr } => {
+                eprintln!("sitl: {link}: peer {addr}");
+                // A new peer gets the current slot at once (a repeat is harmless for the others:
+                // agents act once per slot).
+                self.peers_seen = true;
+                self.heartbeat(world, false);
+                let burst = world.burst(env);
+                self.links.send(&burst);
+            }
+            Event::Closed { link, addr } => eprintln!("sitl: {link}: {addr} disconnected"),
+        }
+        if !self.peers_seen && self.links.any_peer() {
+            self.peers_seen = true;
+        }
+    }
+}
+
+/// Decodes every MAVLink 1 or 2 frame of one datagram; frames with bad CRCs and stray bytes are
+/// skipped by the reader.
+fn decode_datagram(bytes: &[u8], mut on_error: impl FnMut(String)) -> Vec<(MavHeader, MavMessage)> {
+    let mut reader = MavlinkReader::new(bytes);
+    let mut out = Vec::new();
+    loop {
+        match reader.read_any_message::<MavMessage>() {
+            Ok(m) => out.push(m),
+            Err(MessageReadError::Parse(e)) => on_error(e.to_string()),
+            Err(MessageReadError::Io(_)) => break,
+        }
+    }
+    out
+}
+
+fn spawn_udp_reader(
+    link: UdpLink,
+    tx: Sender<Event>,
+    stop: Arc<AtomicBool>,
+) -> Result<JoinHandle<()>, SitlError> {
+    thread::Builder::new()
+        .name(link.name.clone())
+        .spawn(move || {
+            let mut buf = vec![0u8; 65_536];
+            while !stop.load(Ordering::Relaxed) {
+                let (n, from) = match link.socket.recv_from(&mut buf) {
+                    Ok(x) => x,
+                    // Timeouts poll the stop flag; ICMP errors from departed peers are noise.
+                    Err(_) => continue,
+                };
+                let mut errors = Vec::new();
+                let msgs = decode_datagram(&buf[..n], |e| errors.push(e));
+                for error in errors {
+                    let ev = Event::Undecodable {
+                        link: link.name.clone(),
+                        error,
+                    };
+                    if tx.send(ev).is_err() {
+                        return;
+                    }
+                }
+                if msgs.is_empty() {
+                    continue;
+                }
+                let new = {
+                    let mut peers = lock(&link.peers);
+                    let known = peers.iter().position(|p| *p == from);
+                    if let Some(i) = known {
+                        // Most recently heard last.
+                        let p = peers.remove(i);
+                        peers.push(p);
+                    } else {
+                        if peers.len() >= MAX_UDP_PEERS {
+                            peers.remove(0);
+                        }
+                        peers.push(from);
+                    }
+                    known.is_none()
+                };
+                if new {
+                    let ev = Event::Peer {
+                        link: link.name.clone(),
+                        addr: from,
+                    };
+                    if tx.send(ev).is_err() {
+                        return;
+                    }
+                }
+                for (header, msg) in msgs {
+                    if tx.send(Event::Message { header, msg }).is_err() {
+                        return;
+                    }
+                }
+            }
+        })
+        .map_err(|source| SitlError::Io {
+            what: "spawn a UDP reader",
+            source,
+        })
+}
+
+fn spawn_tcp_acceptor(
+    port: TcpPort,
+    tx: Sender<Event>,
+    stop: Arc<AtomicBool>,
+    conns: Arc<Mutex<Vec<TcpConn>>>,
+) -> Result<JoinHandle<()>, SitlError> {
+    thread::Builder::new()
+        .name(port.name.clone())
+        .spawn(move || {
+            let mut readers: Vec<JoinHandle<()>> = Vec::new();
+            let mut next_id = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                let (stream, addr) = match port.listener.accept() {
+                    Ok(x) => x,
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                        thread::sleep(POLL);
+                        continue;
+                    }
+                    Err(e) => {
+                        eprintln!("sitl: {}: accept failed: {e}", port.name);
+                        thread::sleep(POLL);
+                        continue;
+                    }
+                };
+                let setup = (|| -> io::Result<TcpStream> {
+                    stream.set_nonblocking(false)?;
+                    stream.set_nodelay(true)?;
+                    stream.set_read_timeout(Some(POLL))?;
+                    stream.set_write_timeout(Some(TCP_WRITE_TIMEOUT))?;
+                    stream.try_clone()
+                })();
+                let reader_stream = match setup {
+                    Ok(s) => s,
+                    Err(e) => {
+                        eprintln!(
+                            "sitl: {}: cannot use connection from {addr}: {e}",
+                            port.name
+                        );
+                        continue;
+                    }
+                };
+                let id = next_id;
+                next_id += 1;
+                lock(&conns).push(TcpConn { id, stream });
+                if tx
+                    .send(Event::Peer {
+                        link: port.name.clone(),
+                        addr,
+                    })
+                    .is_err()
+                {
+                    break;
+                }
+                let (tx, stop, conns, name) = (
+                    tx.clone(),
+                    Arc::clone(&stop),
+                    Arc::clone(&conns),
+                    port.name.clone(),
+                );
+                let spawned = thread::Builder::new()
+                    .name(format!("{name}#{id}"))
+                    .spawn(move || tcp_reader(reader_stream, id, addr, name, tx, stop, conns));
+                match spawned {
+                    Ok(h) => readers.push(h),
+                    Err(e) => eprintln!("sitl: {}: cannot start a reader: {e}", port.name),
+                }
+            }
+            for h in readers {
+                let _ = h.join();
+            }
+        })
+        .map_err(|source| SitlError::Io {
+            what: "spawn a TCP acceptor",
+            source,
+        })
+}
+
+fn tcp_reader(
+    stream: TcpStream,
+    id: u64,
+    addr: SocketAddr,
+    name: String,
+    tx: Sender<Event>,
+    stop: Arc<AtomicBool>,
+    conns: Arc<Mutex<Vec<TcpConn>>>,
+) {
+    let mut reader = MavlinkReader::new(stream);
+    while !stop.load(Ordering::Relaxed) {
+        match reader.read_any_message::<MavMessage>() {
+            Ok((header, msg)) => {
+                if tx.send(Event::Message { header, msg }).is_err() {
+                    return;
+                }
+            }
+            Err(MessageReadError::Parse(e)) => {
+                let ev = Event::Undecodable {
+                    link: name.clone(),
+                    error: e.to_string(),
+                };
+                if tx.send(ev).is_err() {
+                    return;
+                }
+            }
+            Err(MessageReadError::Io(e))
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) => {}
+            Err(MessageReadError::Io(_)) => break,
+        }
+    }
+    lock(&conns).retain(|c| c.id != id);
+    let _ = tx.send(Event::Closed { link: name, addr });
+}
