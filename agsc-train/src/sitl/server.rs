@@ -824,3 +824,97 @@ fn tcp_reader(
     lock(&conns).retain(|c| c.id != id);
     let _ = tx.send(Event::Closed { link: name, addr });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{HEARTBEAT_DATA, SYSTEM_TIME_DATA};
+    use proptest::prelude::*;
+
+    fn frame(v2: bool, sysid: u32, msg: &MavMessage) -> Vec<u8> {
+        let h = MavHeader {
+            system_id: sysid,
+            component_id: 1,
+            sequence: 7,
+        };
+        let mut b = Vec::new();
+        if v2 {
+            mavlink::write_v2_msg(&mut b, h, msg).unwrap();
+        } else {
+            mavlink::write_v1_msg(&mut b, h, msg).unwrap();
+        }
+        b
+    }
+
+    #[test]
+    fn datagrams_decode_v1_and_v2_frames_among_garbage() {
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let st = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            time_unix_usec: 0,
+            time_boot_ms: 42,
+        });
+        let mut dgram = b"\x00\xfd\xfe junk \xfd".to_vec();
+        dgram.extend(frame(true, 3, &hb));
+        dgram.extend(b"\xfe\x05more junk");
+        dgram.extend(frame(false, 4, &st));
+        // A frame with a broken CRC is skipped.
+        let mut bad = frame(true, 5, &st);
+        let last = bad.len() - 1;
+        bad[last] ^= 0xff;
+        dgram.extend(bad);
+        // A truncated frame at the end.
+        let f = frame(true, 6, &hb);
+        dgram.extend(&f[..f.len() / 2]);
+        let mut errors = Vec::new();
+        let got = decode_datagram(&dgram, |e| errors.push(e));
+        let ids: Vec<(u32, u32)> = got
+            .iter()
+            .map(|(h, m)| (h.system_id, mavlink::Message::message_id(m)))
+            .collect();
+        assert_eq!(ids, vec![(3, 0), (4, 2)]);
+        assert!(errors.is_empty(), "{errors:?}");
+        assert!(decode_datagram(b"", |_| ()).is_empty());
+    }
+
+    proptest! {
+        #[test]
+        fn any_bytes_decode_without_panicking(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            let _ = decode_datagram(&bytes, |_| ());
+            // Nor with a valid frame after the garbage (which may or may not survive it).
+            let mut d = bytes.clone();
+            d.extend(frame(true, 9, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())));
+            let _ = decode_datagram(&d, |_| ());
+        }
+    }
+
+    fn outcome(lambda: f64, r: f64) -> EpisodeOutcome {
+        EpisodeOutcome {
+            metrics: Metrics {
+                psi: 0.5,
+                sigma: 0.1,
+                xi: 0.2,
+                kappa: 0.4,
+                lambda,
+            },
+            returns: vec![r, -r],
+        }
+    }
+
+    #[test]
+    fn report_mean_averages_episodes() {
+        let mut rep = SitlReport {
+            episodes: vec![],
+            counters: Default::default(),
+            timeouts: 0,
+            undecodable: 0,
+        };
+        assert!(rep.mean().is_none());
+        rep.episodes.push(outcome(1.0, 0.25));
+        assert_eq!(rep.mean().unwrap(), outcome(1.0, 0.25));
+        rep.episodes.push(outcome(2.0, 0.75));
+        let m = rep.mean().unwrap();
+        assert!((m.metrics.lambda - 1.5).abs() < 1e-15);
+        assert!((m.metrics.psi - 0.5).abs() < 1e-15);
+        assert!((m.returns[0] - 0.5).abs() < 1e-15 && (m.returns[1] + 0.5).abs() < 1e-15);
+    }
+}
