@@ -19,7 +19,8 @@
 //! (`cargo test --test sitl_lockstep -- --nocapture` prints them.)
 
 use std::collections::VecDeque;
-use std::net::{SocketAddr, UdpSocket};
+use std::io::Write;
+use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::path::Path;
 use std::thread;
 use std::time::Duration;
@@ -37,26 +38,45 @@ use mavlink::{MavHeader, MavlinkReader};
 
 const EPISODE: &str = "purdue-scripted-a.csv";
 
-/// A MAVLink 2 peer on a connected UDP socket.
+/// How a client talks to the server.
+enum Link {
+    /// A connected UDP socket (one datagram per message).
+    Udp(UdpSocket),
+    /// A TCP stream (as QEMU's `-serial tcp:` would open), with its reader.
+    Tcp(TcpStream, Box<MavlinkReader<TcpStream>>),
+}
+
+/// A MAVLink 2 peer of the server.
 struct Client {
-    socket: UdpSocket,
+    link: Link,
     sysid: u32,
     seq: u8,
     queue: VecDeque<(MavHeader, MavMessage)>,
     buf: Vec<u8>,
 }
 
+/// A failsafe against a hung test, not a timing assertion: the server sends at least a heartbeat
+/// every second while it runs.
+const READ_TIMEOUT: Duration = Duration::from_secs(20);
+
 impl Client {
     fn connect(server: SocketAddr, sysid: u32) -> Client {
         let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
         socket.connect(server).unwrap();
-        // A failsafe against a hung test, not a timing assertion: the server sends at least a
-        // heartbeat every second while it runs.
-        socket
-            .set_read_timeout(Some(Duration::from_secs(20)))
-            .unwrap();
+        socket.set_read_timeout(Some(READ_TIMEOUT)).unwrap();
+        Client::new(Link::Udp(socket), sysid)
+    }
+
+    fn connect_tcp(server: SocketAddr, sysid: u32) -> Client {
+        let stream = TcpStream::connect(server).unwrap();
+        stream.set_read_timeout(Some(READ_TIMEOUT)).unwrap();
+        let reader = Box::new(MavlinkReader::new(stream.try_clone().unwrap()));
+        Client::new(Link::Tcp(stream, reader), sysid)
+    }
+
+    fn new(link: Link, sysid: u32) -> Client {
         Client {
-            socket,
+            link,
             sysid,
             seq: 0,
             queue: VecDeque::new(),
@@ -73,11 +93,16 @@ impl Client {
         self.seq = self.seq.wrapping_add(1);
         let mut bytes = Vec::new();
         mavlink::write_v2_msg(&mut bytes, header, msg).unwrap();
-        self.socket.send(&bytes).unwrap();
+        self.send_raw(&bytes);
     }
 
-    fn send_raw(&self, bytes: &[u8]) {
-        self.socket.send(bytes).unwrap();
+    fn send_raw(&mut self, bytes: &[u8]) {
+        match &mut self.link {
+            Link::Udp(s) => {
+                s.send(bytes).unwrap();
+            }
+            Link::Tcp(s, _) => s.write_all(bytes).unwrap(),
+        }
     }
 
     fn heartbeat(&mut self) {
@@ -91,13 +116,25 @@ impl Client {
         }));
     }
 
-    /// The next message, or `None` on the read timeout.
+    /// The next message, or `None` on the read timeout (or a closed stream).
     fn recv(&mut self) -> Option<(MavHeader, MavMessage)> {
+        let socket = match &mut self.link {
+            Link::Tcp(_, reader) => {
+                return match reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
+                    Ok(m) => Some(m),
+                    Err(MessageReadError::Io(_)) => None,
+                    Err(MessageReadError::Parse(e)) => {
+                        panic!("server sent an undecodable frame: {e}")
+                    }
+                };
+            }
+            Link::Udp(socket) => socket,
+        };
         loop {
             if let Some(m) = self.queue.pop_front() {
                 return Some(m);
             }
-            let n = self.socket.recv(&mut self.buf).ok()?;
+            let n = socket.recv(&mut self.buf).ok()?;
             let mut r = MavlinkReader::new(&self.buf[..n]);
             loop {
                 match r.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
@@ -132,7 +169,7 @@ fn setpoint(target: u32, ms: u32, type_mask: u16, pos: [f32; 2], vel: [f32; 2]) 
 /// Vehicle k's agent: acts once per slot on the SYSTEM_TIME that ends the slot's burst, with the
 /// action of row t of its column. Returns the number of slots it acted on.
 fn fly(
-    server: SocketAddr,
+    mut c: Client,
     k: usize,
     file: &replay::ActionFile,
     env: &agsc_train::sim::Env,
@@ -141,7 +178,7 @@ fn fly(
     let (nu, t_max) = (sc.num_uav, sc.num_slots);
     let tau_ms = (sc.tau_move * 1000.0) as u32;
     let sysid = 1 + k as u32;
-    let mut c = Client::connect(server, sysid);
+    assert_eq!(c.sysid, sysid);
     c.heartbeat();
     let mut acted: Option<usize> = None;
     // Own LOCAL_POSITION_NED: (time_boot_ms, north, east).
@@ -231,7 +268,7 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
     let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
     let config = SitlConfig {
         udp_base: 0,
-        tcp_ports: Vec::new(),
+        tcp_ports: vec![0; 4],
         mode: Mode::Lockstep {
             slot_timeout: Duration::from_secs(60),
         },
@@ -240,6 +277,8 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
     let server = Server::bind(config, &env).unwrap();
     let addrs = server.udp_addrs();
     assert_eq!(addrs.len(), 4);
+    let tcp_addrs = server.tcp_addrs();
+    assert_eq!(tcp_addrs.len(), 4);
     let client_env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
 
     let (report, env, flown) = thread::scope(|s| {
@@ -250,6 +289,12 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
         // Noise on uav1's port first: garbage bytes, a setpoint for a system that does not
         // exist, a MAVLink 1 heartbeat. None of it may change the episode.
         let mut noise = Client::connect(addrs[0], 255);
+        // Garbage on a TCP connection too, which then closes.
+        let mut tcp_noise = TcpStream::connect(tcp_addrs[0]).unwrap();
+        tcp_noise
+            .write_all(b"\xfd\x01\x00\x00 garbage \xfe\x02")
+            .unwrap();
+        drop(tcp_noise);
         noise.send_raw(b"\xfd\x09garbage\x00\xfe\xff\xfe\x00not mavlink at all");
         noise.send(&setpoint(77, 0, 3527, [0.0; 2], [20.0, 0.0]));
         let mut v1 = Vec::new();
@@ -264,10 +309,17 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
         )
         .unwrap();
         noise.send_raw(&v1);
+        // uav1..ugv1 over UDP, ugv2 over TCP (as firmware in QEMU would connect).
         let clients: Vec<_> = (0..4)
             .map(|k| {
-                let (file, env, addr) = (&file, &client_env, addrs[k]);
-                s.spawn(move || fly(addr, k, file, env))
+                let sysid = 1 + k as u32;
+                let client = if k == 3 {
+                    Client::connect_tcp(tcp_addrs[k], sysid)
+                } else {
+                    Client::connect(addrs[k], sysid)
+                };
+                let (file, env) = (&file, &client_env);
+                s.spawn(move || fly(client, k, file, env))
             })
             .collect();
         let flown: Vec<Result<usize, String>> =
@@ -387,8 +439,9 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
     let flown: Vec<Result<usize, String>> = thread::scope(|s| {
         let hs: Vec<_> = (0..4)
             .map(|k| {
-                let (file, env, addr) = (&file, &client_env, addrs[k]);
-                s.spawn(move || fly(addr, k, file, env))
+                let client = Client::connect(addrs[k], 1 + k as u32);
+                let (file, env) = (&file, &client_env);
+                s.spawn(move || fly(client, k, file, env))
             })
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()

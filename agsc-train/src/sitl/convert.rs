@@ -47,7 +47,7 @@ pub fn uav_velocity_setpoint(lim: &UavLimits, a: [f64; 2]) -> [f32; 2] {
 /// the caller treats that as hover.
 pub fn uav_action_from_velocity(v_north: f32, v_east: f32, v_max: f64) -> Option<[f64; 2]> {
     let (n, e) = (f64::from(v_north), f64::from(v_east));
-    if !n.is_finite() || !e.is_finite() || !(v_max > 0.0) {
+    if !n.is_finite() || !e.is_finite() || v_max.is_nan() || v_max <= 0.0 {
         return None;
     }
     // Campus velocity: x southward = −north, y eastward = east.

@@ -135,8 +135,8 @@ impl SitlReport {
 /// What the reader threads report.
 #[derive(Debug)]
 enum Event {
-    /// A decoded message from link `link`.
-    Message { header: MavHeader, msg: MavMessage },
+    /// A decoded message (boxed: `MavMessage` is large).
+    Message(Box<(MavHeader, MavMessage)>),
     /// A CRC-valid frame that did not decode.
     Undecodable { link: String, error: String },
     /// A new peer on a link.
@@ -577,12 +577,12 @@ impl Runner<'_> {
 
     fn handle(&mut self, env: &Env, world: &mut SitlWorld, ev: Event) {
         match ev {
-            Event::Message { header, msg } => match world.handle(env, &header, &msg) {
+            Event::Message(m) => match world.handle(env, &m.0, &m.1) {
                 Handled::WrongTarget { system, component } => {
                     self.warn.warn("wrong target", || {
                         format!(
                             "setpoint for system {system} component {component} from sysid {}: ignored",
-                            header.system_id
+                            m.0.system_id
                         )
                     })
                 }
@@ -695,8 +695,8 @@ fn spawn_udp_reader(
                         return;
                     }
                 }
-                for (header, msg) in msgs {
-                    if tx.send(Event::Message { header, msg }).is_err() {
+                for m in msgs {
+                    if tx.send(Event::Message(Box::new(m))).is_err() {
                         return;
                     }
                 }
@@ -797,8 +797,8 @@ fn tcp_reader(
     let mut reader = MavlinkReader::new(stream);
     while !stop.load(Ordering::Relaxed) {
         match reader.read_any_message::<MavMessage>() {
-            Ok((header, msg)) => {
-                if tx.send(Event::Message { header, msg }).is_err() {
+            Ok(m) => {
+                if tx.send(Event::Message(Box::new(m))).is_err() {
                     return;
                 }
             }

@@ -779,7 +779,7 @@ mod tests {
         assert_eq!(w.counters().stale, 0);
     }
 
-    fn find<'a>(burst: &'a [Outgoing], sysid: u32, id: u32) -> Vec<&'a MavMessage> {
+    fn find(burst: &[Outgoing], sysid: u32, id: u32) -> Vec<&MavMessage> {
         burst
             .iter()
             .filter(|(h, m)| h.system_id == sysid && mavlink::Message::message_id(m) == id)
