@@ -247,6 +247,20 @@ fn fly(
     }
 }
 
+/// Runs a client; on an error or a panic, calls `on_failure` (which stops the server, so the
+/// other clients and the test end too) and returns the error.
+fn guarded(
+    on_failure: &(dyn Fn() + Sync),
+    f: impl FnOnce() -> Result<usize, String>,
+) -> Result<usize, String> {
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
+        .unwrap_or_else(|_| Err("client panicked".to_string()));
+    if r.is_err() {
+        on_failure();
+    }
+    r
+}
+
 fn rel(a: f64, b: f64) -> f64 {
     if a == b {
         0.0
@@ -275,6 +289,9 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
         episodes: 1,
     };
     let server = Server::bind(config, &env).unwrap();
+    // A failing client stops the server, so a failure ends the test instead of leaving the
+    // server waiting for the missing vehicle's setpoints.
+    let stop = server.stop_handle();
     let addrs = server.udp_addrs();
     assert_eq!(addrs.len(), 4);
     let tcp_addrs = server.tcp_addrs();
@@ -318,15 +335,16 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
                 } else {
                     Client::connect(addrs[k], sysid)
                 };
-                let (file, env) = (&file, &client_env);
-                s.spawn(move || fly(client, k, file, env))
+                let (file, env, stop) = (&file, &client_env, &stop);
+                s.spawn(move || guarded(&|| stop.stop(), || fly(client, k, file, env)))
             })
             .collect();
         let flown: Vec<Result<usize, String>> =
             clients.into_iter().map(|c| c.join().unwrap()).collect();
         let (report, env) = srv.join().unwrap();
-        (report.unwrap(), env, flown)
+        (report, env, flown)
     });
+    let report = report.unwrap_or_else(|e| panic!("server: {e}; clients: {flown:?}"));
     for f in &flown {
         assert_eq!(f.as_ref().copied(), Ok(sc.num_slots), "{flown:?}");
     }
@@ -405,7 +423,7 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
     )
     .unwrap();
 
-    let mut child = Command::new(env!("CARGO_BIN_EXE_agsc"))
+    let child = Command::new(env!("CARGO_BIN_EXE_agsc"))
         .args([
             "sitl",
             "--campus",
@@ -419,7 +437,8 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let mut stderr = BufReader::new(child.stderr.take().unwrap());
+    let child = std::sync::Mutex::new(child);
+    let mut stderr = BufReader::new(child.lock().unwrap().stderr.take().unwrap());
     let mut addrs = Vec::new();
     let mut line = String::new();
     while addrs.len() < 4 {
@@ -440,13 +459,16 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
         let hs: Vec<_> = (0..4)
             .map(|k| {
                 let client = Client::connect(addrs[k], 1 + k as u32);
-                let (file, env) = (&file, &client_env);
-                s.spawn(move || fly(client, k, file, env))
+                let (file, env, child) = (&file, &client_env, &child);
+                let kill = move || {
+                    let _ = child.lock().unwrap().kill();
+                };
+                s.spawn(move || guarded(&kill, || fly(client, k, file, env)))
             })
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()
     });
-    let out = child.wait_with_output().unwrap();
+    let out = child.into_inner().unwrap().wait_with_output().unwrap();
     let log = drain.join().unwrap();
     assert!(out.status.success(), "{log}");
     for f in &flown {

@@ -35,7 +35,7 @@ pub mod world;
 
 use std::net::SocketAddr;
 
-pub use server::{EpisodeOutcome, Mode, Server, SitlConfig, SitlReport};
+pub use server::{EpisodeOutcome, Mode, Server, SitlConfig, SitlReport, StopHandle};
 pub use world::{Advance, SitlWorld};
 
 use crate::sim::StepError;
@@ -77,6 +77,9 @@ pub enum SitlError {
     /// Every reader thread ended.
     #[error("all link reader threads ended")]
     ReadersGone,
+    /// Stopped through a [`StopHandle`] before the episodes were over.
+    #[error("stopped before the episodes were over")]
+    Stopped,
 }
 
 /// The end-of-run JSON object: the keys of `agsc replay --json`

@@ -8,7 +8,7 @@
 
 use std::io::{self, Write};
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::{self, JoinHandle};
@@ -34,6 +34,9 @@ const MAX_UDP_PEERS: usize = 8;
 const TCP_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Occurrences of one kind of warning printed before the rest are only counted.
 const WARN_LIMIT: u32 = 5;
+
+/// Ids of TCP connections, unique in the process.
+static NEXT_CONN_ID: AtomicU64 = AtomicU64::new(0);
 
 /// How the server advances the simulation.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -166,9 +169,22 @@ struct TcpPort {
     listener: TcpListener,
 }
 
+/// Stops a running [`Server`] from another thread: [`Server::run`] then returns
+/// [`SitlError::Stopped`] within about a second.
+#[derive(Clone, Debug)]
+pub struct StopHandle(Arc<AtomicBool>);
+
+impl StopHandle {
+    /// Asks the server to stop.
+    pub fn stop(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
 /// A bound SITL server: sockets open, not yet running.
 pub struct Server {
     config: SitlConfig,
+    cancel: Arc<AtomicBool>,
     names: Vec<String>,
     udp: Vec<UdpLink>,
     tcp: Vec<TcpPort>,
@@ -240,10 +256,16 @@ impl Server {
         }
         Ok(Server {
             config,
+            cancel: Arc::new(AtomicBool::new(false)),
             names,
             udp,
             tcp,
         })
+    }
+
+    /// A handle that stops [`Server::run`] from another thread.
+    pub fn stop_handle(&self) -> StopHandle {
+        StopHandle(Arc::clone(&self.cancel))
     }
 
     /// The bound UDP addresses, vehicle k at index k.
@@ -318,6 +340,7 @@ impl Server {
             names: &self.names,
             links,
             rx,
+            cancel: Arc::clone(&self.cancel),
             warn: Warnings::default(),
             timeouts: 0,
             undecodable: 0,
@@ -402,6 +425,7 @@ struct Runner<'a> {
     names: &'a [String],
     links: Links,
     rx: Receiver<Event>,
+    cancel: Arc<AtomicBool>,
     warn: Warnings,
     timeouts: u64,
     undecodable: u64,
@@ -465,7 +489,7 @@ impl Runner<'_> {
         let tau = env.scenario().tau_move;
         // Nothing can be sent before a peer is known: wait for the first one.
         while !self.peers_seen {
-            self.wait_event(env, world, None)?;
+            self.wait_event(env, world, Instant::now() + HEARTBEAT)?;
         }
         let mut episode_start = Instant::now();
         loop {
@@ -518,7 +542,7 @@ impl Runner<'_> {
                     }
                 }
                 let until = deadline.min(self.next_heartbeat);
-                self.wait_event(env, world, Some(until))?;
+                self.wait_event(env, world, until)?;
             }
             let t = env.t();
             let (_, acts) = world.advance(env)?;
@@ -553,23 +577,23 @@ impl Runner<'_> {
         };
     }
 
-    /// Waits for one event (until `until`, or forever with `None`) and handles it.
+    /// Waits for one event until `until` and handles it; fails once the server is stopped.
     fn wait_event(
         &mut self,
         env: &Env,
         world: &mut SitlWorld,
-        until: Option<Instant>,
+        until: Instant,
     ) -> Result<(), SitlError> {
-        let ev = match until {
-            Some(u) => match self
-                .rx
-                .recv_timeout(u.saturating_duration_since(Instant::now()))
-            {
-                Ok(ev) => ev,
-                Err(RecvTimeoutError::Timeout) => return Ok(()),
-                Err(RecvTimeoutError::Disconnected) => return Err(SitlError::ReadersGone),
-            },
-            None => self.rx.recv().map_err(|_| SitlError::ReadersGone)?,
+        if self.cancel.load(Ordering::Relaxed) {
+            return Err(SitlError::Stopped);
+        }
+        let ev = match self
+            .rx
+            .recv_timeout(until.saturating_duration_since(Instant::now()))
+        {
+            Ok(ev) => ev,
+            Err(RecvTimeoutError::Timeout) => return Ok(()),
+            Err(RecvTimeoutError::Disconnected) => return Err(SitlError::ReadersGone),
         };
         self.handle(env, world, ev);
         Ok(())
@@ -718,7 +742,6 @@ fn spawn_tcp_acceptor(
         .name(port.name.clone())
         .spawn(move || {
             let mut readers: Vec<JoinHandle<()>> = Vec::new();
-            let mut next_id = 0u64;
             while !stop.load(Ordering::Relaxed) {
                 let (stream, addr) = match port.listener.accept() {
                     Ok(x) => x,
@@ -749,8 +772,8 @@ fn spawn_tcp_acceptor(
                         continue;
                     }
                 };
-                let id = next_id;
-                next_id += 1;
+                // Unique over all ports: a reader removes its connection by id.
+                let id = NEXT_CONN_ID.fetch_add(1, Ordering::Relaxed);
                 lock(&conns).push(TcpConn { id, stream });
                 if tx
                     .send(Event::Peer {
