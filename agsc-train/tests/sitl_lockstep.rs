@@ -166,11 +166,14 @@ fn setpoint(target: u32, ms: u32, type_mask: u16, pos: [f32; 2], vel: [f32; 2]) 
     })
 }
 
-/// Vehicle k's agent: acts once per slot on the SYSTEM_TIME that ends the slot's burst, with the
-/// action of row t of its column. Returns the number of slots it acted on.
+/// Vehicle k's agent for `episodes` episodes: acts once per slot on the SYSTEM_TIME that ends the
+/// slot's burst, with the action of row t of its column. A slot is new when its `time_boot_ms`
+/// differs from the last one acted on (a new episode restarts at 0). Returns the number of slots
+/// it acted on.
 fn fly(
     mut c: Client,
     k: usize,
+    episodes: usize,
     file: &replay::ActionFile,
     env: &agsc_train::sim::Env,
 ) -> Result<usize, String> {
@@ -181,15 +184,19 @@ fn fly(
     assert_eq!(c.sysid, sysid);
     c.heartbeat();
     let mut acted: Option<usize> = None;
+    let mut slots = 0usize;
+    let mut ended = 0usize;
     // Own LOCAL_POSITION_NED: (time_boot_ms, north, east).
     let mut own: Option<(u32, f32, f32)> = None;
     loop {
         let Some((h, msg)) = c.recv() else {
             // The final burst may be lost: after acting on the last slot, silence is the end.
-            return if acted == Some(t_max - 1) {
-                Ok(t_max)
+            return if acted == Some(t_max - 1) && slots == episodes * t_max {
+                Ok(slots)
             } else {
-                Err(format!("vehicle {k}: no message after slot {acted:?}"))
+                Err(format!(
+                    "vehicle {k}: no message after slot {acted:?} ({slots} slots)"
+                ))
             };
         };
         match msg {
@@ -200,9 +207,16 @@ fn fly(
                 let ms = st.time_boot_ms;
                 let t = (ms / tau_ms) as usize;
                 if t >= t_max {
-                    return Ok(t_max);
+                    if acted == Some(t_max - 1) {
+                        ended += 1;
+                        acted = None;
+                    }
+                    if ended == episodes {
+                        return Ok(slots);
+                    }
+                    continue;
                 }
-                if acted.is_some_and(|a| a >= t) {
+                if acted == Some(t) {
                     continue;
                 }
                 let Some((_, north, east)) = own.filter(|o| o.0 == ms) else {
@@ -241,6 +255,7 @@ fn fly(
                 };
                 c.send(&msg);
                 acted = Some(t);
+                slots += 1;
             }
             _ => {}
         }
@@ -336,7 +351,7 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
                     Client::connect(addrs[k], sysid)
                 };
                 let (file, env, stop) = (&file, &client_env, &stop);
-                s.spawn(move || guarded(&|| stop.stop(), || fly(client, k, file, env)))
+                s.spawn(move || guarded(&|| stop.stop(), || fly(client, k, 1, file, env)))
             })
             .collect();
         let flown: Vec<Result<usize, String>> =
@@ -405,10 +420,13 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
     assert!(max_ret < 1e-7, "returns differ by {max_ret:e}");
 }
 
-/// The binary: `agsc sitl --lockstep --udp-base 0 --json` prints its ports on stderr, flies the
-/// same clients, and prints exactly one JSON object with `agsc replay --json`'s keys on stdout.
+/// The binary: `agsc sitl --lockstep --udp-base 0 --episodes 2 --json` prints its ports on stderr,
+/// flies the same clients twice (the clock restarts at 0 for the second episode), and prints
+/// exactly one JSON object with `agsc replay --json`'s keys on stdout: the mean of two identical
+/// episodes, i.e. the replay's values.
 #[test]
 fn the_binary_prints_one_json_object_with_the_replay_keys() {
+    const EPISODES: usize = 2;
     use std::io::{BufRead, BufReader, Read};
     use std::process::{Command, Stdio};
 
@@ -431,6 +449,8 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
             "--lockstep",
             "--udp-base",
             "0",
+            "--episodes",
+            "2",
             "--json",
         ])
         .stdout(Stdio::piped())
@@ -463,7 +483,7 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
                 let kill = move || {
                     let _ = child.lock().unwrap().kill();
                 };
-                s.spawn(move || guarded(&kill, || fly(client, k, file, env)))
+                s.spawn(move || guarded(&kill, || fly(client, k, EPISODES, file, env)))
             })
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()
@@ -472,8 +492,13 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
     let log = drain.join().unwrap();
     assert!(out.status.success(), "{log}");
     for f in &flown {
-        assert_eq!(f.as_ref().copied(), Ok(sc.num_slots), "{flown:?}");
+        assert_eq!(
+            f.as_ref().copied(),
+            Ok(EPISODES * sc.num_slots),
+            "{flown:?}"
+        );
     }
+    assert_eq!(log.matches("done: psi").count(), EPISODES, "{log}");
     let stdout = String::from_utf8(out.stdout).unwrap();
     assert_eq!(stdout.lines().count(), 1, "{stdout}");
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
