@@ -1,7 +1,7 @@
 //! The I/O of `agsc sitl`: sockets, reader threads, the router and the slot loop.
 //!
 //! Threads: one reader per UDP socket, one acceptor per TCP port and one reader per TCP
-//! connection turn incoming bytes into [`Event`]s on a channel; the calling thread owns the
+//! connection turn incoming bytes into events on a channel; the calling thread owns the
 //! environment and the [`SitlWorld`], consumes the events, decides when to advance and writes
 //! every outgoing message to every link (each UDP peer that has sent a valid MAVLink message,
 //! each open TCP connection).
@@ -224,8 +224,9 @@ impl Server {
             } else {
                 u16::try_from(usize::from(config.udp_base) + k).map_err(|_| {
                     SitlError::Config(format!(
-                        "UDP base {} + {k} vehicles exceeds port 65535",
-                        config.udp_base
+                        "UDP ports {}..={} (one per vehicle) go past 65535",
+                        config.udp_base,
+                        usize::from(config.udp_base) + k_n - 1
                     ))
                 })?
             };
@@ -504,9 +505,11 @@ impl Runner<'_> {
                 episode_start = slot_start;
             }
             let deadline = match self.config.mode {
-                Mode::Lockstep { slot_timeout } => slot_start + slot_timeout,
+                Mode::Lockstep { slot_timeout } => later(slot_start, slot_timeout),
                 Mode::Clock { speedup } => {
-                    episode_start + Duration::from_secs_f64((env.t() + 1) as f64 * tau / speedup)
+                    let secs = (env.t() + 1) as f64 * tau / speedup;
+                    let d = Duration::try_from_secs_f64(secs).unwrap_or(Duration::MAX);
+                    later(episode_start, d)
                 }
             };
             loop {
@@ -649,6 +652,14 @@ impl Runner<'_> {
             self.peers_seen = true;
         }
     }
+}
+
+/// `base + d`, or a time about 34 years after `base` if that overflows (absurd timeouts or
+/// speedups must not panic).
+fn later(base: Instant, d: Duration) -> Instant {
+    base.checked_add(d)
+        .or_else(|| base.checked_add(Duration::from_secs(1 << 30)))
+        .unwrap_or(base)
 }
 
 /// Decodes every MAVLink 1 or 2 frame of one datagram; frames with bad CRCs and stray bytes are
@@ -921,6 +932,16 @@ mod tests {
             },
             returns: vec![r, -r],
         }
+    }
+
+    #[test]
+    fn absurd_durations_do_not_overflow() {
+        let now = Instant::now();
+        assert!(later(now, Duration::MAX) > now);
+        assert_eq!(
+            later(now, Duration::from_secs(3)),
+            now + Duration::from_secs(3)
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@
 //! assert 1e-6 relative (returns: 1e-7 absolute) for psi, xi, kappa, lambda.
 //! Measured (purdue-scripted-a): UAV end positions 1.7e-5 m apart; relative differences
 //! psi 3.3e-10, sigma 0, xi 1.6e-10, kappa 4.2e-10, lambda 5.9e-10; returns 1.3e-9 absolute.
-//! (`cargo test --test sitl_lockstep -- --nocapture` prints them.)
+//! (`cargo test --test sitl -- --nocapture` prints them.)
 
 use std::collections::VecDeque;
 use std::io::Write;
@@ -516,4 +516,25 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
         assert!(rel(a, b) < 1e-6, "{k}: {a} vs {b}");
     }
     assert_eq!(obj["returns"].as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn bad_sitl_flags_are_clear_errors() {
+    use std::process::Command;
+    let run = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_agsc"))
+            .arg("sitl")
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(o.stdout.is_empty(), "{args:?} printed on stdout");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    assert!(run(&["--speedup", "0"]).contains("speedup must be positive"));
+    assert!(run(&["--speedup", "NaN"]).contains("speedup must be positive"));
+    assert!(run(&["--lockstep", "--slot-timeout=-1"]).contains("--slot-timeout"));
+    assert!(run(&["--episodes", "0"]).contains("episodes must be at least 1"));
+    assert!(run(&["--tcp", "0", "0", "0", "0", "0"]).contains("5 TCP ports for 4 vehicles"));
+    assert!(run(&["--udp-base", "65534"]).contains("go past 65535"));
 }
