@@ -9,6 +9,7 @@
 //!   distributions, GAE, PPO losses, h-CoPO coordination factors.
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
 //! * [`bench`] — throughput measurements.
+//! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
@@ -18,3 +19,4 @@ pub mod export;
 pub mod learn;
 pub mod scenario;
 pub mod sim;
+pub mod sitl;
