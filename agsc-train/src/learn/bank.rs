@@ -5,7 +5,7 @@
 //! The dfdx networks of [`nets`](super::nets) record a tape and allocate per op; at the sizes of
 //! ALGORITHMS.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
 //! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the `gemm`
-//! kernel (the one dfdx uses) into reusable scratch buffers, and computes the backward pass by
+//! kernel (0.19, AVX-512 enabled; dfdx itself uses 0.15) into reusable scratch buffers, and computes the backward pass by
 //! hand. It is used for all learner networks:
 //!
 //! * the critics of one agent (`C` = 1, 3 or 4, `out = 1`): one forward and one backward for
@@ -230,19 +230,44 @@ fn has_avx2() -> bool {
     }
 }
 
-/// Defines `fn $name` that runs the `#[inline(always)]` body `$body` compiled for AVX2 when the
-/// CPU has it and for the baseline target otherwise. The bodies only use exactly rounded
-/// elementwise operations (no fused multiply-add, no reassociation), so both builds give
-/// bit-identical results and the choice never changes a number.
+/// Whether the CPU has AVX-512F.
+#[inline]
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `fn $name` that runs the `#[inline(always)]` body `$body` compiled for AVX-512 or
+/// AVX2 when the CPU has them and for the baseline target otherwise. The bodies only use
+/// exactly rounded elementwise operations (no fused multiply-add, no reassociation), so every
+/// build gives bit-identical results and the choice never changes a number.
 macro_rules! simd_kernel {
-    ($(#[$m:meta])* fn $name:ident / $avx:ident ($($a:ident: $t:ty),* $(,)?) = $body:ident) => {
+    ($(#[$m:meta])* fn $name:ident / $avx:ident, $avx512:ident ($($a:ident: $t:ty),* $(,)?) = $body:ident) => {
         $(#[$m])*
         fn $name($($a: $t),*) {
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f")]
+                fn $avx512($($a: $t),*) {
+                    $body($($a),*)
+                }
                 #[target_feature(enable = "avx2")]
                 fn $avx($($a: $t),*) {
                     $body($($a),*)
+                }
+                if has_avx512() {
+                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        $avx512($($a),*)
+                    };
+                    return;
                 }
                 if has_avx2() {
                     // SAFETY: the CPU supports AVX2 (checked just above).
@@ -270,11 +295,11 @@ fn tanh_back_body(g: &mut [f32], a: &[f32]) {
 
 simd_kernel!(
     /// `v ← tanh(v)`.
-    fn tanh_inplace / tanh_avx2(v: &mut [f32]) = tanh_body
+    fn tanh_inplace / tanh_avx2, tanh_avx512(v: &mut [f32]) = tanh_body
 );
 simd_kernel!(
     /// `g ← g ⊙ (1 − a²)`.
-    fn tanh_back / tanh_back_avx2(g: &mut [f32], a: &[f32]) = tanh_back_body
+    fn tanh_back / tanh_back_avx2, tanh_back_avx512(g: &mut [f32], a: &[f32]) = tanh_back_body
 );
 
 /// Row-sparse first layer: `out[r] += Σ_{j ∈ nz(r)} val_j · w0[idx_j]` (rows of `w0` and `out`
@@ -306,7 +331,7 @@ fn sparse_bwd_body(start: &[u32], idx: &[u32], val: &[f32], dz: &[f32], n: usize
 
 simd_kernel!(
     /// See [`sparse_fwd_body`].
-    fn sparse_fwd / sparse_fwd_avx2(
+    fn sparse_fwd / sparse_fwd_avx2, sparse_fwd_avx512(
         start: &[u32],
         idx: &[u32],
         val: &[f32],
@@ -317,7 +342,7 @@ simd_kernel!(
 );
 simd_kernel!(
     /// See [`sparse_bwd_body`].
-    fn sparse_bwd / sparse_bwd_avx2(
+    fn sparse_bwd / sparse_bwd_avx2, sparse_bwd_avx512(
         start: &[u32],
         idx: &[u32],
         val: &[f32],
@@ -353,7 +378,7 @@ fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32;
 
 simd_kernel!(
     /// See [`adam_l2_body`].
-    fn adam_l2_kernel / adam_l2_avx2(
+    fn adam_l2_kernel / adam_l2_avx2, adam_l2_avx512(
         p: &mut [f32],
         g: &[f32],
         m: &mut [f32],
@@ -364,7 +389,7 @@ simd_kernel!(
 
 simd_kernel!(
     /// See [`adam_body`].
-    fn adam_kernel / adam_avx2(
+    fn adam_kernel / adam_avx2, adam_avx512(
         p: &mut [f32],
         g: &[f32],
         m: &mut [f32],
