@@ -91,6 +91,33 @@ enum Command {
     },
     /// Run the simulator as MAVLink vehicles (SITL) for onboard agents; see docs/mavlink.md.
     Sitl(SitlOpts),
+    /// Export a trained run's actors as policy blobs for the vehicles (docs/policy-format.md).
+    Export {
+        /// Run directory (with checkpoint.bin).
+        #[arg(long)]
+        run: PathBuf,
+        /// Agent index (0-based, agent order uav1..uavU, ugv1..ugvG) or `all`.
+        #[arg(long, default_value = "all")]
+        agent: String,
+        /// Weight format.
+        #[arg(long, value_enum, default_value_t = FormatOpt::Int8)]
+        format: FormatOpt,
+        /// Output file (one agent) or directory (`all`: writes `<name>.<format>.blob` there).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Fly one vehicle with a policy blob over MAVLink/UDP (companion-computer mode).
+    Fly {
+        /// Policy blob (from `agsc export`).
+        #[arg(long)]
+        policy: PathBuf,
+        /// MAVLink address, e.g. `udpout:127.0.0.1:14540` (the vehicle's SITL port).
+        #[arg(long, default_value = "udpout:127.0.0.1:14540")]
+        connect: String,
+        /// Stop after this many slots (default: the scenario's episode length).
+        #[arg(long)]
+        slots: Option<u32>,
+    },
     /// Measure throughput.
     Bench {
         #[command(subcommand)]
@@ -222,6 +249,12 @@ enum CampusOpt {
     Ncsu,
 }
 
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum FormatOpt {
+    F32,
+    Int8,
+}
+
 #[derive(ValueEnum, Clone, Copy, Debug)]
 enum ProfileOpt {
     Reference,
@@ -259,6 +292,66 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn export(
+    run: &std::path::Path,
+    agent: &str,
+    format: FormatOpt,
+    out: &std::path::Path,
+) -> Result<()> {
+    let which = if agent == "all" {
+        None
+    } else {
+        Some(agent.parse::<usize>().with_context(|| {
+            format!("--agent {agent}: expected an agent index (0, 1, …) or `all`")
+        })?)
+    };
+    let (precision, ext) = match format {
+        FormatOpt::F32 => (agsc_core::blob::Precision::F32, "f32"),
+        FormatOpt::Int8 => (agsc_core::blob::Precision::Int8, "int8"),
+    };
+    let blobs = agsc_train::export::export_run(run, which, precision)?;
+    let write = |path: &std::path::Path, bytes: &[u8]| -> Result<()> {
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {} ({} bytes)", path.display(), bytes.len());
+        Ok(())
+    };
+    if which.is_some() {
+        write(out, &blobs[0].bytes)?;
+    } else {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        for b in &blobs {
+            write(&out.join(format!("{}.{ext}.blob", b.name)), &b.bytes)?;
+        }
+    }
+    Ok(())
+}
+
+fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>) -> Result<()> {
+    use agsc_infer::agent::{udp, Agent, AgentConfig};
+    let bytes = std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
+    let p = agsc_infer::Policy::from_bytes(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid policy blob: {e}", policy.display()))?;
+    let config = AgentConfig::for_blob(p.blob());
+    let slots = slots.unwrap_or(100);
+    let mut agent: agsc_infer::agent::DefaultAgent<'_> =
+        Agent::new(p, config).map_err(|e| anyhow::anyhow!("{}: {e:?}", policy.display()))?;
+    let mut link =
+        udp::UdpLink::connect(connect).with_context(|| format!("connecting {connect}"))?;
+    eprintln!("flying agent {} over {connect}", agent.system_id());
+    let mut decided = 0u32;
+    udp::fly(&mut agent, &mut link, |d| {
+        decided += 1;
+        eprintln!("slot {:>6} ms: {:?}", d.slot_ms, d.action);
+        decided < slots
+    })
+    .with_context(|| format!("MAVLink link {connect}"))?;
+    let st = agent.stats();
+    eprintln!("done: {decided} decisions, stats {st:?}");
+    Ok(())
 }
 
 fn sitl(o: SitlOpts) -> Result<()> {
@@ -438,6 +531,17 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Sitl(opts) => sitl(opts)?,
+        Command::Export {
+            run,
+            agent,
+            format,
+            out,
+        } => export(&run, &agent, format, &out)?,
+        Command::Fly {
+            policy,
+            connect,
+            slots,
+        } => fly(&policy, &connect, slots)?,
         Command::Bench {
             what:
                 BenchWhat::Env {
