@@ -263,6 +263,27 @@ fn gather<T: Copy>(src: &[T], width: usize, idx: &[u32], out: &mut Vec<T>) {
 }
 
 impl Agent {
+    /// Gathers the minibatch `idx` of what every policy evaluation needs: observations, stored
+    /// log-probs and the actions (UGVs: with their masks).
+    fn gather_policy_batch(
+        &self,
+        inp: &UpdateInputs,
+        d: usize,
+        n_act: usize,
+        idx: &[u32],
+        mb: &mut Mb,
+    ) {
+        gather(inp.obs, d, idx, &mut mb.obs);
+        gather(inp.logp_old, 1, idx, &mut mb.logp_old);
+        match self.kind {
+            AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
+            AgentKind::Ugv => {
+                gather(inp.act_g, 1, idx, &mut mb.act_g);
+                gather(inp.masks, n_act, idx, &mut mb.masks);
+            }
+        }
+    }
+
     /// Log-probs and entropies of the actor on a minibatch (fills `mb.logp`, `mb.ent`).
     fn policy_eval(&self, bank: &MlpBank, mb: &mut Mb, masked: bool, s: &mut BankScratch) {
         let b = mb.logp_old.len();
@@ -422,16 +443,8 @@ impl Agent {
         for perm in inp.perms {
             for idx in perm.chunks(cfg.minibatch) {
                 let b = idx.len();
-                gather(inp.obs, d, idx, &mut mb.obs);
-                gather(inp.logp_old, 1, idx, &mut mb.logp_old);
+                self.gather_policy_batch(inp, d, n_act, idx, &mut mb);
                 gather(&actor_adv, 1, idx, &mut mb.adv);
-                match self.kind {
-                    AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
-                    AgentKind::Ugv => {
-                        gather(inp.act_g, 1, idx, &mut mb.act_g);
-                        gather(inp.masks, n_act, idx, &mut mb.masks);
-                    }
-                }
                 // Actor step.
                 self.policy_eval(&self.actor, &mut mb, masked, &mut s);
                 mb.coef.resize(b, 0.0);
@@ -489,16 +502,8 @@ impl Agent {
             for perm in inp.meta_perms {
                 for idx in perm.chunks(cfg.minibatch) {
                     let b = idx.len();
-                    gather(inp.obs, d, idx, &mut mb.obs);
-                    gather(inp.logp_old, 1, idx, &mut mb.logp_old);
+                    self.gather_policy_batch(inp, d, n_act, idx, &mut mb);
                     gather(&global_adv, 1, idx, &mut mb.adv_g);
-                    match self.kind {
-                        AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
-                        AgentKind::Ugv => {
-                            gather(inp.act_g, 1, idx, &mut mb.act_g);
-                            gather(inp.masks, n_act, idx, &mut mb.masks);
-                        }
-                    }
                     // g1: gradient of the global surrogate objective at θ_new. The loss
                     // gradient of ppo_coefficients is −g1.
                     self.policy_eval(&self.actor, &mut mb, masked, &mut s);
