@@ -300,26 +300,20 @@ pub struct ExportedBlob {
     pub bytes: Vec<u8>,
 }
 
-/// Blobs of the agents `agents` (all if `None`) of the run in `dir` (its `checkpoint.bin`).
+/// Blobs of the agents `agents` (all if `None`) of the run in `dir`, from its actors `policy`
+/// (`best-policy.bin`, `final-policy.bin` or `checkpoint.bin`).
 pub fn export_run(
     dir: &std::path::Path,
+    policy: crate::learn::policy::Which,
     agents: Option<usize>,
     precision: Precision,
 ) -> Result<Vec<ExportedBlob>, crate::learn::train::TrainError> {
     use crate::learn::train::TrainError;
-    let path = dir.join(crate::learn::checkpoint::CHECKPOINT_FILE);
-    let (cfg, state) = crate::learn::checkpoint::read(&path)?;
-    let env = crate::learn::train::template_env(&cfg)?;
+    let run = crate::learn::policy::load(dir, policy)?;
+    let path = run.path;
+    let env = crate::learn::train::template_env(&run.cfg)?;
     let sc = *env.scenario();
     let names = crate::scenario::agent_names(&sc);
-    if state.agents.len() != sc.num_agents() {
-        return Err(TrainError::Mismatch(format!(
-            "{}: {} agents in the checkpoint, the scenario has {}",
-            path.display(),
-            state.agents.len(),
-            sc.num_agents()
-        )));
-    }
     let which: Vec<usize> = match agents {
         Some(k) if k < sc.num_agents() => vec![k],
         Some(k) => {
@@ -333,7 +327,7 @@ pub fn export_run(
     which
         .into_iter()
         .map(|k| {
-            let layers = actor_layers(&state.agents[k]);
+            let layers = actor_layers(&run.agents[k]);
             let bytes = policy_blob(&sc, env.campus(), k, &layers, precision)
                 .map_err(|e| TrainError::Mismatch(format!("{}: {e}", path.display())))?;
             Ok(ExportedBlob {

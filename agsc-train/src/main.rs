@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use agsc_core::{Campus, Profile};
 use agsc_train::bench;
 use agsc_train::learn::config::{Algo, TrainConfig};
+use agsc_train::learn::policy::Which;
 use agsc_train::learn::{eval, train};
 use agsc_train::scenario::load_env;
 use agsc_train::sim::replay;
@@ -76,9 +77,13 @@ enum Command {
     },
     /// Evaluate a trained run: one deterministic episode plus N stochastic ones.
     Eval {
-        /// Run directory (with checkpoint.bin).
+        /// Run directory (from `agsc train`, or a results directory with a policy file).
         #[arg(long)]
         run: PathBuf,
+        /// Which actors: the best training episode's (best-policy.bin, as the reference tests
+        /// its best model), the final ones (final-policy.bin) or the checkpoint's.
+        #[arg(long, value_enum, default_value_t = Which::Best)]
+        policy: Which,
         /// Stochastic episodes.
         #[arg(long, default_value_t = 10)]
         episodes: usize,
@@ -93,9 +98,12 @@ enum Command {
     Sitl(SitlOpts),
     /// Export a trained run's actors as policy blobs for the vehicles (docs/policy-format.md).
     Export {
-        /// Run directory (with checkpoint.bin).
+        /// Run directory (from `agsc train`, or a results directory with a policy file).
         #[arg(long)]
         run: PathBuf,
+        /// Which actors (as for `agsc eval`).
+        #[arg(long, value_enum, default_value_t = Which::Best)]
+        policy: Which,
         /// Agent index (0-based, agent order uav1..uavU, ugv1..ugvG) or `all`.
         #[arg(long, default_value = "all")]
         agent: String,
@@ -296,6 +304,7 @@ fn main() -> ExitCode {
 
 fn export(
     run: &std::path::Path,
+    policy: Which,
     agent: &str,
     format: FormatOpt,
     out: &std::path::Path,
@@ -311,7 +320,7 @@ fn export(
         FormatOpt::F32 => (agsc_core::blob::Precision::F32, "f32"),
         FormatOpt::Int8 => (agsc_core::blob::Precision::Int8, "int8"),
     };
-    let blobs = agsc_train::export::export_run(run, which, precision)?;
+    let blobs = agsc_train::export::export_run(run, policy, which, precision)?;
     let write = |path: &std::path::Path, bytes: &[u8]| -> Result<()> {
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
@@ -464,11 +473,12 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval {
             run,
+            policy,
             episodes,
             json,
             save_actions,
         } => {
-            let r = eval::eval_run_dir(&run, episodes, save_actions.as_deref())?;
+            let r = eval::eval_run_dir(&run, policy, episodes, save_actions.as_deref())?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -533,10 +543,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sitl(opts) => sitl(opts)?,
         Command::Export {
             run,
+            policy,
             agent,
             format,
             out,
-        } => export(&run, &agent, format, &out)?,
+        } => export(&run, policy, &agent, format, &out)?,
         Command::Fly {
             policy,
             connect,

@@ -266,6 +266,23 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
     let (_, sa) = agsc_train::learn::checkpoint::read(&a.join("checkpoint.bin")).unwrap();
     let (_, sb) = agsc_train::learn::checkpoint::read(&b.join("checkpoint.bin")).unwrap();
     assert!(sa == sb, "final states differ");
+    // The policy files of the interrupted run are byte-identical too.
+    for f in ["best-policy.bin", "final-policy.bin"] {
+        let (pa, pb) = (std::fs::read(a.join(f)), std::fs::read(b.join(f)));
+        assert!(
+            pa.is_ok() && pa.as_ref().ok() == pb.as_ref().ok(),
+            "{f} differs"
+        );
+    }
+    let (_, fin) = agsc_train::learn::policy::read(&a.join("final-policy.bin")).unwrap();
+    assert_eq!(fin.updates, 3);
+    let actors: Vec<_> = sa.agents.iter().map(|g| &g.actor).collect();
+    assert!(
+        fin.actors.iter().map(|s| &s.actor).eq(actors),
+        "final policy ≠ checkpoint actors"
+    );
+    let (_, best) = agsc_train::learn::policy::read(&a.join("best-policy.bin")).unwrap();
+    assert!(best.episode_return.is_some_and(|r| r.is_finite()) && best.updates <= 3);
     // Resuming with a contradicting flag is refused.
     let o = agsc(&[
         "train",
@@ -339,6 +356,22 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
     for k in ["campus", "psi", "sigma", "xi", "kappa", "lambda", "returns"] {
         assert_eq!(ev[k], rp[k], "{k}");
     }
+    // The final policy file holds the checkpoint's actors: both evaluate identically.
+    let ev_of = |policy: &str| {
+        let o = agsc(&[
+            "eval",
+            "--run",
+            a.to_str().unwrap(),
+            "--policy",
+            policy,
+            "--episodes",
+            "2",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    assert_eq!(ev_of("final"), ev_of("checkpoint"));
     std::fs::remove_dir_all(&a).unwrap();
     std::fs::remove_dir_all(&b).unwrap();
 }
@@ -370,12 +403,56 @@ fn train_and_eval_errors_name_the_file() {
     std::fs::create_dir_all(&empty).unwrap();
     let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("checkpoint.bin"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("best-policy.bin"), "{}", stderr(&o));
+    let o = agsc(&[
+        "eval",
+        "--run",
+        empty.to_str().unwrap(),
+        "--policy",
+        "final",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("final-policy.bin"), "{}", stderr(&o));
+    let o = agsc(&[
+        "eval",
+        "--run",
+        empty.to_str().unwrap(),
+        "--policy",
+        "best-ish",
+    ]);
+    assert!(!o.status.success() && stderr(&o).contains("best-ish"));
     std::fs::write(empty.join("checkpoint.bin"), b"AGSCCKPT garbage").unwrap();
+    // A run with only a checkpoint is pointed at `--policy checkpoint` …
     let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
     assert!(!o.status.success());
     let e = stderr(&o);
+    assert!(
+        e.contains("best-policy.bin") && e.contains("--policy checkpoint"),
+        "{e}"
+    );
+    // … which reports the corrupt file.
+    let o = agsc(&[
+        "eval",
+        "--run",
+        empty.to_str().unwrap(),
+        "--policy",
+        "checkpoint",
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
     assert!(e.contains("checkpoint.bin") && e.contains("corrupt"), "{e}");
+    std::fs::write(
+        empty.join("best-policy.bin"),
+        b"AGSCPLCY\x01\0\0\0 truncated",
+    )
+    .unwrap();
+    let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("best-policy.bin") && e.contains("corrupt"),
+        "{e}"
+    );
     let o = agsc(&["train", "--resume", empty.to_str().unwrap(), "--quiet"]);
     assert!(!o.status.success() && stderr(&o).contains("checkpoint.bin"));
     std::fs::remove_dir_all(&empty).unwrap();

@@ -104,24 +104,71 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 /// # Errors
 /// [`CheckpointError::Io`] naming the file.
 pub fn write(path: &Path, cfg: &TrainConfig, state: &TrainState) -> Result<(), CheckpointError> {
+    let payload = encode(
+        path,
+        &Payload {
+            config_toml: cfg.to_toml(),
+            state: state.clone(),
+        },
+    )?;
+    write_envelope(path, MAGIC, VERSION, &payload)
+}
+
+/// Reads a checkpoint written by [`write()`].
+///
+/// # Errors
+/// [`CheckpointError::Io`] (e.g. missing file) or [`CheckpointError::Corrupt`], naming the file.
+pub fn read(path: &Path) -> Result<(TrainConfig, TrainState), CheckpointError> {
+    let payload = read_envelope(path, MAGIC, VERSION, "agsc checkpoint")?;
+    let p: Payload = decode(path, &payload)?;
+    Ok((parse_config(path, &p.config_toml)?, p.state))
+}
+
+/// postcard-encodes `value` (an error names `path`).
+pub(crate) fn encode<T: Serialize>(path: &Path, value: &T) -> Result<Vec<u8>, CheckpointError> {
+    postcard::to_stdvec(value).map_err(|e| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("cannot encode: {e}"),
+    })
+}
+
+/// postcard-decodes a payload read from `path`.
+pub(crate) fn decode<'a, T: Deserialize<'a>>(
+    path: &Path,
+    payload: &'a [u8],
+) -> Result<T, CheckpointError> {
+    postcard::from_bytes(payload).map_err(|e| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("cannot decode: {e}"),
+    })
+}
+
+/// Parses the configuration embedded in a file read from `path`.
+pub(crate) fn parse_config(path: &Path, toml_text: &str) -> Result<TrainConfig, CheckpointError> {
+    toml::from_str(toml_text).map_err(|e| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("embedded configuration: {e}"),
+    })
+}
+
+/// Writes `magic`, `version`, the payload length, its FNV-1a-64 and the payload to `path`
+/// atomically: a temporary file in the same directory, fsynced, renamed over `path`.
+pub(crate) fn write_envelope(
+    path: &Path,
+    magic: &[u8; 8],
+    version: u32,
+    payload: &[u8],
+) -> Result<(), CheckpointError> {
     let io = |source| CheckpointError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let payload = postcard::to_stdvec(&Payload {
-        config_toml: cfg.to_toml(),
-        state: state.clone(),
-    })
-    .map_err(|e| CheckpointError::Corrupt {
-        path: path.to_path_buf(),
-        reason: format!("cannot encode: {e}"),
-    })?;
     let mut bytes = Vec::with_capacity(payload.len() + 28);
-    bytes.extend_from_slice(MAGIC);
-    bytes.extend_from_slice(&VERSION.to_le_bytes());
+    bytes.extend_from_slice(magic);
+    bytes.extend_from_slice(&version.to_le_bytes());
     bytes.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    bytes.extend_from_slice(&fnv1a(&payload).to_le_bytes());
-    bytes.extend_from_slice(&payload);
+    bytes.extend_from_slice(&fnv1a(payload).to_le_bytes());
+    bytes.extend_from_slice(payload);
     let dir = path.parent().unwrap_or(Path::new("."));
     let tmp = dir.join(format!(
         ".{}.tmp",
@@ -142,11 +189,14 @@ pub fn write(path: &Path, cfg: &TrainConfig, state: &TrainState) -> Result<(), C
     Ok(())
 }
 
-/// Reads a checkpoint written by [`write()`].
-///
-/// # Errors
-/// [`CheckpointError::Io`] (e.g. missing file) or [`CheckpointError::Corrupt`], naming the file.
-pub fn read(path: &Path) -> Result<(TrainConfig, TrainState), CheckpointError> {
+/// Reads a file written by [`write_envelope`] and returns its verified payload. `what` names
+/// the expected kind of file in the bad-magic error.
+pub(crate) fn read_envelope(
+    path: &Path,
+    magic: &[u8; 8],
+    version: u32,
+    what: &str,
+) -> Result<Vec<u8>, CheckpointError> {
     let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
         path: path.to_path_buf(),
         source,
@@ -155,14 +205,14 @@ pub fn read(path: &Path) -> Result<(TrainConfig, TrainState), CheckpointError> {
         path: path.to_path_buf(),
         reason,
     };
-    if bytes.len() < 28 || &bytes[..8] != MAGIC {
-        return Err(corrupt("not an agsc checkpoint (bad magic)".into()));
+    if bytes.len() < 28 || &bytes[..8] != magic {
+        return Err(corrupt(format!("not an {what} (bad magic)")));
     }
     let u64_at = |a: usize| u64::from_le_bytes(bytes[a..a + 8].try_into().expect("8 bytes"));
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version != VERSION {
+    let found = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if found != version {
         return Err(corrupt(format!(
-            "format version {version}, expected {VERSION}"
+            "format version {found}, expected {version}"
         )));
     }
     let len = u64_at(12) as usize;
@@ -177,9 +227,5 @@ pub fn read(path: &Path) -> Result<(TrainConfig, TrainState), CheckpointError> {
     if fnv1a(payload) != sum {
         return Err(corrupt("checksum mismatch".into()));
     }
-    let p: Payload =
-        postcard::from_bytes(payload).map_err(|e| corrupt(format!("cannot decode: {e}")))?;
-    let cfg: TrainConfig = toml::from_str(&p.config_toml)
-        .map_err(|e| corrupt(format!("embedded configuration: {e}")))?;
-    Ok((cfg, p.state))
+    Ok(payload.to_vec())
 }

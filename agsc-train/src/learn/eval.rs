@@ -109,31 +109,23 @@ pub fn evaluate(
     ))
 }
 
-/// Runs `agsc eval` on a run directory: loads its checkpoint, evaluates, and optionally
-/// writes the deterministic episode as an action file.
+/// Runs `agsc eval` on a run directory: loads the actors `which` (module
+/// [`policy`](super::policy)), evaluates, and optionally writes the deterministic episode as an
+/// action file.
 ///
 /// # Errors
-/// A missing or corrupt checkpoint (naming the file), or an unwritable action file.
+/// A missing or corrupt policy file or checkpoint (naming the file), or an unwritable action
+/// file.
 pub fn eval_run_dir(
     dir: &std::path::Path,
+    which: super::policy::Which,
     episodes: usize,
     save_actions: Option<&std::path::Path>,
 ) -> Result<EvalReport, super::train::TrainError> {
     use super::train::TrainError;
-    let path = dir.join(super::checkpoint::CHECKPOINT_FILE);
-    let (cfg, state) = super::checkpoint::read(&path)?;
-    let env = super::train::template_env(&cfg)?;
-    let sc = env.scenario();
-    if state.agents.len() != sc.num_agents()
-        || state.agents.iter().any(|a| a.actor.d != env.obs_dim())
-    {
-        return Err(TrainError::Mismatch(format!(
-            "{}: networks do not fit the {} scenario",
-            path.display(),
-            sc.campus.name()
-        )));
-    }
-    let (report, file) = evaluate(&state.agents, &env, episodes, cfg.seed)?;
+    let run = super::policy::load(dir, which)?;
+    let env = super::train::template_env(&run.cfg)?;
+    let (report, file) = evaluate(&run.agents, &env, episodes, run.cfg.seed)?;
     if let Some(p) = save_actions {
         std::fs::write(p, crate::sim::replay::format_action_file(&file)).map_err(|source| {
             TrainError::Io {

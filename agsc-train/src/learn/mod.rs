@@ -20,6 +20,7 @@
 //! | [`agent`] | one agent's update: GAE, A / A_CO, PPO epochs, critic bank, LCF meta-gradient (§5, §7) |
 //! | [`train`] | the loop, one update, JSON-lines log, progress bar, `agsc train`, `agsc bench train` |
 //! | [`checkpoint`] | atomic, checksummed, resumable checkpoints |
+//! | [`policy`] | actor-only snapshots: the best training episode's and the final policy |
 //! | [`eval`] | deterministic + stochastic evaluation, replayable action files (§9) |
 //!
 //! The dfdx networks of [`nets`] (with [`dist`], [`ppo`], [`optim`]) are the readable reference
@@ -78,6 +79,7 @@ pub mod heads;
 pub mod lcf;
 pub mod nets;
 pub mod optim;
+pub mod policy;
 pub mod ppo;
 pub mod rollout;
 pub mod special;

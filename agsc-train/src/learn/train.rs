@@ -32,6 +32,7 @@ use super::agent::{mix_seed, Agent, AgentKind, AgentStats, UpdateInputs};
 use super::checkpoint::{self, CheckpointError, EnvProgress, TrainState, CHECKPOINT_FILE};
 use super::config::{ConfigError, Coop, TrainConfig};
 use super::eoi::{Eoi, EoiStats};
+use super::policy::{self, Snapshot, BEST_POLICY_FILE, FINAL_POLICY_FILE};
 use super::rollout::{RngState, Rollout, VecEnv};
 use super::LearnError;
 use crate::sim::replay::ActionRow;
@@ -135,6 +136,8 @@ pub struct Trainer {
     best_return: f64,
     best_lambda: f64,
     last_episode: Option<EpisodeLog>,
+    /// Actors of a round that set a new best return, not yet written by [`Self::run`].
+    new_best: Option<Snapshot>,
     pool: std::sync::Arc<rayon::ThreadPool>,
 }
 
@@ -201,6 +204,7 @@ impl Trainer {
             best_return: f64::NEG_INFINITY,
             best_lambda: f64::NEG_INFINITY,
             last_episode: None,
+            new_best: None,
         })
     }
 
@@ -327,6 +331,18 @@ impl Trainer {
         }
         let m = self.venv.envs[best].metrics();
         let r = self.venv.ep_return[best];
+        if r > self.best_return {
+            // §9: the reference saves its best model when a round's best episode beats the
+            // best return so far; the actors are those at the end of that round.
+            self.new_best = Some(Snapshot::of(
+                &self.agents,
+                self.total_steps,
+                self.updates,
+                self.rounds,
+                Some(r),
+                Some(m.lambda),
+            ));
+        }
         self.best_return = self.best_return.max(r);
         self.last_episode = Some(EpisodeLog {
             round: self.rounds,
@@ -541,9 +557,27 @@ impl Trainer {
                 ));
             }
             if let Some(d) = dir {
+                // The best policy goes to disk before the checkpoint that records its return:
+                // a resumed run never skips writing a best it has already counted.
+                if let Some(snap) = self.new_best.take() {
+                    policy::write(&d.join(BEST_POLICY_FILE), &self.cfg, &snap)?;
+                }
                 if self.updates % self.cfg.checkpoint_every == 0 || self.updates == total {
                     self.save(d)?;
                 }
+                if self.updates == total {
+                    let snap = Snapshot::of(
+                        &self.agents,
+                        self.total_steps,
+                        self.updates,
+                        self.rounds,
+                        None,
+                        None,
+                    );
+                    policy::write(&d.join(FINAL_POLICY_FILE), &self.cfg, &snap)?;
+                }
+            } else {
+                self.new_best = None;
             }
         }
         if let Some(b) = bar {

@@ -1,0 +1,227 @@
+//! Policy snapshots: the actors of a run without critics, optimiser states or rollout state,
+//! small enough to keep beside results (≈ 1.1 MB for 2 UAVs + 2 UGVs at width 150, against
+//! ≈ 18 MB for a resumable checkpoint).
+//!
+//! A run directory holds up to three sources of actors:
+//!
+//! | file | written | what |
+//! |---|---|---|
+//! | `best-policy.bin` | whenever a round's best training episode beats every earlier one | the reference's `model/train/best_model` (ALGORITHMS.md §9): actors at the end of the round whose best stochastic episode had the highest extrinsic return |
+//! | `final-policy.bin` | at the end of training | the actors after the last update |
+//! | `checkpoint.bin` | every `checkpoint_every` updates | everything, for `--resume` |
+//!
+//! `agsc eval` and `agsc export` take `--policy best|final|checkpoint` (default `best`, as the
+//! reference's test phase loads its best model).
+//!
+//! # File format
+//! The checkpoint envelope (module [`checkpoint`](super::checkpoint)) with magic `b"AGSCPLCY"`:
+//! header, FNV-1a-64 checksum, then a postcard [`Snapshot`] whose configuration is TOML.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::agent::{Agent, AgentKind};
+use super::bank::MlpBank;
+use super::checkpoint::{self, CheckpointError, CHECKPOINT_FILE};
+use super::config::TrainConfig;
+use super::train::TrainError;
+
+const MAGIC: &[u8; 8] = b"AGSCPLCY";
+const VERSION: u32 = 1;
+
+/// File name of the best-episode policy inside a run directory.
+pub const BEST_POLICY_FILE: &str = "best-policy.bin";
+/// File name of the end-of-training policy inside a run directory.
+pub const FINAL_POLICY_FILE: &str = "final-policy.bin";
+
+/// Which actors of a run to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Which {
+    /// `best-policy.bin`: the actors of the best training episode (the reference's best model).
+    Best,
+    /// `final-policy.bin`: the actors after the last update.
+    Final,
+    /// `checkpoint.bin`: the actors of the latest checkpoint (also of an unfinished run).
+    Checkpoint,
+}
+
+impl Which {
+    /// The file this choice reads inside a run directory.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            Self::Best => BEST_POLICY_FILE,
+            Self::Final => FINAL_POLICY_FILE,
+            Self::Checkpoint => CHECKPOINT_FILE,
+        }
+    }
+}
+
+/// One agent's actor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorSnapshot {
+    /// Vehicle type.
+    pub kind: AgentKind,
+    /// The actor network.
+    pub actor: MlpBank,
+    /// φ in degrees at snapshot time (CoPO / h-CoPO), for the record.
+    pub phi_deg: Option<f64>,
+    /// θ (χ) in degrees at snapshot time (h-CoPO), for the record.
+    pub theta_deg: Option<f64>,
+}
+
+/// What a policy file holds besides the configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// Transitions collected when the snapshot was taken.
+    pub total_steps: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Outer rounds finished.
+    pub rounds: u64,
+    /// Extrinsic return of the episode that triggered a best snapshot (`None` for the final
+    /// policy).
+    pub episode_return: Option<f64>,
+    /// λ of that episode (`None` for the final policy).
+    pub episode_lambda: Option<f64>,
+    /// Actors in agent order.
+    pub actors: Vec<ActorSnapshot>,
+}
+
+impl Snapshot {
+    /// The actors of `agents` at the given counters.
+    pub fn of(
+        agents: &[Agent],
+        total_steps: u64,
+        updates: u64,
+        rounds: u64,
+        episode_return: Option<f64>,
+        episode_lambda: Option<f64>,
+    ) -> Self {
+        Self {
+            total_steps,
+            updates,
+            rounds,
+            episode_return,
+            episode_lambda,
+            actors: agents
+                .iter()
+                .map(|a| ActorSnapshot {
+                    kind: a.kind,
+                    actor: a.actor.clone(),
+                    phi_deg: a.lcf.as_ref().map(|l| l.phi_deg()),
+                    theta_deg: a
+                        .lcf
+                        .as_ref()
+                        .filter(|l| matches!(l.kind, super::lcf::LcfKind::Hcopo { .. }))
+                        .map(|l| l.theta_deg()),
+                })
+                .collect(),
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct Payload {
+    config_toml: String,
+    snapshot: Snapshot,
+}
+
+/// Writes a policy file atomically.
+///
+/// # Errors
+/// [`CheckpointError::Io`] naming the file.
+pub fn write(path: &Path, cfg: &TrainConfig, snapshot: &Snapshot) -> Result<(), CheckpointError> {
+    let payload = checkpoint::encode(
+        path,
+        &Payload {
+            config_toml: cfg.to_toml(),
+            snapshot: snapshot.clone(),
+        },
+    )?;
+    checkpoint::write_envelope(path, MAGIC, VERSION, &payload)
+}
+
+/// Reads a policy file written by [`write()`].
+///
+/// # Errors
+/// [`CheckpointError::Io`] (e.g. missing file) or [`CheckpointError::Corrupt`], naming the file.
+pub fn read(path: &Path) -> Result<(TrainConfig, Snapshot), CheckpointError> {
+    let payload = checkpoint::read_envelope(path, MAGIC, VERSION, "agsc policy file")?;
+    let p: Payload = checkpoint::decode(path, &payload)?;
+    Ok((checkpoint::parse_config(path, &p.config_toml)?, p.snapshot))
+}
+
+/// A run's actors, ready for evaluation or export.
+pub struct RunPolicy {
+    /// The file they came from.
+    pub path: PathBuf,
+    /// The run's configuration.
+    pub cfg: TrainConfig,
+    /// One agent per vehicle. Only `kind` and `actor` are meaningful when loaded from a
+    /// policy file: critics and optimisers are freshly initialised and unused.
+    pub agents: Vec<Agent>,
+}
+
+/// Loads the actors `which` of the run in `dir` and checks them against its scenario.
+///
+/// # Errors
+/// A missing or corrupt file (naming it, and `--policy checkpoint` for runs without policy
+/// files), or networks that do not fit the scenario.
+pub fn load(dir: &Path, which: Which) -> Result<RunPolicy, TrainError> {
+    let path = dir.join(which.file_name());
+    if which != Which::Checkpoint && !path.exists() && dir.join(CHECKPOINT_FILE).exists() {
+        return Err(TrainError::Mismatch(format!(
+            "{}: no such file (the run has not written it yet, or predates policy files); \
+             use --policy checkpoint for the actors of its checkpoint",
+            path.display()
+        )));
+    }
+    let (cfg, agents) = match which {
+        Which::Checkpoint => {
+            let (cfg, state) = checkpoint::read(&path)?;
+            (cfg, state.agents)
+        }
+        Which::Best | Which::Final => {
+            let (cfg, snap) = read(&path)?;
+            let env = super::train::template_env(&cfg)?;
+            let sc = env.scenario();
+            let mut agents = Vec::with_capacity(snap.actors.len());
+            for (k, a) in snap.actors.into_iter().enumerate() {
+                let mut agent = Agent::new(&cfg, k, a.kind, env.obs_dim(), sc.ugv_actions)?;
+                if agent.actor.num_params() != a.actor.num_params() {
+                    return Err(TrainError::Mismatch(format!(
+                        "{}: actor {k} has {} parameters, the configuration gives {}",
+                        path.display(),
+                        a.actor.num_params(),
+                        agent.actor.num_params()
+                    )));
+                }
+                agent.actor = a.actor;
+                agents.push(agent);
+            }
+            (cfg, agents)
+        }
+    };
+    let env = super::train::template_env(&cfg)?;
+    let sc = env.scenario();
+    let kinds_fit = agents.iter().enumerate().all(|(k, a)| {
+        a.kind
+            == if k < sc.num_uav {
+                AgentKind::Uav
+            } else {
+                AgentKind::Ugv
+            }
+    });
+    if agents.len() != sc.num_agents()
+        || !kinds_fit
+        || agents.iter().any(|a| a.actor.d != env.obs_dim())
+    {
+        return Err(TrainError::Mismatch(format!(
+            "{}: networks do not fit the {} scenario",
+            path.display(),
+            sc.campus.name()
+        )));
+    }
+    Ok(RunPolicy { path, cfg, agents })
+}
