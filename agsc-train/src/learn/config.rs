@@ -130,7 +130,10 @@ pub struct TrainConfig {
     /// Use the action mask in the UGV update (ratio, entropy, meta-gradient) as in the rollout
     /// (decision on §11.A.6). `false` reproduces the reference's unmasked update. Default true.
     pub mask_in_update: bool,
-    /// Intrinsic-reward weight ω_in (`eoi3_coef`). Default 0.003.
+    /// Intrinsic-reward weight ω_in. Default 0.003 / 32 = 9.375e-5: the reference's `eoi3_coef`
+    /// = 0.003 was tuned with its over-envs softmax (§11.A.1), whose mean is 1/E = 1/32; with
+    /// the intended p(k | o) (≈ 1 once the classifier is confident) 0.003 makes the intrinsic
+    /// term ≈ 2.4× the extrinsic reward per step and training collapses (`RESULTS.md`).
     pub eoi_coef: f64,
     /// Multiplicative decay of ω_in per update (`eoi_coef_decay`). Default 1.0.
     pub eoi_coef_decay: f64,
@@ -184,7 +187,7 @@ impl Default for TrainConfig {
             entropy_decay: 0.99,
             actor_grad_clip: 40.0,
             mask_in_update: true,
-            eoi_coef: 0.003,
+            eoi_coef: 0.003 / 32.0,
             eoi_coef_decay: 1.0,
             eoi_entropy: 0.1,
             eoi_minibatch: 256,
