@@ -84,6 +84,11 @@ enum Command {
         /// its best model), the final ones (final-policy.bin) or the checkpoint's.
         #[arg(long, value_enum, default_value_t = Which::Best)]
         policy: Which,
+        /// Who flies the deterministic episode: the trainer's networks, or the onboard runtime
+        /// on the f32 / int8 blobs `agsc export` writes (deterministic only: no stochastic
+        /// episodes, no --save-actions).
+        #[arg(long, value_enum, default_value_t = eval::Runtime::Trainer)]
+        runtime: eval::Runtime,
         /// Stochastic episodes.
         #[arg(long, default_value_t = 10)]
         episodes: usize,
@@ -474,11 +479,27 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval {
             run,
             policy,
+            runtime,
             episodes,
             json,
             save_actions,
         } => {
-            let r = eval::eval_run_dir(&run, policy, episodes, save_actions.as_deref())?;
+            let r = match runtime {
+                eval::Runtime::Trainer => {
+                    eval::eval_run_dir(&run, policy, episodes, save_actions.as_deref())?
+                }
+                onboard => {
+                    if save_actions.is_some() {
+                        anyhow::bail!("--save-actions needs --runtime trainer");
+                    }
+                    let precision = if onboard == eval::Runtime::F32 {
+                        agsc_core::blob::Precision::F32
+                    } else {
+                        agsc_core::blob::Precision::Int8
+                    };
+                    eval::eval_onboard(&run, policy, precision)?
+                }
+            };
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {

@@ -136,3 +136,46 @@ pub fn eval_run_dir(
     }
     Ok(report)
 }
+
+/// Which implementation flies the actors in `agsc eval`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Runtime {
+    /// The trainer's networks (and the stochastic episodes).
+    Trainer,
+    /// The onboard runtime (`agsc-infer`) on f32 policy blobs, as `agsc export --format f32`.
+    F32,
+    /// The onboard runtime on int8 policy blobs, as `agsc export --format int8`.
+    Int8,
+}
+
+/// The deterministic episode flown by the onboard runtime on the blobs `agsc export` would
+/// write for the actors `which` of the run in `dir`: what the vehicles will fly. The runtime is
+/// deterministic, so the report has no stochastic episodes.
+///
+/// # Errors
+/// As [`eval_run_dir`], or an export failure.
+pub fn eval_onboard(
+    dir: &std::path::Path,
+    which: super::policy::Which,
+    precision: agsc_core::blob::Precision,
+) -> Result<EvalReport, super::train::TrainError> {
+    use super::train::TrainError;
+    let blobs = crate::export::export_run(dir, which, None, precision)?;
+    let run = super::policy::load(dir, which)?;
+    let mut env = super::train::template_env(&run.cfg)?;
+    let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
+    let (m, returns) = crate::export::fly_episode(&mut env, &bytes, 0)
+        .map_err(|e| TrainError::Mismatch(format!("{}: {e}", run.path.display())))?;
+    Ok(EvalReport {
+        campus: env.scenario().campus.name(),
+        psi: m.psi,
+        sigma: m.sigma,
+        xi: m.xi,
+        kappa: m.kappa,
+        lambda: m.lambda,
+        returns,
+        episodes: 0,
+        lambda_mean: None,
+        lambda_std: None,
+    })
+}
