@@ -251,6 +251,15 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(log_without_timing(&b).len(), 2);
+    // As if the process died after logging update 3 but before its checkpoint: the resumed run
+    // redoes update 3 and its log must not hold it twice.
+    let log = std::fs::read_to_string(b.join("log.jsonl")).unwrap();
+    let stale = log
+        .lines()
+        .last()
+        .unwrap()
+        .replacen("\"update\":2", "\"update\":3", 1);
+    std::fs::write(b.join("log.jsonl"), format!("{log}{stale}\n")).unwrap();
     let o = agsc(&[
         "train",
         "--resume",

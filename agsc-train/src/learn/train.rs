@@ -654,6 +654,40 @@ pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), TrainError> 
     std::fs::write(&p, cfg.to_toml()).map_err(|source| TrainError::Io { path: p, source })
 }
 
+/// Drops the lines of `log.jsonl` written after the checkpoint a run resumes from (updates
+/// `> updates`, logged before an interruption and about to be redone), so the resumed log reads
+/// like an uninterrupted one. A missing log is fine; the rewrite is atomic.
+fn truncate_log(path: &Path, updates: u64) -> Result<(), TrainError> {
+    let io = |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(io(e)),
+    };
+    let keep: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v.get("update").and_then(|u| u.as_u64()))
+                .is_some_and(|u| u <= updates)
+        })
+        .collect();
+    if keep.len() == text.lines().count() {
+        return Ok(());
+    }
+    let tmp = path.with_extension("jsonl.tmp");
+    let mut body = keep.join("\n");
+    if !body.is_empty() {
+        body.push('\n');
+    }
+    std::fs::write(&tmp, body).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
 /// Result of `agsc bench train`.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct TrainBench {
@@ -790,6 +824,7 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
         let env = template_env(&cfg)?;
         let mut t = Trainer::restore(cfg, state, &env)?;
         prepare_run_dir(dir, &t.cfg)?;
+        truncate_log(&dir.join("log.jsonl"), t.updates)?;
         t.run(Some(dir), req.progress)?;
         return Ok(dir.clone());
     }
