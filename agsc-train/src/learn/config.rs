@@ -119,7 +119,10 @@ pub struct TrainConfig {
     pub actor_lr: f32,
     /// Critic Adam learning rate (`c_lr`). Default 2e-4.
     pub critic_lr: f32,
-    /// L2 coefficient on critic weight matrices (`l2_reg`). Default 1e-3.
+    /// L2 coefficient on critic weight matrices (the reference's `l2_reg` = 1e-3). Default 0:
+    /// on this environment's reward scale (≈ 1e-3 per agent and step) the reference's penalty
+    /// outweighs the value MSE and collapses every critic to a constant (explained variance 0);
+    /// see docs/algorithms.md and `RESULTS.md`.
     pub critic_l2: f32,
     /// Initial entropy coefficient. Default 1e-3.
     pub entropy_coef: f64,
@@ -182,7 +185,7 @@ impl Default for TrainConfig {
             width: 150,
             actor_lr: 2e-4,
             critic_lr: 2e-4,
-            critic_l2: 1e-3,
+            critic_l2: 0.0,
             entropy_coef: 1e-3,
             entropy_decay: 0.99,
             actor_grad_clip: 40.0,
