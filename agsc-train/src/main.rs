@@ -80,9 +80,9 @@ enum Command {
         /// Run directory (from `agsc train`, or a results directory with a policy file).
         #[arg(long)]
         run: PathBuf,
-        /// Which actors: the best training episode's (best-policy.bin, as the reference tests
-        /// its best model), the final ones (final-policy.bin) or the checkpoint's.
-        #[arg(long, value_enum, default_value_t = Which::Best)]
+        /// Which actors: the final ones (final-policy.bin), the best training episode's
+        /// (best-policy.bin, the reference's "best model") or the latest checkpoint's.
+        #[arg(long, value_enum, default_value_t = Which::Final)]
         policy: Which,
         /// Who flies the deterministic episode: the trainer's networks, or the onboard runtime
         /// on the f32 / int8 blobs `agsc export` writes (deterministic only: no stochastic
@@ -107,7 +107,7 @@ enum Command {
         #[arg(long)]
         run: PathBuf,
         /// Which actors (as for `agsc eval`).
-        #[arg(long, value_enum, default_value_t = Which::Best)]
+        #[arg(long, value_enum, default_value_t = Which::Final)]
         policy: Which,
         /// Agent index (0-based, agent order uav1..uavU, ugv1..ugvG) or `all`.
         #[arg(long, default_value = "all")]

@@ -410,18 +410,19 @@ fn train_and_eval_errors_name_the_file() {
     assert!(!o.status.success() && stderr(&o).contains("nope"));
     let empty = tmp_dir("empty");
     std::fs::create_dir_all(&empty).unwrap();
+    // The default is the final policy.
     let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("best-policy.bin"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("final-policy.bin"), "{}", stderr(&o));
     let o = agsc(&[
         "eval",
         "--run",
         empty.to_str().unwrap(),
         "--policy",
-        "final",
+        "best",
     ]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("final-policy.bin"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("best-policy.bin"), "{}", stderr(&o));
     let o = agsc(&[
         "eval",
         "--run",
@@ -436,7 +437,7 @@ fn train_and_eval_errors_name_the_file() {
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(
-        e.contains("best-policy.bin") && e.contains("--policy checkpoint"),
+        e.contains("final-policy.bin") && e.contains("--policy checkpoint"),
         "{e}"
     );
     // … which reports the corrupt file.
@@ -451,7 +452,7 @@ fn train_and_eval_errors_name_the_file() {
     let e = stderr(&o);
     assert!(e.contains("checkpoint.bin") && e.contains("corrupt"), "{e}");
     std::fs::write(
-        empty.join("best-policy.bin"),
+        empty.join("final-policy.bin"),
         b"AGSCPLCY\x01\0\0\0 truncated",
     )
     .unwrap();
@@ -459,7 +460,7 @@ fn train_and_eval_errors_name_the_file() {
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(
-        e.contains("best-policy.bin") && e.contains("corrupt"),
+        e.contains("final-policy.bin") && e.contains("corrupt"),
         "{e}"
     );
     let o = agsc(&["train", "--resume", empty.to_str().unwrap(), "--quiet"]);

@@ -10,8 +10,9 @@
 //! | `final-policy.bin` | at the end of training | the actors after the last update |
 //! | `checkpoint.bin` | every `checkpoint_every` updates | everything, for `--resume` |
 //!
-//! `agsc eval` and `agsc export` take `--policy best|final|checkpoint` (default `best`, as the
-//! reference's test phase loads its best model).
+//! `agsc eval` and `agsc export` take `--policy final|best|checkpoint` (default `final`: the
+//! best-episode selection of the reference rewards one lucky stochastic episode, and in our 1M
+//! runs the final actors evaluate as well or better; `RESULTS.md`).
 //!
 //! # File format
 //! The checkpoint envelope (module [`checkpoint`](super::checkpoint)) with magic `b"AGSCPLCY"`:

@@ -1,0 +1,130 @@
+//! Trainer ↔ vehicle parity on the **trained** policies committed under
+//! `results/<campus>/hi-madrl-seed0/final-policy.bin` (random-initialised actors are covered by
+//! `onboard_parity.rs`). Observations come from stochastic episodes of the trained policy itself,
+//! i.e. from the states it actually visits.
+//!
+//! Asserted (issue targets): the f32 runtime's actions within 1e-5 of the trainer's deterministic
+//! actions (Beta mean, masked argmax) and the same UGV choice everywhere; int8 UAV actions within
+//! 0.02, the same UGV choice on ≥ 99 % of observations, and a deterministic episode flown by the
+//! int8 blobs within 2 % of the f32 blobs' λ. `--nocapture` prints the measured figures.
+
+use std::path::{Path, PathBuf};
+
+use agsc_core::blob::Precision;
+use agsc_core::Campus;
+use agsc_infer::{Action, Policy, Scratch};
+use agsc_train::export::export_run;
+use agsc_train::learn::eval::eval_onboard;
+use agsc_train::learn::policy::{self, Which};
+use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
+use agsc_train::learn::train::template_env;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Stochastic episodes whose states are compared (× 100 slots × 4 agents rows).
+const EPISODES: u64 = 3;
+
+fn run_dir(campus: Campus) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../results")
+        .join(campus.name())
+        .join("hi-madrl-seed0")
+}
+
+#[test]
+fn trained_policies_run_the_same_onboard() {
+    for campus in Campus::ALL {
+        let dir = run_dir(campus);
+        let run = policy::load(&dir, Which::Final).unwrap();
+        let mut env = template_env(&run.cfg).unwrap();
+        let sc = *env.scenario();
+        let load = |precision| -> Vec<Vec<u8>> {
+            export_run(&dir, Which::Final, None, precision)
+                .unwrap()
+                .into_iter()
+                .map(|b| b.bytes)
+                .collect()
+        };
+        let (f32_blobs, int8_blobs) = (load(Precision::F32), load(Precision::Int8));
+        let pf: Vec<Policy> = f32_blobs
+            .iter()
+            .map(|b| Policy::from_bytes(b).unwrap())
+            .collect();
+        let pq: Vec<Policy> = int8_blobs
+            .iter()
+            .map(|b| Policy::from_bytes(b).unwrap())
+            .collect();
+        let mut scratch = Scratch::<1024>::new();
+        let (mut det, mut sto) = (EnvActions::default(), EnvActions::default());
+        let (mut uav_rows, mut ugv_rows) = (0usize, 0usize);
+        let (mut worst_f32, mut worst_i8) = (0.0f64, 0.0f64);
+        let (mut same_f32, mut same_i8) = (0usize, 0usize);
+        for ep in 0..EPISODES {
+            let mut rng = ChaCha8Rng::seed_from_u64(100 + ep);
+            env.reset(ep);
+            while !env.done() {
+                let ys = actor_outputs(&run.agents, std::slice::from_ref(&env));
+                choose(&run.agents, &ys, &env, 0, None, &mut det);
+                for k in 0..sc.num_agents() {
+                    let obs = env.observation(k);
+                    if k < sc.num_uav {
+                        uav_rows += 1;
+                        let want = det.uav[k];
+                        for (p, worst) in [(&pf[k], &mut worst_f32), (&pq[k], &mut worst_i8)] {
+                            let Action::Uav { heading, speed } =
+                                p.act(obs, &[], &mut scratch).unwrap()
+                            else {
+                                panic!("{campus:?}: UAV blob {k} gave a UGV action");
+                            };
+                            *worst = worst
+                                .max((f64::from(heading) - want[0]).abs())
+                                .max((f64::from(speed) - want[1]).abs());
+                        }
+                    } else {
+                        ugv_rows += 1;
+                        let g = k - sc.num_uav;
+                        let want = det.ugv[g];
+                        for (p, same) in [(&pf[k], &mut same_f32), (&pq[k], &mut same_i8)] {
+                            let Action::Ugv { choice } =
+                                p.act(obs, env.mask(g), &mut scratch).unwrap()
+                            else {
+                                panic!("{campus:?}: UGV blob {k} gave a UAV action");
+                            };
+                            *same += usize::from(usize::from(choice) == want);
+                        }
+                    }
+                }
+                choose(&run.agents, &ys, &env, 0, Some(&mut rng), &mut sto);
+                env.step(&sto.uav, &sto.ugv).unwrap();
+            }
+        }
+        assert!(uav_rows + ugv_rows >= 1000);
+        let lam = |precision| eval_onboard(&dir, Which::Final, precision).unwrap().lambda;
+        let (lam_f32, lam_i8) = (lam(Precision::F32), lam(Precision::Int8));
+        let lam_rel = (lam_i8 - lam_f32).abs() / lam_f32;
+        eprintln!(
+            "{campus:?}: {uav_rows} UAV rows, worst |Δa| f32 {worst_f32:.2e}, int8 {worst_i8:.2e}; \
+             {ugv_rows} UGV rows, same action f32 {same_f32}, int8 {same_i8}; deterministic λ \
+             f32 {lam_f32:.6}, int8 {lam_i8:.6} ({:.2} %)",
+            100.0 * lam_rel
+        );
+        assert!(
+            worst_f32 <= 1e-5,
+            "{campus:?}: f32 UAV actions differ by {worst_f32}"
+        );
+        assert_eq!(same_f32, ugv_rows, "{campus:?}: f32 UGV choices");
+        assert!(
+            worst_i8 <= 0.02,
+            "{campus:?}: int8 UAV actions differ by {worst_i8}"
+        );
+        assert!(
+            same_i8 * 100 >= 99 * ugv_rows,
+            "{campus:?}: int8 UGV choice agrees on {same_i8}/{ugv_rows}"
+        );
+        assert!(
+            lam_rel <= 0.02,
+            "{campus:?}: int8 λ {lam_i8} is {:.2} % from f32 λ {lam_f32}",
+            100.0 * lam_rel
+        );
+    }
+}
