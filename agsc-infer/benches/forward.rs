@@ -49,7 +49,7 @@ fn kernels(c: &mut Criterion) {
     let bias: Vec<u8> = (0..150).flat_map(|_| 0.01f32.to_le_bytes()).collect();
     let scales: Vec<u8> = (0..150).flat_map(|_| 0.0005f32.to_le_bytes()).collect();
     let mut y = vec![0.0f32; 150];
-    let mut q = vec![0i8; 316];
+    let mut q = vec![0i16; 316];
     let mut group = c.benchmark_group("kernels");
     group.bench_function("dense_316x150_f32", |b| {
         b.iter(|| agsc_infer::mlp::dense_f32(black_box(&w), &bias, black_box(&x), &mut y))
@@ -66,10 +66,34 @@ fn kernels(c: &mut Criterion) {
             )
         })
     });
+    // An observation-like input: 85 % of the quads all zero (the sparse layout).
+    let sparse: Vec<f32> = x
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| if (i / 4) % 7 == 0 { v } else { 0.0 })
+        .collect();
+    group.bench_function("dense_316x150_int8_sparse_input", |b| {
+        b.iter(|| {
+            agsc_infer::mlp::dense_i8(
+                black_box(&wq),
+                &scales,
+                &bias,
+                black_box(&sparse),
+                &mut q,
+                &mut y,
+            )
+        })
+    });
     group.bench_function("tanh_150", |b| {
         b.iter(|| {
             y.copy_from_slice(&x[..150]);
             agsc_infer::mlp::activate(agsc_core::blob::Activation::Tanh, black_box(&mut y))
+        })
+    });
+    group.bench_function("tanh_fast_150", |b| {
+        b.iter(|| {
+            y.copy_from_slice(&x[..150]);
+            agsc_infer::mlp::activate_fast(agsc_core::blob::Activation::Tanh, black_box(&mut y))
         })
     });
     group.finish();

@@ -148,14 +148,17 @@ impl core::error::Error for InferError {}
 
 /// Caller-owned activation buffers with capacity `W` (values per buffer).
 ///
-/// Two `f32` ping-pong buffers and one `i8` buffer for quantised layer inputs:
-/// `W·9` bytes in all (2.8 KiB for `W = 316`). `W` must be at least
+/// Two `f32` ping-pong buffers and one `i16` buffer for the quantised inputs of int8 layers
+/// ([`mlp::QInput`]): `W·10` bytes in all (3,160 B for `W = 316`). `W` must be at least
 /// [`Policy::required_width`] — 316 for the default 2 + 2 agent, 100 PoI actors.
+// `repr(C)`: `q` follows the two `f32` arrays, so it is 4-byte aligned, as the Arm `smlad`
+// kernels' `ldrd` loads need (they fall back to portable code otherwise).
 #[derive(Clone, Debug)]
+#[repr(C)]
 pub struct Scratch<const W: usize> {
     a: [f32; W],
     b: [f32; W],
-    q: [i8; W],
+    q: [i16; W],
 }
 
 impl<const W: usize> Scratch<W> {
@@ -302,8 +305,32 @@ impl<'a> Policy<'a> {
             } => {
                 let d = usize::from(*action_dim);
                 let (ya, rest) = next.split_at_mut(d);
-                run_layer(alpha, hidden, q, ya);
-                run_layer(beta, hidden, q, &mut rest[..d]);
+                let yb = &mut rest[..d];
+                match (alpha.weights, beta.weights) {
+                    // Both heads read `hidden`: quantise it once.
+                    (
+                        Weights::Int8 {
+                            weights: wa,
+                            scales: sa,
+                            bias: ba,
+                        },
+                        Weights::Int8 {
+                            weights: wb,
+                            scales: sb,
+                            bias: bb,
+                        },
+                    ) => {
+                        let input = mlp::quantize_input(hidden, q);
+                        mlp::dense_i8_quantized(wa, sa, ba, &input, ya);
+                        mlp::dense_i8_quantized(wb, sb, bb, &input, yb);
+                        mlp::activate_fast(alpha.activation, ya);
+                        mlp::activate_fast(beta.activation, yb);
+                    }
+                    _ => {
+                        run_layer(alpha, hidden, q, ya);
+                        run_layer(beta, hidden, q, yb);
+                    }
+                }
                 2 * d
             }
             Head::MaskedArgmax { n, logits } => {
@@ -358,15 +385,37 @@ impl<'a> Policy<'a> {
     }
 }
 
-/// One dense layer plus activation; `y.len()` is the layer's output width.
-fn run_layer(layer: &Layer<'_>, x: &[f32], q: &mut [i8], y: &mut [f32]) {
+/// One dense layer plus activation; `y.len()` is the layer's output width. f32 layers use
+/// `libm::tanhf` (they match the trainer to ≤ 1e-5), int8 layers [`mlp::tanh_fast`].
+fn run_layer(layer: &Layer<'_>, x: &[f32], q: &mut [i16], y: &mut [f32]) {
     match layer.weights {
-        Weights::F32 { weights, bias } => mlp::dense_f32(weights, bias, x, y),
+        Weights::F32 { weights, bias } => {
+            mlp::dense_f32(weights, bias, x, y);
+            mlp::activate(layer.activation, y);
+        }
         Weights::Int8 {
             weights,
             scales,
             bias,
-        } => mlp::dense_i8(weights, scales, bias, x, q, y),
+        } => {
+            mlp::dense_i8(weights, scales, bias, x, q, y);
+            mlp::activate_fast(layer.activation, y);
+        }
     }
-    mlp::activate(layer.activation, y);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Scratch;
+
+    #[test]
+    fn scratch_quantised_inputs_are_word_aligned() {
+        // The Arm `smlad` kernels load input pairs with `ldrd`, which needs 4-byte alignment.
+        assert_eq!(core::mem::offset_of!(Scratch<316>, q) % 4, 0);
+        assert_eq!(core::mem::offset_of!(Scratch<17>, q) % 4, 0);
+        assert_eq!(core::mem::align_of::<Scratch<1>>() % 4, 0);
+        assert_eq!(core::mem::size_of::<Scratch<316>>(), 316 * 10);
+        let s = Scratch::<5>::new();
+        assert_eq!(s.q.as_ptr() as usize % 4, 0);
+    }
 }
