@@ -136,9 +136,11 @@ fn int8_tracks_f32_on_random_pytorch_initialised_actors() {
             }
         }
     }
-    assert!(worst_uav <= 0.02, "worst UAV action error {worst_uav}");
+    // With int16 layer inputs what remains is the int8 weights' error: measured 1.8e-4 and
+    // 500/500 (3.8e-4 and 499/500 with int8 inputs, when the bounds were 0.02 and 97 %).
+    assert!(worst_uav <= 0.002, "worst UAV action error {worst_uav}");
     assert!(
-        agree * 100 >= total * 97,
+        agree * 100 >= total * 99,
         "argmax agreement {agree}/{total}"
     );
     eprintln!("int8 vs f32: worst UAV error {worst_uav:.5}, UGV argmax agreement {agree}/{total}");

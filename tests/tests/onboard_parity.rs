@@ -144,8 +144,10 @@ fn f32_runtime_matches_dfdx_and_int8_stays_close() {
             worst_f32 <= 1e-5,
             "{campus:?}: f32 UAV actions differ by {worst_f32}"
         );
+        // Measured with int16 layer inputs: 9.8e-5 (Purdue), 1.5e-4 (NCSU); with int8 inputs
+        // 2.1e-4 and 3.3e-4, when the bound was 0.02.
         assert!(
-            worst_i8 <= 0.02,
+            worst_i8 <= 0.002,
             "{campus:?}: int8 UAV actions differ by {worst_i8}"
         );
         // UGVs: logits and masked argmax.
