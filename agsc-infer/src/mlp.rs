@@ -30,19 +30,26 @@
 //! tanh. On a Cortex-M4 (QEMU `mps2-an386` with `-icount shift=0`: instructions, not cycles; the
 //! firmware self-test, `BENCHMARKS.md`), bit-identical to the host:
 //!
-//! * f32: ≈ 373k instructions.
-//! * int8, before (int8 inputs, `sxtb16` of the inputs in the kernel, `libm::tanhf`): ≈ 170k.
-//! * int8 now: 72.6k – 90.5k on the self-test observations (10 – 28 of the 79 input quads nonzero),
-//!   ≈ 131k when every input is nonzero (no quad to skip). Where they go, for a UAV case with 16
-//!   nonzero quads (77.4k): quantising the observation ≈ 3.9k; the first layer's kernel ≈ 18k
-//!   (19 instructions per nonzero quad and block of 3 rows); the 150 → 150 layer ≈ 38k, near the
-//!   kernel's floor (16 instructions per quad and 3 rows: one `ldrd` of the inputs, per row `ldr`,
-//!   2 × `sxtb16`, 2 × `smlad`; ≈ 1.4 per MAC with the loop); 300 × [`tanh_fast`] ≈ 10.6k
-//!   (`libm::tanhf`: ≈ 27.8k); the heads (one shared quantisation) ≈ 4.1k.
+//! * f32: ≈ 373k instructions (unchanged).
+//! * int8 before (int8 inputs split by `sxtb16` in the kernel, `libm::tanhf`): ≈ 170k.
+//! * int8 now: 72.3k – 90.2k on the self-test observations (10 – 28 of the 79 input quads
+//!   nonzero), ≈ 130k when every input is nonzero (no quad to skip). For a UAV case with 16
+//!   nonzero quads (77.1k): quantising the observation ≈ 3.9k; the first layer ≈ 18k (19
+//!   instructions per nonzero quad and block of 3 rows, plus rescaling); the 150 → 150 layer
+//!   ≈ 37.8k, near the kernel's floor (16 instructions per quad and 3 rows: one `ldrd` of the
+//!   inputs, per row `ldr`, 2 × `sxtb16`, 2 × `smlad`; ≈ 1.42 per MAC with the loop; 8-bit
+//!   weights need ≥ 1.25); 300 × [`tanh_fast`] ≈ 10.2k (`libm::tanhf`: ≈ 27.8k); the heads,
+//!   which share one quantisation of their input, ≈ 4k; the observation check and Beta means
+//!   ≈ 3k.
 //!
 //! The loop over blocks of 3 rows runs in assembly as well (`smlad::blocks_dense`,
-//! `smlad::blocks_sparse`), so a block costs ≈ 20 instructions besides its dot products. On x86-64 (baseline SSE2) see `benches/forward.rs` and
-//! `examples/forward_timing.rs`.
+//! `smlad::blocks_sparse`), so a block costs ≈ 20 instructions besides its dot products.
+//!
+//! On x86-64 (baseline SSE2; `examples/forward_timing.rs`, `benches/forward.rs`) f32 takes
+//! ≈ 8.0 µs and int8 ≈ 11.8 µs on a dense observation (≈ 10.5 µs with int8 inputs: i8·i8
+//! products fit `pmullw`, i8·i16 ones need widening, a weight shuffle and `pmaddwd`), ≈ 9–10 µs
+//! on an observation-like one (the sparse first layer); 150 × [`tanh_fast`] ≈ 0.25 µs against
+//! ≈ 1.5 µs for `libm::tanhf`.
 //!
 //! # Shapes
 //!
