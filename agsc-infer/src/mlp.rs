@@ -1015,7 +1015,7 @@ pub fn dense_i8_portable(
 fn dot_all_rows(weights: &[u8], input: &QInput<'_>, acc: &mut [f32]) {
     let n = input.n;
     let rows = acc.len();
-    if n == 0 || weights.len() < rows * n {
+    if n == 0 || weights.len() / n < rows {
         acc.fill(0.0);
         return;
     }
@@ -1046,7 +1046,7 @@ fn dot_all_rows(weights: &[u8], input: &QInput<'_>, acc: &mut [f32]) {
 #[cfg(target_arch = "arm")]
 fn blocks_fast(weights: &[u8], input: &QInput<'_>, acc: &mut [f32]) -> bool {
     let n = input.n;
-    if acc.len() < SMLAD_ROWS || weights.len() < acc.len() * n {
+    if n == 0 || acc.len() < SMLAD_ROWS || weights.len() / n < acc.len() {
         return false;
     }
     let (tail_w, tail_q) = match input.layout {
@@ -1147,7 +1147,7 @@ fn dense_i8_on(
     // Rows present in `weights` and `y` (the common prefix).
     let out = y.len().min(weights.len() / n);
     let (weights, y) = (&weights[..out * n], &mut y[..out]);
-    if scales.len() < 4 * out || bias.len() < 4 * out {
+    if scales.len() / 4 < out || bias.len() / 4 < out {
         // Not from a validated blob: missing scales and biases count as 0.
         let rescale = |o: usize, acc: i32| {
             let s = le_f32_at(scales, o).unwrap_or(0.0);
