@@ -64,7 +64,7 @@
 //!
 //! `Agent<'a, A, P, W>` holds everything inline: `A` vehicle tracks, `P` PoI tracks, the world
 //! view, an observation buffer and a [`Scratch<W>`]. For the 2 + 2 agent, 100 PoI purdue
-//! scenario ([`DefaultAgent`]) that is 10,136 bytes on `thumbv7em` (measured by the firmware
+//! scenario ([`DefaultAgent`]) that is 10,456 bytes on `thumbv7em` (measured by the firmware
 //! self-test); the firmware keeps it on the stack.
 
 use core::f64::consts::PI;
