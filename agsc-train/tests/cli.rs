@@ -414,13 +414,7 @@ fn train_and_eval_errors_name_the_file() {
     let o = agsc(&["eval", "--run", empty.to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("final-policy.bin"), "{}", stderr(&o));
-    let o = agsc(&[
-        "eval",
-        "--run",
-        empty.to_str().unwrap(),
-        "--policy",
-        "best",
-    ]);
+    let o = agsc(&["eval", "--run", empty.to_str().unwrap(), "--policy", "best"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("best-policy.bin"), "{}", stderr(&o));
     let o = agsc(&[
