@@ -14,10 +14,9 @@
 
 use agsc_core::blob::Precision;
 use agsc_infer::{Action, Policy};
-use agsc_train::export::{export_run, fly_episode, PolicyScratch};
+use agsc_train::export::{export_run, fly_episode, nudged_episode, PolicyScratch};
 use agsc_train::learn::policy::{load, Which};
 use agsc_train::learn::train::template_env;
-use agsc_train::sim::Env;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -108,7 +107,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // 3. The f32 episode with perturbed UAV actions.
     for delta in [1e-6, 1e-5, 1e-4, 1e-3] {
         let lambdas = (0..3u64)
-            .map(|seq| perturbed_lambda(&mut env, &f32_policies, &mut scratch, delta, seq))
+            .map(|seq| nudged_episode(&mut env, &f32_policies, delta, seq).map(|m| m.lambda))
             .collect::<Result<Vec<_>, _>>()?;
         println!(
             "f32 episode, UAV actions ±{delta:.0e}: lambda {}",
@@ -120,46 +119,4 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     Ok(())
-}
-
-/// λ of the deterministic episode of `policies` with each UAV action component moved by ±`delta`
-/// (signs from an xorshift sequence seeded by `seq`), clamped to `[0, 1]`.
-fn perturbed_lambda(
-    env: &mut Env,
-    policies: &[Policy<'_>],
-    scratch: &mut PolicyScratch,
-    delta: f64,
-    seq: u64,
-) -> Result<f64, Box<dyn std::error::Error>> {
-    let nu = env.scenario().num_uav;
-    let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ seq;
-    let mut sign = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        if state & 1 == 0 {
-            delta
-        } else {
-            -delta
-        }
-    };
-    let mut uav = vec![[0.0f64; 2]; nu];
-    let mut ugv = vec![0usize; env.scenario().num_ugv];
-    env.reset(0);
-    while !env.done() {
-        for (k, p) in policies.iter().enumerate() {
-            let mask = if k < nu { &[][..] } else { env.mask(k - nu) };
-            match p.act(env.observation(k), mask, scratch)? {
-                Action::Uav { heading, speed } => {
-                    uav[k] = [
-                        (f64::from(heading) + sign()).clamp(0.0, 1.0),
-                        (f64::from(speed) + sign()).clamp(0.0, 1.0),
-                    ];
-                }
-                Action::Ugv { choice } => ugv[k - nu] = usize::from(choice),
-            }
-        }
-        env.step(&uav, &ugv)?;
-    }
-    Ok(env.metrics().lambda)
 }

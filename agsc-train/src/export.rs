@@ -266,6 +266,40 @@ pub fn fly_episode(
     Ok((env.metrics(), env.returns().to_vec()))
 }
 
+/// How chaotic a deterministic episode is: [`fly_episode`]'s episode (after `reset(0)`) with
+/// every UAV action component moved by ±`delta` (signs from an xorshift sequence seeded by
+/// `seq`) and clamped to `[0, 1]`. Returns the final metrics.
+pub fn nudged_episode(
+    env: &mut Env,
+    policies: &[Policy<'_>],
+    delta: f64,
+    seq: u64,
+) -> Result<Metrics, ExportError> {
+    let sc = *env.scenario();
+    let mut state = 0x2545_F491_4F6C_DD1Du64 ^ (seq + 1);
+    let mut nudge = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        if state & 1 == 0 {
+            delta
+        } else {
+            -delta
+        }
+    };
+    let mut scratch = PolicyScratch::new();
+    let (mut uav, mut ugv) = (vec![[0.0; 2]; sc.num_uav], vec![0usize; sc.num_ugv]);
+    env.reset(0);
+    while !env.done() {
+        policy_actions(env, policies, &mut scratch, &mut uav, &mut ugv)?;
+        for a in uav.iter_mut().flatten() {
+            *a = (*a + nudge()).clamp(0.0, 1.0);
+        }
+        env.step(&uav, &ugv)?;
+    }
+    Ok(env.metrics())
+}
+
 /// A trained agent's actor as exported layers in the order [`blob_spec`] expects: the trunk, then
 /// for a UAV the α and β heads (the learner keeps them stacked as one `[α…, β…]` head), for a UGV
 /// the logits head.

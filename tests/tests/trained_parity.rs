@@ -8,7 +8,7 @@
 //! 0.02, the same UGV choice on ≥ 99 % of observations, and a deterministic episode flown by the
 //! int8 blobs within 2 % of the f32 blobs' λ — or, where the f32 episode itself is that sensitive,
 //! within the λ spread of f32 episodes whose UAV actions are moved by ±2× the mean int8 action
-//! error (the deterministic episode can be chaotic: on the Purdue policy a ±1e-6 nudge already
+//! error (the deterministic episode can be chaotic: on the Purdue policy a ±1e-5 nudge already
 //! moves λ by 2 %; `agsc-train/examples/int8_drift.rs` measures it). `--nocapture` prints the
 //! measured figures.
 
@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use agsc_core::blob::Precision;
 use agsc_core::Campus;
 use agsc_infer::{Action, Policy, Scratch};
-use agsc_train::export::{export_run, PolicyScratch};
+use agsc_train::export::{export_run, nudged_episode};
 use agsc_train::learn::eval::eval_onboard;
 use agsc_train::learn::policy::{self, Which};
 use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
@@ -111,7 +111,10 @@ fn trained_policies_run_the_same_onboard() {
         let lam_rel = (lam_i8 - lam_f32).abs() / lam_f32;
         let delta = 2.0 * sum_i8 / uav_rows as f64;
         let spread = (0..16u64)
-            .map(|seq| (perturbed_lambda(&mut env, &pf, delta, seq) - lam_f32).abs() / lam_f32)
+            .map(|seq| {
+                (nudged_episode(&mut env, &pf, delta, seq).unwrap().lambda - lam_f32).abs()
+                    / lam_f32
+            })
             .fold(0.0f64, f64::max);
         eprintln!(
             "{campus:?}: {uav_rows} UAV rows, worst |Δa| f32 {worst_f32:.2e}, int8 {worst_i8:.2e}; \
@@ -141,49 +144,4 @@ fn trained_policies_run_the_same_onboard() {
             100.0 * spread
         );
     }
-}
-
-/// λ of the f32 blobs' deterministic episode with every UAV action component moved by ±`delta`
-/// (signs from an xorshift sequence seeded by `seq`), clamped to `[0, 1]`.
-fn perturbed_lambda(
-    env: &mut agsc_train::sim::Env,
-    policies: &[Policy],
-    delta: f64,
-    seq: u64,
-) -> f64 {
-    let sc = *env.scenario();
-    let mut state = 0x2545_F491_4F6C_DD1Du64 ^ (seq + 1);
-    let mut nudge = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        if state & 1 == 0 {
-            delta
-        } else {
-            -delta
-        }
-    };
-    let mut scratch = PolicyScratch::new();
-    let (mut uav, mut ugv) = (vec![[0.0f64; 2]; sc.num_uav], vec![0usize; sc.num_ugv]);
-    env.reset(0);
-    while !env.done() {
-        for (k, p) in policies.iter().enumerate() {
-            let mask = if k < sc.num_uav {
-                &[][..]
-            } else {
-                env.mask(k - sc.num_uav)
-            };
-            match p.act(env.observation(k), mask, &mut scratch).unwrap() {
-                Action::Uav { heading, speed } => {
-                    uav[k] = [
-                        (f64::from(heading) + nudge()).clamp(0.0, 1.0),
-                        (f64::from(speed) + nudge()).clamp(0.0, 1.0),
-                    ];
-                }
-                Action::Ugv { choice } => ugv[k - sc.num_uav] = usize::from(choice),
-            }
-        }
-        env.step(&uav, &ugv).unwrap();
-    }
-    env.metrics().lambda
 }
