@@ -5,7 +5,7 @@
 use agsc_core::{Campus, Profile};
 use agsc_train::bench::ActionRng;
 use agsc_train::learn::checkpoint;
-use agsc_train::learn::config::{Algo, TrainConfig};
+use agsc_train::learn::config::{Algo, EoiReward, TrainConfig};
 use agsc_train::learn::eval::evaluate;
 use agsc_train::learn::train::{reward_streams, Trainer, UpdateLog};
 use agsc_train::scenario::load_env;
@@ -344,4 +344,34 @@ fn mappo_critics_read_the_union_state_and_normalise_values() {
     let after = t.agents[0].value_norm.clone().unwrap().mean_var();
     assert_ne!(before, after);
     assert!(after.0.is_finite() && after.1 >= 1e-2);
+}
+
+/// The two i-EOI reward normalisations on the real environment: the intended posterior over
+/// agents lies in (0, 1) and is not pinned to 1/E; the reference's softmax over the E envs
+/// averages exactly 1/E. A finished round logs one mean return per agent, consistent with the
+/// best env's return.
+#[test]
+fn eoi_reward_normalisations_and_round_returns() {
+    let template = env();
+    for mode in [EoiReward::Agents, EoiReward::Envs] {
+        let cfg = TrainConfig {
+            envs: 5,
+            t_horizon: 5 * 100,
+            steps: 5 * 100,
+            eoi_reward: mode,
+            ..small(Algo::IppoEoi)
+        };
+        let mut t = Trainer::new(cfg, &template).unwrap();
+        let log = t.iterate().unwrap();
+        let r_in = log.eoi.unwrap().intrinsic_mean;
+        match mode {
+            EoiReward::Agents => assert!(r_in > 0.0 && r_in < 1.0 && (r_in - 0.2).abs() > 1e-3),
+            EoiReward::Envs => assert!((r_in - 0.2).abs() < 1e-5, "{r_in}"),
+        }
+        let ep = log.episode.expect("one round of 100 steps ended");
+        assert_eq!(ep.returns_mean.len(), 4);
+        let mean_total: f64 = ep.returns_mean.iter().sum();
+        assert!(mean_total.is_finite() && ep.best_return >= mean_total - 1e-9);
+        assert!(ep.xi_mean > 0.0);
+    }
 }

@@ -84,6 +84,18 @@ impl Algo {
     }
 }
 
+/// How the i-EOI classifier's logits become the intrinsic reward `r_in^k` (ALGORITHMS.md §6,
+/// §11.A.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EoiReward {
+    /// The intended posterior p(k | o^k): softmax over the K agents.
+    Agents,
+    /// The reference code's signal: agent k's logit softmaxed over the E parallel environments
+    /// at the same time step (mean exactly 1/E), kept to measure the method as it was run.
+    Envs,
+}
+
 /// Every knob of a training run. Defaults are the reference code's (ALGORITHMS.md §0) unless
 /// noted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -140,6 +152,9 @@ pub struct TrainConfig {
     pub eoi_coef: f64,
     /// Multiplicative decay of ω_in per update (`eoi_coef_decay`). Default 1.0.
     pub eoi_coef_decay: f64,
+    /// Which normalisation of the classifier gives r_in: `"agents"` (p(k | o), the intended
+    /// one) or `"envs"` (the reference code's). Default `"agents"`.
+    pub eoi_reward: EoiReward,
     /// Weight ε of the EOI entropy regulariser. Default 0.1.
     pub eoi_entropy: f64,
     /// EOI classifier minibatch. Default 256.
@@ -192,6 +207,7 @@ impl Default for TrainConfig {
             mask_in_update: true,
             eoi_coef: 0.003 / 32.0,
             eoi_coef_decay: 1.0,
+            eoi_reward: EoiReward::Agents,
             eoi_entropy: 0.1,
             eoi_minibatch: 256,
             eoi_width: 128,

@@ -12,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::bank::{BankScratch, FlatAdam, Hidden, MlpBank};
+use super::config::EoiReward;
 use super::heads::{eoi_loss, softmax_row};
 
 /// Logged EOI quantities of one update.
@@ -87,31 +88,61 @@ impl Eoi {
         }
     }
 
-    /// Intrinsic rewards `r_in^k[i] = p(k | o^k_i)` (softmax over agents) for every agent k.
+    /// Intrinsic rewards of every agent k on its observations, `[K][N]`.
+    ///
+    /// * [`EoiReward::Agents`]: `r_in^k[i] = p(k | o^k_i)`, the softmax over agents.
+    /// * [`EoiReward::Envs`]: the reference's `exp z_k(o^k_{t,e}) / Σ_{e'} exp z_k(o^k_{t,e'})`,
+    ///   agent k's logit softmaxed over the `n_envs` environments of the same time step
+    ///   (samples are time-major, `i = t·E + e`).
     ///
     /// # Shapes
-    /// `obs[k]`: `[N][obs]` → `[K][N]`.
-    pub fn intrinsic(&self, obs: &[Vec<f32>]) -> Vec<Vec<f32>> {
-        let d = self.net.d;
+    /// `obs[k]`: `[N][obs]` with `N` a multiple of `n_envs` → `[K][N]`.
+    pub fn intrinsic(&self, obs: &[Vec<f32>], n_envs: usize, mode: EoiReward) -> Vec<Vec<f32>> {
         let kn = self.net.out;
-        let mut s = BankScratch::default();
-        let mut p = vec![0.0f64; kn];
+        let mut p = vec![0.0f64; kn.max(n_envs)];
         obs.iter()
             .enumerate()
             .map(|(k, o)| {
-                let n = o.len() / d;
-                let mut r = Vec::with_capacity(n);
-                for start in (0..n).step_by(512) {
-                    let b = (n - start).min(512);
-                    self.net.forward(&o[start * d..(start + b) * d], b, &mut s);
-                    for row in s.y.chunks(kn) {
-                        softmax_row(row, &mut p);
-                        r.push(p[k] as f32);
+                let logits = self.logits(o);
+                match mode {
+                    EoiReward::Agents => logits
+                        .chunks(kn)
+                        .map(|row| {
+                            softmax_row(row, &mut p[..kn]);
+                            p[k] as f32
+                        })
+                        .collect(),
+                    EoiReward::Envs => {
+                        let mut zk = vec![0.0f32; n_envs];
+                        let mut r = Vec::with_capacity(logits.len() / kn);
+                        for step in logits.chunks(kn * n_envs) {
+                            let e = step.len() / kn;
+                            for (z, row) in zk.iter_mut().zip(step.chunks(kn)) {
+                                *z = row[k];
+                            }
+                            softmax_row(&zk[..e], &mut p[..e]);
+                            r.extend(p[..e].iter().map(|&v| v as f32));
+                        }
+                        r
                     }
                 }
-                r
             })
             .collect()
+    }
+
+    /// Classifier logits `[N][K]` of the rows of `obs` (`[N][obs]`), in blocks of 512.
+    fn logits(&self, obs: &[f32]) -> Vec<f32> {
+        let d = self.net.d;
+        let n = obs.len() / d;
+        let mut s = BankScratch::default();
+        let mut out = Vec::with_capacity(n * self.net.out);
+        for start in (0..n).step_by(512) {
+            let b = (n - start).min(512);
+            self.net
+                .forward(&obs[start * d..(start + b) * d], b, &mut s);
+            out.extend_from_slice(&s.y);
+        }
+        out
     }
 
     /// The full posterior `p(· | o)` over agents for each row of `obs` (`[N][obs]` →
@@ -163,7 +194,7 @@ mod tests {
         }
         assert!(last.loss < first.loss, "{first:?} → {last:?}");
         assert!(last.accuracy > 0.95, "{last:?}");
-        let r = eoi.intrinsic(&obs);
+        let r = eoi.intrinsic(&obs, 1, EoiReward::Agents);
         assert_eq!(r.len(), k);
         for (a, ra) in r.iter().enumerate() {
             assert_eq!(ra.len(), n);
@@ -173,6 +204,41 @@ mod tests {
                 assert!((row[a] as f32 - ra[i]).abs() < 1e-6);
             }
             assert!(ra.iter().all(|&p| p > 0.5), "agent {a} recognised");
+        }
+    }
+
+    /// The reference's normalisation: per agent and time step the rewards over the E envs are
+    /// the softmax of that agent's logits over those envs (checked against the logits), so
+    /// they sum to 1 per step and average 1/E.
+    #[test]
+    fn envs_normalisation_sums_to_one_per_step() {
+        let (k, e, t, d) = (2, 4, 3, 3);
+        let n = t * e;
+        let obs: Vec<Vec<f32>> = (0..k)
+            .map(|a| {
+                (0..n * d)
+                    .map(|i| ((i * 7 + a * 5) % 11) as f32 / 11.0)
+                    .collect()
+            })
+            .collect();
+        let eoi = Eoi::new(d, 8, k, 1e-2, 3);
+        let r = eoi.intrinsic(&obs, e, EoiReward::Envs);
+        for (a, ra) in r.iter().enumerate() {
+            assert_eq!(ra.len(), n);
+            for step in 0..t {
+                let row = &ra[step * e..(step + 1) * e];
+                let sum: f32 = row.iter().sum();
+                assert!((sum - 1.0).abs() < 1e-5, "agent {a} step {step}: {sum}");
+                // Direct check against the logits of this step.
+                let z: Vec<f32> = (0..e)
+                    .map(|j| eoi.logits(&obs[a][(step * e + j) * d..(step * e + j + 1) * d])[a])
+                    .collect();
+                let zmax = z.iter().cloned().fold(f32::MIN, f32::max);
+                let den: f32 = z.iter().map(|v| (v - zmax).exp()).sum();
+                for (j, &v) in row.iter().enumerate() {
+                    assert!(((z[j] - zmax).exp() / den - v).abs() < 1e-5);
+                }
+            }
         }
     }
 }

@@ -70,7 +70,7 @@ pub enum TrainError {
 }
 
 /// Metrics of a finished training episode.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EpisodeLog {
     /// Outer round (1-based).
     pub round: u64,
@@ -88,6 +88,10 @@ pub struct EpisodeLog {
     pub lambda: f64,
     /// Mean λ over the E episodes of the round.
     pub lambda_mean: f64,
+    /// Mean ξ over the E episodes of the round.
+    pub xi_mean: f64,
+    /// Mean extrinsic return of each agent over the E episodes of the round.
+    pub returns_mean: Vec<f64>,
 }
 
 /// One JSON line of `log.jsonl`.
@@ -321,9 +325,15 @@ impl Trainer {
         let n = self.venv.envs.len();
         let mut best = 0;
         let mut lam_sum = 0.0;
+        let mut xi_sum = 0.0;
+        let mut returns_mean = vec![0.0; self.agents.len()];
         for e in 0..n {
             let m = self.venv.envs[e].metrics();
             lam_sum += m.lambda;
+            xi_sum += m.xi;
+            for (acc, r) in returns_mean.iter_mut().zip(&self.venv.agent_return[e]) {
+                *acc += r / n as f64;
+            }
             self.best_lambda = self.best_lambda.max(m.lambda);
             if self.venv.ep_return[e] > self.venv.ep_return[best] {
                 best = e;
@@ -353,6 +363,8 @@ impl Trainer {
             kappa: m.kappa,
             lambda: m.lambda,
             lambda_mean: lam_sum / n as f64,
+            xi_mean: xi_sum / n as f64,
+            returns_mean,
         });
         for e in 0..n {
             let s = Self::reset_seed(&self.cfg, self.rounds, e);
@@ -406,7 +418,7 @@ impl Trainer {
                 cfg.eoi_minibatch,
                 &mut self.update_rng,
             );
-            let r = eoi.intrinsic(&buf.obs);
+            let r = eoi.intrinsic(&buf.obs, buf.n_envs, cfg.eoi_reward);
             st.intrinsic_mean =
                 r.iter().flatten().map(|&v| v as f64).sum::<f64>() / (n * k_n).max(1) as f64;
             eoi_stats = Some(st);
@@ -489,7 +501,7 @@ impl Trainer {
             eoi_coef: self.eoi.is_some().then_some(eoi_coef),
             eoi,
             agents,
-            episode: self.last_episode,
+            episode: self.last_episode.take(),
             best_lambda: self.best_lambda,
             rollout_s,
             update_s,
