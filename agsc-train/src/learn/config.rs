@@ -167,9 +167,11 @@ pub struct TrainConfig {
     pub w_epochs: usize,
     /// LCF Adam learning rate (`svo_lr`). Default 1e-4.
     pub lcf_lr: f64,
-    /// Initial h-CoPO φ in degrees (0 or 90). Default 0.
+    /// Initial h-CoPO φ in degrees: 0 or 90 (the reference's lookup, φ ≈ 0.03° / 89.97°) or any
+    /// angle in (0, 90) (exact inverse of the mapping). Default 0.
     pub hcopo_phi_deg: f64,
-    /// Initial h-CoPO θ (χ) in degrees (45, 135 or 315). Default 45.
+    /// Initial h-CoPO θ (χ) in degrees: 45, 135, 315 (the reference's lookup) or any angle in
+    /// (0, 360). Default 45.
     pub hcopo_theta_deg: f64,
     /// The √2 factor on the UAV-neighbour term of A_CO (`hcopo_sqrt2_scale`). Default true.
     pub hcopo_sqrt2_scale: bool,
@@ -366,7 +368,7 @@ mod tests {
         };
         assert!(matches!(bad.validate(), Err(ConfigError::Invalid(_))));
         let bad = TrainConfig {
-            hcopo_phi_deg: 30.0,
+            hcopo_phi_deg: 95.0,
             ..d
         };
         assert!(bad.validate().is_err());

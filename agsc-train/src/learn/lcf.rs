@@ -196,25 +196,33 @@ fn lookup(table: &[(f64, f64)], deg: f64) -> Option<f64> {
     table.iter().find(|(d, _)| *d == deg).map(|(_, p)| *p)
 }
 
+/// Inverse of the logistic function on (0, 1).
+fn logit(s: f64) -> f64 {
+    (s / (1.0 - s)).ln()
+}
+
 impl Lcf {
     /// CoPO LCF with p = 0 (φ = 0°, self-interested).
     pub fn copo() -> Self {
         Self::from_params(LcfKind::Copo, 0.0, 0.0)
     }
 
-    /// h-CoPO LCF initialised like the reference: φ ∈ {0°, 90°}, θ ∈ {45°, 135°, 315°}.
+    /// h-CoPO LCF. The reference's angles (φ ∈ {0°, 90°}, θ ∈ {45°, 135°, 315°}) use its lookup
+    /// table; any other φ in (0°, 90°) or θ in (0°, 360°) starts at the exact inverse of the
+    /// mapping, `p = logit(φ/90°)` / `logit(θ/360°)`. Needed because from the reference's
+    /// φ ≈ 0.03° (p_φ = −8) Adam at lr 1e-4 moves p_φ by at most 1e-4 per step, so φ cannot
+    /// leave ≈ 0 within a paper-size run.
     ///
     /// # Errors
-    /// [`LearnError::Domain`] for any other degree (the reference lookup has no entry).
+    /// [`LearnError::Domain`] for an angle outside those ranges.
     pub fn hcopo(phi_deg: f64, theta_deg: f64, sqrt2_scale: bool) -> Result<Self, LearnError> {
-        let p_phi = lookup(&HCOPO_PHI_INIT, phi_deg).ok_or(LearnError::Domain {
-            what: "initial φ (degrees)",
-            value: phi_deg,
-        })?;
-        let p_theta = lookup(&HCOPO_THETA_INIT, theta_deg).ok_or(LearnError::Domain {
-            what: "initial θ (degrees)",
-            value: theta_deg,
-        })?;
+        let init = |table: &[(f64, f64)], deg: f64, full: f64, what| {
+            lookup(table, deg)
+                .or_else(|| (deg > 0.0 && deg < full).then(|| logit(deg / full)))
+                .ok_or(LearnError::Domain { what, value: deg })
+        };
+        let p_phi = init(&HCOPO_PHI_INIT, phi_deg, 90.0, "initial φ (degrees)")?;
+        let p_theta = init(&HCOPO_THETA_INIT, theta_deg, 360.0, "initial θ (degrees)")?;
         Ok(Self::from_params(
             LcfKind::Hcopo { sqrt2_scale },
             p_phi,
@@ -420,10 +428,14 @@ mod tests {
         assert!((l.theta_deg() - 45.04).abs() < 0.01, "{}", l.theta_deg());
         assert_eq!(Lcf::hcopo(0.0, 45.0, true).unwrap(), l);
         assert!((Lcf::hcopo(90.0, 315.0, true).unwrap().theta_deg() - 315.0).abs() < 0.05);
-        assert!(matches!(
-            Lcf::hcopo(30.0, 45.0, true),
-            Err(LearnError::Domain { .. })
-        ));
+        let l = Lcf::hcopo(30.0, 100.0, true).unwrap();
+        assert!((l.phi_deg() - 30.0).abs() < 1e-9 && (l.theta_deg() - 100.0).abs() < 1e-9);
+        for (phi, theta) in [(-1.0, 45.0), (95.0, 45.0), (30.0, 0.0), (30.0, 360.0)] {
+            assert!(matches!(
+                Lcf::hcopo(phi, theta, true),
+                Err(LearnError::Domain { .. })
+            ));
+        }
         assert_eq!(Lcf::copo().phi_deg(), 0.0);
     }
 
