@@ -361,6 +361,11 @@ mod tests {
         assert_eq!(p.envs, 8);
         assert_eq!(p.k_epochs, 10);
         assert!(toml::from_str::<TrainConfig>("nonsense = 1\n").is_err());
+        let e: TrainConfig =
+            toml::from_str("eoi_reward = \"envs\"\nhcopo_phi_deg = 30.0\n").unwrap();
+        assert_eq!(e.eoi_reward, EoiReward::Envs);
+        e.validate().unwrap();
+        assert!(toml::from_str::<TrainConfig>("eoi_reward = \"batch\"\n").is_err());
         d.validate().unwrap();
         let bad = TrainConfig {
             envs: 30,
