@@ -148,13 +148,10 @@ impl Eoi {
     /// The full posterior `p(· | o)` over agents for each row of `obs` (`[N][obs]` →
     /// `[N][K]`), e.g. for checking that it sums to 1.
     pub fn posterior(&self, obs: &[f32]) -> Vec<f64> {
-        let d = self.net.d;
-        let n = obs.len() / d;
-        let mut s = BankScratch::default();
-        self.net.forward(obs, n, &mut s);
         let kn = self.net.out;
-        let mut out = vec![0.0; n * kn];
-        for (row, o) in s.y.chunks(kn).zip(out.chunks_mut(kn)) {
+        let logits = self.logits(obs);
+        let mut out = vec![0.0; logits.len()];
+        for (row, o) in logits.chunks(kn).zip(out.chunks_mut(kn)) {
             softmax_row(row, o);
         }
         out
