@@ -1,0 +1,65 @@
+//! Every committed result replays: for each `results/<campus>/<run>.actions.csv` (the
+//! deterministic episode of a trained policy, written by `agsc eval --save-actions`), replaying
+//! it through the simulator gives exactly the ψ, σ, ξ, κ, λ and returns recorded in
+//! `results/<campus>/<run>/eval.json` by the same `agsc eval`. Guards RESULTS.md's claim that
+//! anyone can reproduce the table's deterministic columns with `agsc replay`.
+
+use std::path::{Path, PathBuf};
+
+use agsc_core::{Campus, Profile};
+use agsc_train::scenario::load_env;
+use agsc_train::sim::replay::{read_action_file, replay};
+
+fn results_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../results")
+}
+
+#[test]
+fn committed_action_files_reproduce_their_evaluations() {
+    let mut checked = 0;
+    for (campus, name) in [(Campus::Purdue, "purdue"), (Campus::Ncsu, "ncsu")] {
+        let mut env = load_env(campus, Profile::Reference, None).unwrap();
+        let sc = *env.scenario();
+        let dir = results_dir().join(name);
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.to_string_lossy().ends_with(".actions.csv"))
+            .collect();
+        files.sort();
+        assert!(!files.is_empty(), "no action files in {}", dir.display());
+        for path in files {
+            let run = path
+                .to_string_lossy()
+                .trim_end_matches(".actions.csv")
+                .to_string();
+            let eval_path = Path::new(&run).join("eval.json");
+            let text = std::fs::read_to_string(&eval_path)
+                .unwrap_or_else(|e| panic!("{}: {e}", eval_path.display()));
+            let eval: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let file = read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
+            let out = replay(&mut env, &file, &path).unwrap();
+            let m = out.metrics;
+            for (key, got) in [
+                ("psi", m.psi),
+                ("sigma", m.sigma),
+                ("xi", m.xi),
+                ("kappa", m.kappa),
+                ("lambda", m.lambda),
+            ] {
+                let want = eval[key].as_f64().unwrap();
+                assert_eq!(got, want, "{}: {key}", path.display());
+            }
+            let want: Vec<f64> = eval["returns"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            assert_eq!(out.returns, want, "{}: returns", path.display());
+            checked += 1;
+        }
+    }
+    // Table VI: six algorithms on two campuses, hi-madrl with two seeds.
+    assert!(checked >= 14, "only {checked} results replayed");
+}
