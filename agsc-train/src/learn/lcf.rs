@@ -210,8 +210,8 @@ impl Lcf {
     /// h-CoPO LCF. The reference's angles (φ ∈ {0°, 90°}, θ ∈ {45°, 135°, 315°}) use its lookup
     /// table; any other φ in (0°, 90°) or θ in (0°, 360°) starts at the exact inverse of the
     /// mapping, `p = logit(φ/90°)` / `logit(θ/360°)`. Needed because from the reference's
-    /// φ ≈ 0.03° (p_φ = −8) Adam at lr 1e-4 moves p_φ by at most 1e-4 per step, so φ cannot
-    /// leave ≈ 0 within a paper-size run.
+    /// φ ≈ 0.03° (p_φ = −8) Adam at lr 1e-4 moves p_φ by at most ≈ 1e-4 per step and, with a
+    /// noisy meta-gradient sign, φ stays at ≈ 0 through a paper-size run.
     ///
     /// # Errors
     /// [`LearnError::Domain`] for an angle outside those ranges.

@@ -269,8 +269,6 @@ pub struct VecEnv {
     pub history: Vec<Vec<ActionRow>>,
     /// Extrinsic return of the current episode, summed over agents, per env.
     pub ep_return: Vec<f64>,
-    /// Extrinsic return of the current episode per env and agent (`[E][K]`).
-    pub agent_return: Vec<Vec<f64>>,
 }
 
 impl VecEnv {
@@ -288,7 +286,6 @@ impl VecEnv {
             reset_seeds: vec![0; n],
             history: vec![Vec::new(); n],
             ep_return: vec![0.0; n],
-            agent_return: vec![vec![0.0; template.rewards().len()]; n],
         }
     }
 
@@ -298,7 +295,6 @@ impl VecEnv {
         self.reset_seeds[e] = seed;
         self.history[e].clear();
         self.ep_return[e] = 0.0;
-        self.agent_return[e].iter_mut().for_each(|r| *r = 0.0);
     }
 
     /// One stochastic vectorised step: actions for all agents in all envs, step, and append
@@ -344,9 +340,6 @@ impl VecEnv {
                 ugv: a.ugv.clone(),
             });
             self.ep_return[e] += env.rewards().iter().sum::<f64>();
-            for (acc, r) in self.agent_return[e].iter_mut().zip(env.rewards()) {
-                *acc += r;
-            }
         }
         for k in 0..k_n {
             for (env, a) in self.envs.iter().zip(&acts) {
@@ -382,13 +375,9 @@ impl VecEnv {
         for e in 0..self.envs.len() {
             self.envs[e].reset(self.reset_seeds[e]);
             let mut ret = 0.0;
-            self.agent_return[e].iter_mut().for_each(|r| *r = 0.0);
             for row in &self.history[e] {
                 self.envs[e].step(&row.uav, &row.ugv)?;
                 ret += self.envs[e].rewards().iter().sum::<f64>();
-                for (acc, r) in self.agent_return[e].iter_mut().zip(self.envs[e].rewards()) {
-                    *acc += r;
-                }
             }
             self.ep_return[e] = ret;
         }

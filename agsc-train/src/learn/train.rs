@@ -331,7 +331,7 @@ impl Trainer {
             let m = self.venv.envs[e].metrics();
             lam_sum += m.lambda;
             xi_sum += m.xi;
-            for (acc, r) in returns_mean.iter_mut().zip(&self.venv.agent_return[e]) {
+            for (acc, r) in returns_mean.iter_mut().zip(self.venv.envs[e].returns()) {
                 *acc += r / n as f64;
             }
             self.best_lambda = self.best_lambda.max(m.lambda);
