@@ -402,6 +402,9 @@ fn sitl(o: SitlOpts) -> Result<()> {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // A bad AGSC_KERNELS is an error here rather than a panic inside the first kernel.
+    agsc_train::learn::kernels::init_from_env()
+        .map_err(|e| anyhow::anyhow!("AGSC_KERNELS: {e}"))?;
     match cli.command {
         Command::Info { scenario, json } => {
             let env = scenario.env()?;

@@ -93,6 +93,10 @@ pub struct Summary {
     pub ugv_start_node: u64,
     /// UGV start (x, y), m.
     pub ugv_start: [f64; 2],
+    /// The training kernel set this process uses ([`crate::learn::kernels`]).
+    pub kernels: &'static str,
+    /// Every kernel set this CPU can run (all give the same bits).
+    pub kernels_supported: Vec<&'static str>,
 }
 
 /// The summary of an environment's scenario.
@@ -127,6 +131,11 @@ pub fn summary(env: &Env) -> Summary {
         uav_start: [sx, sy],
         ugv_start_node: start.osm_id,
         ugv_start: [start.x, start.y],
+        kernels: crate::learn::kernels::active().name(),
+        kernels_supported: crate::learn::kernels::KernelSet::all_supported()
+            .iter()
+            .map(|k| k.name())
+            .collect(),
     }
 }
 
@@ -141,7 +150,8 @@ pub fn summary_text(s: &Summary) -> String {
          UAV             start ({}, {}), altitude {} m, max {} m/s\n\
          UGV             start node {} at ({}, {}), {} actions\n\
          road            {} nodes, {} edges, {} grid nodes\n\
-         PoI data        {} bits each, SINR threshold {} (linear)\n",
+         PoI data        {} bits each, SINR threshold {} (linear)\n\
+         kernels         {} (supported: {}; all give the same bits)\n",
         s.campus,
         s.profile,
         s.max_x,
@@ -169,5 +179,7 @@ pub fn summary_text(s: &Summary) -> String {
         s.grid_nodes,
         s.poi_data0,
         s.sinr_threshold,
+        s.kernels,
+        s.kernels_supported.join(", "),
     )
 }

@@ -4,9 +4,9 @@
 //!
 //! The dfdx networks of [`nets`](super::nets) record a tape and allocate per op; at the sizes of
 //! ALGORITHMS.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
-//! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the `gemm`
-//! kernel (0.19, AVX-512 enabled; dfdx itself uses 0.15) into reusable scratch buffers, and computes the backward pass by
-//! hand. It is used for all learner networks:
+//! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the
+//! CPU-independent kernels of [`kernels`](super::kernels) into reusable scratch buffers, and
+//! computes the backward pass by hand. It is used for all learner networks:
 //!
 //! * the critics of one agent (`C` = 1, 3 or 4, `out = 1`): one forward and one backward for
 //!   V, V_uav / V_nei, V_car and V_global together (they all read the same input);
@@ -39,6 +39,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
+use super::kernels::{self, sparse_bwd, sparse_fwd, tanh_back, tanh_inplace, View};
 use super::nets::{Activation, HeadNet, Network, UavActor};
 use super::{check_len, LearnError};
 
@@ -97,8 +98,8 @@ pub struct BankScratch {
     nz_val: Vec<f32>,
 }
 
-/// `dst[m×n] (+)= lhs[m×k]·rhs[k×n]` on strided views (row stride, column stride), through
-/// `gemm` without threading. Bounds of every view are checked before the kernel runs.
+/// `dst[m×n] (+)= lhs[m×k]·rhs[k×n]` on strided views (row stride, column stride), by the
+/// CPU-independent [`kernels::matmul`].
 #[allow(clippy::too_many_arguments)]
 fn mm(
     m: usize,
@@ -114,56 +115,17 @@ fn mm(
     rhs_rs: usize,
     rhs_cs: usize,
 ) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let extent = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
-    assert!(
-        extent(m, n, dst_rs, 1) < dst.len(),
-        "gemm: dst view out of bounds"
-    );
-    if k == 0 {
-        if !accumulate {
-            for r in 0..m {
-                dst[r * dst_rs..r * dst_rs + n].fill(0.0);
-            }
-        }
-        return;
-    }
-    assert!(
-        extent(m, k, lhs_rs, lhs_cs) < lhs.len(),
-        "gemm: lhs view out of bounds"
-    );
-    assert!(
-        extent(k, n, rhs_rs, rhs_cs) < rhs.len(),
-        "gemm: rhs view out of bounds"
-    );
-    // SAFETY: the three views were bounds-checked above; `dst` is exclusively borrowed and
-    // cannot alias the shared `lhs` / `rhs` borrows.
-    #[allow(unsafe_code)]
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_rs as isize,
-            accumulate,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            1.0f32,
-            1.0f32,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    let lhs = View {
+        data: lhs,
+        rs: lhs_rs,
+        cs: lhs_cs,
+    };
+    let rhs = View {
+        data: rhs,
+        rs: rhs_rs,
+        cs: rhs_cs,
+    };
+    kernels::matmul(m, n, k, dst, dst_rs, accumulate, lhs, rhs);
 }
 
 /// Puts the calling thread's SSE unit into flush-to-zero / denormals-are-zero mode (x86-64;
@@ -194,213 +156,9 @@ pub fn flush_denormals() {
     }
 }
 
-/// `tanh` by the rational approximation used by Eigen / XLA (odd degree-13 numerator, even
-/// degree-6 denominator, input clamped to ±7.9053); absolute error below 4e-7 on f32 and
-/// branch-free so the loops vectorise.
-#[inline]
-pub fn tanh_approx(x: f32) -> f32 {
-    const A1: f32 = 4.893_524_6e-3;
-    const A3: f32 = 6.372_619_3e-4;
-    const A5: f32 = 1.485_722_4e-5;
-    const A7: f32 = 5.122_297e-8;
-    const A9: f32 = -8.604_672e-11;
-    const A11: f32 = 2.000_188e-13;
-    const A13: f32 = -2.760_768_5e-16;
-    const B0: f32 = 4.893_525e-3;
-    const B2: f32 = 2.268_434_7e-3;
-    const B4: f32 = 1.185_347_1e-4;
-    const B6: f32 = 1.198_258_4e-6;
-    let x = x.clamp(-7.905_311, 7.905_311);
-    let x2 = x * x;
-    let p = ((((((A13 * x2 + A11) * x2 + A9) * x2 + A7) * x2 + A5) * x2 + A3) * x2 + A1) * x;
-    let q = ((B6 * x2 + B4) * x2 + B2) * x2 + B0;
-    p / q
-}
-
-/// Whether the CPU has AVX2 (std caches the answer).
-#[inline]
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// Whether the CPU has AVX-512F.
-#[inline]
-fn has_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// Defines `fn $name` that runs the `#[inline(always)]` body `$body` compiled for AVX-512 or
-/// AVX2 when the CPU has them and for the baseline target otherwise. The bodies only use
-/// exactly rounded elementwise operations (no fused multiply-add, no reassociation), so every
-/// build gives bit-identical results and the choice never changes a number.
-macro_rules! simd_kernel {
-    ($(#[$m:meta])* fn $name:ident / $avx:ident, $avx512:ident ($($a:ident: $t:ty),* $(,)?) = $body:ident) => {
-        $(#[$m])*
-        fn $name($($a: $t),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                fn $avx512($($a: $t),*) {
-                    $body($($a),*)
-                }
-                #[target_feature(enable = "avx2")]
-                fn $avx($($a: $t),*) {
-                    $body($($a),*)
-                }
-                if has_avx512() {
-                    // SAFETY: the CPU supports AVX-512F (checked just above).
-                    #[allow(unsafe_code)]
-                    unsafe {
-                        $avx512($($a),*)
-                    };
-                    return;
-                }
-                if has_avx2() {
-                    // SAFETY: the CPU supports AVX2 (checked just above).
-                    #[allow(unsafe_code)]
-                    unsafe {
-                        $avx($($a),*)
-                    };
-                    return;
-                }
-            }
-            $body($($a),*)
-        }
-    };
-}
-
-#[inline(always)]
-fn tanh_body(v: &mut [f32]) {
-    v.iter_mut().for_each(|x| *x = tanh_approx(*x));
-}
-
-#[inline(always)]
-fn tanh_back_body(g: &mut [f32], a: &[f32]) {
-    g.iter_mut().zip(a).for_each(|(g, &a)| *g *= 1.0 - a * a);
-}
-
-simd_kernel!(
-    /// `v ← tanh(v)`.
-    fn tanh_inplace / tanh_avx2, tanh_avx512(v: &mut [f32]) = tanh_body
-);
-simd_kernel!(
-    /// `g ← g ⊙ (1 − a²)`.
-    fn tanh_back / tanh_back_avx2, tanh_back_avx512(g: &mut [f32], a: &[f32]) = tanh_back_body
-);
-
-/// Row-sparse first layer: `out[r] += Σ_{j ∈ nz(r)} val_j · w0[idx_j]` (rows of `w0` and `out`
-/// have width `n`; row r's nonzeros are `start[r]..start[r+1]`).
-#[inline(always)]
-fn sparse_fwd_body(start: &[u32], idx: &[u32], val: &[f32], w0: &[f32], n: usize, out: &mut [f32]) {
-    for r in 0..start.len() - 1 {
-        let o = &mut out[r * n..(r + 1) * n];
-        for j in start[r] as usize..start[r + 1] as usize {
-            let (i, x) = (idx[j] as usize, val[j]);
-            let w = &w0[i * n..(i + 1) * n];
-            o.iter_mut().zip(w).for_each(|(o, &w)| *o += x * w);
-        }
-    }
-}
-
-/// Row-sparse first-layer weight gradient: `dw0[idx_j] += val_j · dz[r]` over the nonzeros.
-#[inline(always)]
-fn sparse_bwd_body(start: &[u32], idx: &[u32], val: &[f32], dz: &[f32], n: usize, dw0: &mut [f32]) {
-    for r in 0..start.len() - 1 {
-        let g = &dz[r * n..(r + 1) * n];
-        for j in start[r] as usize..start[r + 1] as usize {
-            let (i, x) = (idx[j] as usize, val[j]);
-            let d = &mut dw0[i * n..(i + 1) * n];
-            d.iter_mut().zip(g).for_each(|(d, &g)| *d += x * g);
-        }
-    }
-}
-
-simd_kernel!(
-    /// See [`sparse_fwd_body`].
-    fn sparse_fwd / sparse_fwd_avx2, sparse_fwd_avx512(
-        start: &[u32],
-        idx: &[u32],
-        val: &[f32],
-        w0: &[f32],
-        n: usize,
-        out: &mut [f32],
-    ) = sparse_fwd_body
-);
-simd_kernel!(
-    /// See [`sparse_bwd_body`].
-    fn sparse_bwd / sparse_bwd_avx2, sparse_bwd_avx512(
-        start: &[u32],
-        idx: &[u32],
-        val: &[f32],
-        dz: &[f32],
-        n: usize,
-        dw0: &mut [f32],
-    ) = sparse_bwd_body
-);
-
-/// Adam moments and parameter step; `k = [β₁, β₂, eps, step size, √(1 − β₂ᵗ)]`.
-#[inline(always)]
-fn adam_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 5]) {
-    let [b1, b2, eps, step, bc2_sqrt] = k;
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
-        *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
-    }
-}
-
-/// [`adam_body`] on the gradient `g + 2·l2·p` (L2 penalty on these parameters, fused).
-#[inline(always)]
-fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 6]) {
-    let [b1, b2, eps, step, bc2_sqrt, l2] = k;
-    let two_l2 = 2.0 * l2;
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        let g = g + two_l2 * *p;
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
-        *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
-    }
-}
-
-simd_kernel!(
-    /// See [`adam_l2_body`].
-    fn adam_l2_kernel / adam_l2_avx2, adam_l2_avx512(
-        p: &mut [f32],
-        g: &[f32],
-        m: &mut [f32],
-        v: &mut [f32],
-        k: [f32; 6],
-    ) = adam_l2_body
-);
-
-simd_kernel!(
-    /// See [`adam_body`].
-    fn adam_kernel / adam_avx2, adam_avx512(
-        p: &mut [f32],
-        g: &[f32],
-        m: &mut [f32],
-        v: &mut [f32],
-        k: [f32; 5],
-    ) = adam_body
-);
-
 /// Inputs whose fraction of nonzeros is below this go through the row-sparse first layer
 /// (observations zero every entity outside the observation range: ≈ 7 % nonzero on Purdue,
-/// ≈ 23 % on NCSU); denser batches use the dense `gemm` kernel.
+/// ≈ 23 % on NCSU); denser batches use the dense product (both give the same bits).
 pub const SPARSE_MAX_DENSITY: f64 = 0.3;
 
 fn activate(v: &mut [f32], hidden: Hidden) {
@@ -799,7 +557,7 @@ impl FlatAdam {
         let bc1 = 1.0 - b1.powi(self.t);
         let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
         let step = self.lr / bc1;
-        adam_kernel(
+        kernels::adam(
             params,
             grad,
             &mut self.m,
@@ -832,10 +590,10 @@ impl FlatAdam {
             // The bias block before this weight block, then the weight block.
             let (p, g) = (&mut bank.params[start..r.start], &grad[start..r.start]);
             let (m, v) = (&mut self.m[start..r.start], &mut self.v[start..r.start]);
-            adam_kernel(p, g, m, v, [b1, b2, eps, step, bc2_sqrt]);
+            kernels::adam(p, g, m, v, [b1, b2, eps, step, bc2_sqrt]);
             let (p, g) = (&mut bank.params[r.clone()], &grad[r.clone()]);
             let (m, v) = (&mut self.m[r.clone()], &mut self.v[r.clone()]);
-            adam_l2_kernel(p, g, m, v, [b1, b2, eps, step, bc2_sqrt, l2]);
+            kernels::adam_l2(p, g, m, v, [b1, b2, eps, step, bc2_sqrt, l2]);
             start = r.end;
         }
     }
@@ -874,19 +632,6 @@ mod tests {
     use super::*;
     use crate::learn::nets::{critic, eoi_classifier, NetGrads};
     use dfdx::prelude::*;
-
-    #[test]
-    fn tanh_approx_is_accurate() {
-        let mut worst = 0.0f64;
-        for i in -20000..=20000 {
-            let x = i as f32 * 1e-3;
-            let e = (tanh_approx(x) as f64 - (x as f64).tanh()).abs();
-            worst = worst.max(e);
-        }
-        assert!(worst < 4e-7, "worst {worst}");
-        assert_eq!(tanh_approx(0.0), 0.0);
-        assert!((tanh_approx(50.0) - 1.0).abs() < 1e-6);
-    }
 
     fn batch(b: usize, d: usize) -> Vec<f32> {
         (0..b * d)

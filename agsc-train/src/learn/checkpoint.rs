@@ -89,13 +89,22 @@ struct Payload {
     state: TrainState,
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+/// FNV-1a-64 of `bytes` (the checkpoint checksum).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {
         h ^= b as u64;
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     h
+}
+
+/// FNV-1a-64 of the postcard encoding of `state`: every weight, optimiser moment, LCF, RNG
+/// position and counter of a run in one number (two runs with equal digests continue
+/// identically).
+pub fn digest(state: &TrainState) -> u64 {
+    // Encoding plain data into a Vec cannot fail.
+    fnv1a(&postcard::to_allocvec(state).expect("postcard encoding of a TrainState"))
 }
 
 /// Writes `state` and `cfg` to `path` atomically (temp file in the same directory, fsync,

@@ -12,7 +12,8 @@
 //! | [`gae`] | GAE(γ, λ) over `[T, E]` fragments with done cuts; normalisation (§5.2, §5.3) |
 //! | [`ppo`] | clipped surrogate, entropy bonus, critic loss + L2, grad-norm clipping, diagnostics (§5.4) |
 //! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3, scalar Adam (§7.2–§7.4) |
-//! | [`bank`] | the training hot path: fused hand-differentiated MLP banks on `gemm`, flat Adam |
+//! | [`bank`] | the training hot path: fused hand-differentiated MLP banks, flat Adam |
+//! | [`kernels`] | CPU-independent matmul, sparse-layer, tanh and Adam kernels (AVX-512 / AVX2 / portable, same bits) |
 //! | [`heads`] | losses on bank outputs (PPO surrogate, Beta / categorical, MSE, EOI) with analytic gradients |
 //! | [`config`] | [`TrainConfig`](config::TrainConfig) with documented defaults, `--algo` presets |
 //! | [`rollout`] | vectorised lock-step rollouts, seeded per-env sampling, the fragment buffer (§2, §4) |
@@ -76,6 +77,8 @@ pub mod eoi;
 pub mod eval;
 pub mod gae;
 pub mod heads;
+/// The CPU-independent training kernels (the `agsc-kernels` crate).
+pub use agsc_kernels as kernels;
 pub mod lcf;
 pub mod nets;
 pub mod optim;

@@ -119,6 +119,9 @@ pub struct UpdateLog {
     pub update_s: f64,
     /// Transitions per second over rollout + update.
     pub transitions_per_s: f64,
+    /// The kernel set that computed this update ([`super::kernels`]; every set gives the same
+    /// numbers, so like the timings this says where the run went, not what it computed).
+    pub kernels: &'static str,
 }
 
 /// A training run in memory.
@@ -506,6 +509,7 @@ impl Trainer {
             rollout_s,
             update_s,
             transitions_per_s: self.cfg.t_horizon as f64 / (rollout_s + update_s),
+            kernels: super::kernels::active().name(),
         })
     }
 
