@@ -7,12 +7,14 @@
 //! * [`scenario`] — building environments from a campus and a profile; `agsc info`.
 //! * [`learn`] — learner building blocks on dfdx: networks, Beta / masked categorical
 //!   distributions, GAE, PPO losses, h-CoPO coordination factors.
+//! * [`baselines`] — the non-learning baselines Random and Shortest Path (GA tours).
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
 //! * [`bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
+pub mod baselines;
 pub mod bench;
 pub mod data;
 pub mod export;

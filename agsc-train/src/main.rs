@@ -75,11 +75,22 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Evaluate a trained run: one deterministic episode plus N stochastic ones.
+    /// Evaluate a trained run (or a baseline): one deterministic episode plus N stochastic ones.
     Eval {
         /// Run directory (from `agsc train`, or a results directory with a policy file).
-        #[arg(long)]
-        run: PathBuf,
+        #[arg(long, required_unless_present = "algo")]
+        run: Option<PathBuf>,
+        /// Evaluate a baseline instead of a run: `random` or `shortest-path` (needs --campus;
+        /// the deterministic episode is episode / GA seed 0, --episodes more give the spread).
+        #[arg(long, value_enum, conflicts_with = "run", requires = "campus")]
+        algo: Option<AlgoOpt>,
+        /// Campus of a baseline evaluation.
+        #[arg(long, value_enum, requires = "algo")]
+        campus: Option<CampusOpt>,
+        /// shortest-path: TOML file with GA parameters (population, elites, mutation_rate,
+        /// max_generations, patience, tolerance).
+        #[arg(long, requires = "algo")]
+        config: Option<PathBuf>,
         /// Which actors: the final ones (final-policy.bin), the best training episode's
         /// (best-policy.bin, the reference's "best model") or the latest checkpoint's.
         #[arg(long, value_enum, default_value_t = Which::Final)]
@@ -189,17 +200,39 @@ enum AlgoOpt {
     IppoEoi,
     IppoHcopo,
     Mappo,
+    /// Baseline: uniform random actions (no training; `agsc eval --algo random`).
+    Random,
+    /// Baseline: GA tours per vehicle (no training; `agsc eval --algo shortest-path`).
+    ShortestPath,
 }
 
 impl AlgoOpt {
-    fn algo(self) -> Algo {
-        match self {
+    /// The learner preset, or a refusal naming the command that applies.
+    fn algo(self) -> Result<Algo> {
+        Ok(match self {
             AlgoOpt::HiMadrl => Algo::HiMadrl,
             AlgoOpt::HiMadrlCopo => Algo::HiMadrlCopo,
             AlgoOpt::Ippo => Algo::Ippo,
             AlgoOpt::IppoEoi => Algo::IppoEoi,
             AlgoOpt::IppoHcopo => Algo::IppoHcopo,
             AlgoOpt::Mappo => Algo::Mappo,
+            AlgoOpt::Random | AlgoOpt::ShortestPath => {
+                let b = self.baseline().map_or("?", |b| b.name());
+                anyhow::bail!(
+                    "--algo {b} is a baseline that does not train: evaluate it with \
+                     `agsc eval --algo {b} --campus <campus>`"
+                )
+            }
+        })
+    }
+
+    /// The baseline, if this is one.
+    fn baseline(self) -> Option<agsc_train::baselines::Baseline> {
+        use agsc_train::baselines::Baseline;
+        match self {
+            AlgoOpt::Random => Some(Baseline::Random),
+            AlgoOpt::ShortestPath => Some(Baseline::ShortestPath),
+            _ => None,
         }
     }
 }
@@ -401,6 +434,23 @@ fn sitl(o: SitlOpts) -> Result<()> {
     Ok(())
 }
 
+fn print_eval(r: &eval::EvalReport) {
+    println!("campus  {}", r.campus);
+    println!("deterministic episode:");
+    println!("psi     {:.10}  (data collection ratio)", r.psi);
+    println!("sigma   {:.10}  (data loss ratio)", r.sigma);
+    println!("xi      {:.10}  (energy consumption ratio)", r.xi);
+    println!("kappa   {:.10}  (fairness)", r.kappa);
+    println!("lambda  {:.10}  (efficiency)", r.lambda);
+    if let (Some(m), s) = (r.lambda_mean, r.lambda_std) {
+        println!(
+            "{} stochastic episodes: lambda mean {m:.6}, std {}",
+            r.episodes,
+            s.map_or("-".to_string(), |s| format!("{s:.6}"))
+        );
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info { scenario, json } => {
@@ -464,7 +514,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let req = train::TrainRequest {
                 campus: campus.map(|c| c.name().to_string()),
-                algo: algo.map(AlgoOpt::algo),
+                algo: algo.map(AlgoOpt::algo).transpose()?,
                 steps,
                 seed,
                 envs,
@@ -478,12 +528,53 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval {
             run,
+            algo,
+            campus,
+            config,
             policy,
             runtime,
             episodes,
             json,
             save_actions,
         } => {
+            let run = match (run, algo) {
+                (Some(run), _) => run,
+                (None, Some(algo)) => {
+                    let Some(baseline) = algo.baseline() else {
+                        anyhow::bail!(
+                            "--algo {}: a learner is evaluated from its run directory: \
+                             `agsc eval --run DIR`",
+                            algo.algo()?.name()
+                        );
+                    };
+                    if runtime != eval::Runtime::Trainer {
+                        anyhow::bail!("--runtime applies to trained runs, not to --algo");
+                    }
+                    let campus = match campus.context("--algo needs --campus")? {
+                        CampusOpt::Purdue => Campus::Purdue,
+                        CampusOpt::Ncsu => Campus::Ncsu,
+                    };
+                    let r = agsc_train::baselines::eval_baseline(
+                        &agsc_train::baselines::BaselineRequest {
+                            algo: baseline,
+                            campus,
+                            episodes,
+                            config,
+                            save_actions,
+                        },
+                    )?;
+                    if json {
+                        println!("{}", serde_json::to_string(&r)?);
+                    } else {
+                        print_eval(&r.eval);
+                        if let Some(s) = r.plan_seconds {
+                            println!("plan    {s:.3} s (GA seed 0)");
+                        }
+                    }
+                    return Ok(());
+                }
+                (None, None) => anyhow::bail!("--run DIR or --algo BASELINE is required"),
+            };
             let r = match runtime {
                 eval::Runtime::Trainer => {
                     eval::eval_run_dir(&run, policy, episodes, save_actions.as_deref())?
@@ -503,20 +594,7 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
-                println!("campus  {}", r.campus);
-                println!("deterministic episode:");
-                println!("psi     {:.10}  (data collection ratio)", r.psi);
-                println!("sigma   {:.10}  (data loss ratio)", r.sigma);
-                println!("xi      {:.10}  (energy consumption ratio)", r.xi);
-                println!("kappa   {:.10}  (fairness)", r.kappa);
-                println!("lambda  {:.10}  (efficiency)", r.lambda);
-                if let (Some(m), s) = (r.lambda_mean, r.lambda_std) {
-                    println!(
-                        "{} stochastic episodes: lambda mean {m:.6}, std {}",
-                        r.episodes,
-                        s.map_or("-".to_string(), |s| format!("{s:.6}"))
-                    );
-                }
+                print_eval(&r);
             }
         }
         Command::Bench {
@@ -532,11 +610,12 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let cfg = TrainConfig {
                 campus: campus.name().to_string(),
-                algo: algo.algo(),
+                algo: algo.algo()?,
                 envs,
                 threads: threads.unwrap_or(0),
                 ..TrainConfig::default()
             };
+            let cfg_name = cfg.algo.name();
             let env = train::template_env(&cfg)?;
             let b = train::bench_train(cfg, &env, updates)?;
             if json {
@@ -544,7 +623,7 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 println!(
                     "{} on {}: {} updates ({} transitions): rollout {:.2} s, update {:.2} s",
-                    algo.algo().name(),
+                    cfg_name,
                     campus.name(),
                     b.updates,
                     b.transitions,

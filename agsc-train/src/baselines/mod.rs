@@ -1,0 +1,399 @@
+//! The paper's non-learning baselines, evaluated like a trained run (`agsc eval --algo …`).
+//!
+//! * [`random`] — Random: uniform UAV actions, uniform unmasked UGV candidates.
+//! * [`ga`] — the genetic algorithm for closed tours (population, elites, roulette selection
+//!   on 1/length, order crossover, swap mutation, early stop).
+//! * [`shortest_path`] — Shortest Path: one GA tour per vehicle through its strip of PoIs,
+//!   flown slot by slot.
+//!
+//! Both write the same report as `agsc eval --run` ([`EvalReport`]: one deterministic episode
+//! plus statistics over N more) and an ordinary action file of the deterministic episode,
+//! which `agsc replay` reproduces. Their deterministic episode is episode / GA seed 0; the
+//! statistics are over episodes / GA seeds `1..=N`. They run on the reference profile, as
+//! `agsc eval` does for the learners. docs/baselines.md describes the choices.
+
+pub mod ga;
+pub mod random;
+pub mod shortest_path;
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use agsc_core::{Campus, Profile};
+
+use crate::learn::eval::EvalReport;
+use crate::sim::replay::{format_action_file, ActionFile};
+use crate::sim::{Env, SimError, StepError};
+use ga::{GaConfig, GaConfigError};
+use shortest_path::{Plan, Tour, TourProgress};
+
+/// A baseline of `agsc eval --algo`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Baseline {
+    /// Random actions.
+    Random,
+    /// GA tours (the paper's "Shortest Path").
+    ShortestPath,
+}
+
+impl Baseline {
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Baseline::Random => "random",
+            Baseline::ShortestPath => "shortest-path",
+        }
+    }
+}
+
+/// Why a baseline evaluation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BaselineError {
+    /// Building the environment failed.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The simulator refused an action.
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// A GA parameter is out of range.
+    #[error("{path}: {problem}")]
+    Ga {
+        /// Where the parameters came from (the `--config` file).
+        path: PathBuf,
+        /// The parameter (not a `source`: the message already says it once).
+        problem: GaConfigError,
+    },
+    /// The configuration file is unreadable or not valid for the baseline.
+    #[error("{path}: {message}")]
+    Config {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (the TOML parser's message names line, column and key).
+        message: String,
+    },
+    /// The baseline takes no configuration file.
+    #[error("--config {path}: `{algo}` has no parameters (only shortest-path reads a configuration: the GA's)")]
+    NoConfig {
+        /// The file given.
+        path: PathBuf,
+        /// The baseline.
+        algo: &'static str,
+    },
+    /// Writing the action file failed.
+    #[error("{path}: {problem}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error (not a `source`: the message already says it once).
+        problem: std::io::Error,
+    },
+}
+
+/// What `agsc eval --algo <baseline> --json` prints: the learners' report plus the baseline's
+/// own facts.
+#[derive(Debug, Clone, Serialize)]
+pub struct BaselineReport {
+    /// The baseline.
+    pub algo: Baseline,
+    /// The same fields as a trained run's evaluation.
+    #[serde(flatten)]
+    pub eval: EvalReport,
+    /// Shortest Path only: the GA parameters.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ga: Option<GaConfig>,
+    /// Shortest Path only: seconds to plan the deterministic episode's tours (GA seed 0).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan_seconds: Option<f64>,
+    /// Shortest Path only: mean planning seconds over every seed planned (0..=N).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan_seconds_mean: Option<f64>,
+    /// Shortest Path only: the deterministic plan's tours with their progress in the horizon.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tours: Vec<TourReport>,
+}
+
+/// One tour of the deterministic plan, as reported.
+#[derive(Debug, Clone, Serialize)]
+pub struct TourReport {
+    /// The planned tour.
+    #[serde(flatten)]
+    pub tour: Tour,
+    /// How far the vehicle got in the horizon.
+    #[serde(flatten)]
+    pub progress: TourProgress,
+}
+
+/// Reads the GA parameters from a TOML file (any subset of [`GaConfig`]'s keys; unknown keys
+/// are refused) and checks their ranges.
+///
+/// # Errors
+/// [`BaselineError::Config`] for an unreadable file, bad TOML or a key that is not a GA
+/// parameter; [`BaselineError::Ga`] for a value out of range. Both name the file.
+pub fn read_ga_config(path: &Path) -> Result<GaConfig, BaselineError> {
+    let text = std::fs::read_to_string(path).map_err(|e| BaselineError::Config {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let cfg: GaConfig = toml::from_str(&text).map_err(|e| BaselineError::Config {
+        path: path.to_path_buf(),
+        message: format!("not a GA configuration for shortest-path: {e}"),
+    })?;
+    cfg.validate().map_err(|problem| BaselineError::Ga {
+        path: path.to_path_buf(),
+        problem,
+    })?;
+    Ok(cfg)
+}
+
+/// What `agsc eval --algo` asks for.
+#[derive(Debug, Clone)]
+pub struct BaselineRequest {
+    /// The baseline.
+    pub algo: Baseline,
+    /// The campus.
+    pub campus: Campus,
+    /// Episodes (Random) or GA seeds (Shortest Path) for the statistics, besides the
+    /// deterministic one.
+    pub episodes: usize,
+    /// GA parameters file (Shortest Path only).
+    pub config: Option<PathBuf>,
+    /// Where to write the deterministic episode's action file.
+    pub save_actions: Option<PathBuf>,
+}
+
+/// Mean and unbiased standard deviation as [`crate::learn::eval::evaluate`] reports them.
+fn stats(lambdas: &[f64]) -> (Option<f64>, Option<f64>) {
+    let n = lambdas.len();
+    let mean = lambdas.iter().sum::<f64>() / n.max(1) as f64;
+    let var = lambdas.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
+    ((n > 0).then_some(mean), (n > 1).then_some(var.sqrt()))
+}
+
+fn report(env: &Env, lambdas: &[f64]) -> EvalReport {
+    let m = env.metrics();
+    let (lambda_mean, lambda_std) = stats(lambdas);
+    EvalReport {
+        campus: env.scenario().campus.name(),
+        psi: m.psi,
+        sigma: m.sigma,
+        xi: m.xi,
+        kappa: m.kappa,
+        lambda: m.lambda,
+        returns: env.returns().to_vec(),
+        episodes: lambdas.len(),
+        lambda_mean,
+        lambda_std,
+    }
+}
+
+/// Random: episode 0 is the deterministic one, episodes `1..=n` give the statistics.
+///
+/// # Errors
+/// As [`random::episode`].
+pub fn evaluate_random(
+    template: &Env,
+    n: usize,
+) -> Result<(BaselineReport, ActionFile), StepError> {
+    let mut env = template.clone();
+    let mut lambdas = Vec::with_capacity(n);
+    for ep in 1..=n as u64 {
+        random::episode(&mut env, ep)?;
+        lambdas.push(env.metrics().lambda);
+    }
+    let file = random::episode(&mut env, 0)?;
+    Ok((
+        BaselineReport {
+            algo: Baseline::Random,
+            eval: report(&env, &lambdas),
+            ga: None,
+            plan_seconds: None,
+            plan_seconds_mean: None,
+            tours: Vec::new(),
+        },
+        file,
+    ))
+}
+
+/// Shortest Path: GA seed 0 is the deterministic plan, seeds `1..=n` give the statistics.
+/// Seeds are planned in parallel (rayon); every seed's plan depends only on that seed, so the
+/// result is the same for any number of threads.
+///
+/// # Errors
+/// `cfg` out of range, or a refused action.
+pub fn evaluate_shortest_path(
+    template: &Env,
+    cfg: &GaConfig,
+    n: usize,
+) -> Result<(BaselineReport, ActionFile), BaselineError> {
+    cfg.validate().map_err(|problem| BaselineError::Ga {
+        path: PathBuf::from("GA parameters"),
+        problem,
+    })?;
+    type Outcome = (Plan, ActionFile, Vec<TourProgress>, Env);
+    let run = |seed: u64| -> Result<Outcome, BaselineError> {
+        let mut env = template.clone();
+        let plan = shortest_path::plan(&env, cfg, seed).map_err(|problem| BaselineError::Ga {
+            path: PathBuf::from("GA parameters"),
+            problem,
+        })?;
+        let (file, progress) = shortest_path::execute(&mut env, &plan)?;
+        Ok((plan, file, progress, env))
+    };
+    let outcomes: Vec<Outcome> = (0..=n as u64)
+        .into_par_iter()
+        .map(run)
+        .collect::<Result<_, _>>()?;
+    let lambdas: Vec<f64> = outcomes[1..].iter().map(|o| o.3.metrics().lambda).collect();
+    let plan_mean = outcomes.iter().map(|o| o.0.plan_seconds).sum::<f64>() / outcomes.len() as f64;
+    let mut outcomes = outcomes.into_iter();
+    // `0..=n` is never empty.
+    let Some((plan, file, progress, env)) = outcomes.next() else {
+        unreachable!("seed 0 is always planned")
+    };
+    let tours = plan
+        .tours
+        .iter()
+        .cloned()
+        .zip(progress)
+        .map(|(tour, progress)| TourReport { tour, progress })
+        .collect();
+    Ok((
+        BaselineReport {
+            algo: Baseline::ShortestPath,
+            eval: report(&env, &lambdas),
+            ga: Some(*cfg),
+            plan_seconds: Some(plan.plan_seconds),
+            plan_seconds_mean: Some(plan_mean),
+            tours,
+        },
+        file,
+    ))
+}
+
+/// Runs `agsc eval --algo <baseline>`: evaluates and optionally writes the deterministic
+/// episode's action file (atomically: a temporary file, then a rename).
+///
+/// # Errors
+/// See [`BaselineError`].
+pub fn eval_baseline(req: &BaselineRequest) -> Result<BaselineReport, BaselineError> {
+    let env = crate::scenario::load_env(req.campus, Profile::Reference, None)?;
+    let (report, file) = match req.algo {
+        Baseline::Random => {
+            if let Some(path) = &req.config {
+                return Err(BaselineError::NoConfig {
+                    path: path.clone(),
+                    algo: req.algo.name(),
+                });
+            }
+            evaluate_random(&env, req.episodes)?
+        }
+        Baseline::ShortestPath => {
+            let cfg = match &req.config {
+                Some(p) => read_ga_config(p)?,
+                None => GaConfig::default(),
+            };
+            evaluate_shortest_path(&env, &cfg, req.episodes)?
+        }
+    };
+    if let Some(p) = &req.save_actions {
+        let io = |problem| BaselineError::Io {
+            path: p.clone(),
+            problem,
+        };
+        let mut tmp = p.clone().into_os_string();
+        tmp.push(".tmp");
+        let tmp = PathBuf::from(tmp);
+        std::fs::write(&tmp, format_action_file(&file)).map_err(io)?;
+        std::fs::rename(&tmp, p).map_err(io)?;
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::load_env;
+    use crate::sim::replay::replay;
+
+    #[test]
+    fn random_report_matches_its_action_file() {
+        let env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
+        let (r, file) = evaluate_random(&env, 3).unwrap();
+        assert_eq!(r.eval.episodes, 3);
+        assert!(r.eval.lambda_mean.is_some() && r.eval.lambda_std.is_some());
+        let mut fresh = env.clone();
+        let out = replay(&mut fresh, &file, Path::new("random.csv")).unwrap();
+        assert_eq!(out.metrics.lambda, r.eval.lambda);
+        assert_eq!(out.metrics.psi, r.eval.psi);
+        assert_eq!(out.returns, r.eval.returns);
+        let (again, file2) = evaluate_random(&env, 3).unwrap();
+        assert_eq!(file, file2);
+        assert_eq!(again.eval.lambda_mean, r.eval.lambda_mean);
+    }
+
+    #[test]
+    fn shortest_path_is_deterministic_across_thread_counts() {
+        let env = load_env(Campus::Ncsu, Profile::Reference, None).unwrap();
+        let cfg = GaConfig {
+            population: 40,
+            elites: 8,
+            max_generations: 60,
+            ..GaConfig::default()
+        };
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| evaluate_shortest_path(&env, &cfg, 3).unwrap());
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap()
+            .install(|| evaluate_shortest_path(&env, &cfg, 3).unwrap());
+        assert_eq!(one.1, two.1);
+        assert_eq!(one.0.eval.lambda_mean, two.0.eval.lambda_mean);
+        assert_eq!(one.0.eval.lambda_std, two.0.eval.lambda_std);
+        let mut fresh = env.clone();
+        let out = replay(&mut fresh, &one.1, Path::new("sp.csv")).unwrap();
+        assert_eq!(out.metrics.lambda, one.0.eval.lambda);
+        assert_eq!(out.returns, one.0.eval.returns);
+    }
+
+    #[test]
+    fn configuration_errors_name_the_file_and_key() {
+        let dir = std::env::temp_dir().join(format!("agsc-baselines-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, text: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let p = write("ok.toml", "population = 100\nelites = 10\n");
+        let cfg = read_ga_config(&p).unwrap();
+        assert_eq!((cfg.population, cfg.elites, cfg.patience), (100, 10, 50));
+        let p = write("foreign.toml", "k_epochs = 4\n");
+        let e = read_ga_config(&p).unwrap_err().to_string();
+        assert!(e.contains("foreign.toml") && e.contains("k_epochs"), "{e}");
+        let p = write("range.toml", "mutation_rate = 2.0\n");
+        let e = read_ga_config(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("range.toml") && e.contains("mutation_rate"),
+            "{e}"
+        );
+        let e = read_ga_config(&dir.join("missing.toml")).unwrap_err();
+        assert!(e.to_string().contains("missing.toml"), "{e}");
+        let req = BaselineRequest {
+            algo: Baseline::Random,
+            campus: Campus::Purdue,
+            episodes: 1,
+            config: Some(p.clone()),
+            save_actions: None,
+        };
+        let e = eval_baseline(&req).unwrap_err().to_string();
+        assert!(e.contains("random") && e.contains("range.toml"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
