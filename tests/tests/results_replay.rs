@@ -60,6 +60,7 @@ fn committed_action_files_reproduce_their_evaluations() {
             checked += 1;
         }
     }
-    // Table VI: six algorithms on two campuses, hi-madrl with two seeds.
-    assert!(checked >= 14, "only {checked} results replayed");
+    // Table VI: six algorithms on two campuses, hi-madrl with two seeds; plus the Random and
+    // Shortest Path baselines on both campuses.
+    assert!(checked >= 18, "only {checked} results replayed");
 }
