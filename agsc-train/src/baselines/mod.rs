@@ -5,6 +5,7 @@
 //!   on 1/length, order crossover, swap mutation, early stop).
 //! * [`shortest_path`] — Shortest Path: one GA tour per vehicle through its strip of PoIs,
 //!   flown slot by slot.
+//! * [`edivert`] — building blocks of e-Divert (not yet a trainer).
 //!
 //! Both write the same report as `agsc eval --run` ([`EvalReport`]: one deterministic episode
 //! plus statistics over N more) and an ordinary action file of the deterministic episode,
@@ -12,6 +13,7 @@
 //! statistics are over episodes / GA seeds `1..=N`. They run on the reference profile, as
 //! `agsc eval` does for the learners. docs/baselines.md describes the choices.
 
+pub mod edivert;
 pub mod ga;
 pub mod random;
 pub mod shortest_path;
