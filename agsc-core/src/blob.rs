@@ -40,8 +40,13 @@ use serde::{Deserialize, Serialize, Serializer};
 /// The four bytes every blob starts with.
 pub const MAGIC: [u8; 4] = *b"AGSC";
 
-/// The format version this module writes and the only one it reads.
-pub const FORMAT_VERSION: u16 = 1;
+/// The format version this module writes. Version 2 added [`PolicyBlob::conditions`] (the
+/// scenario conditions the policy was trained for).
+pub const FORMAT_VERSION: u16 = 2;
+
+/// The oldest version this module still reads: a version-1 blob is version 2 without the
+/// trailing [`PolicyBlob::conditions`]; it decodes with `conditions: None`.
+pub const OLDEST_READABLE_VERSION: u16 = 1;
 
 /// Maximum number of hidden (trunk) layers of an actor.
 pub const MAX_TRUNK_LAYERS: usize = 4;
@@ -132,7 +137,8 @@ pub enum BlobError {
         /// CRC computed over the preceding bytes.
         computed: u32,
     },
-    /// The version field is not [`FORMAT_VERSION`].
+    /// The version field is outside [`OLDEST_READABLE_VERSION`]..=[`FORMAT_VERSION`] (decoding),
+    /// or is not [`FORMAT_VERSION`] (encoding).
     UnsupportedVersion {
         /// Version found in the blob.
         found: u16,
@@ -236,6 +242,9 @@ pub enum Invalid {
         /// Node whose list holds the candidate.
         node: u16,
     },
+    /// A version-2 blob without [`PolicyBlob::conditions`], or a condition that is not finite
+    /// and positive.
+    Conditions,
 }
 
 impl From<Invalid> for BlobError {
@@ -260,7 +269,7 @@ impl fmt::Display for BlobError {
             ),
             BlobError::UnsupportedVersion { found } => write!(
                 f,
-                "unsupported policy blob version {found} (supported: {FORMAT_VERSION})"
+                "unsupported policy blob version {found} (supported: {OLDEST_READABLE_VERSION} to {FORMAT_VERSION}; re-export it with `agsc export`)"
             ),
             BlobError::Malformed => f.write_str("malformed policy blob encoding"),
             BlobError::TrailingBytes { extra } => {
@@ -305,6 +314,7 @@ impl fmt::Display for Invalid {
             Invalid::CandidateLength { node } => {
                 write!(f, "candidate lengths of road node {node} invalid")
             }
+            Invalid::Conditions => f.write_str("scenario conditions missing or not positive"),
         }
     }
 }
@@ -361,6 +371,32 @@ impl Dims {
     /// `num_uav + num_ugv`.
     pub const fn num_agents(&self) -> u32 {
         self.num_uav as u32 + self.num_ugv as u32
+    }
+}
+
+/// The scenario conditions a policy was trained for that the dimensions do not show (format
+/// version 2). A vehicle does not need them to act; they say where the policy is valid.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Conditions {
+    /// SINR threshold γ_th, linear.
+    pub sinr_threshold: f64,
+    /// Neighbour radius of CoPO / h-CoPO in metres.
+    pub nei_range: f64,
+    /// Maximum UAV speed in m/s.
+    pub uav_speed_max: f64,
+    /// Movement time per slot τ_move in seconds.
+    pub tau_move: f64,
+}
+
+impl Conditions {
+    /// The conditions of a scenario.
+    pub fn of(s: &crate::params::Scenario) -> Conditions {
+        Conditions {
+            sinr_threshold: s.sinr_threshold,
+            nei_range: s.nei_range,
+            uav_speed_max: s.uav_speed_max,
+            tau_move: s.tau_move,
+        }
     }
 }
 
@@ -709,6 +745,47 @@ pub struct PolicyBlob<'a> {
     /// Road grid: `Some` exactly for UGV blobs.
     #[serde(borrow)]
     pub road: Option<RoadGrid<'a>>,
+    /// The scenario conditions the policy was trained for: `Some` in every version-2 blob,
+    /// `None` when a version-1 blob (which ends after `road`) was read.
+    pub conditions: Option<Conditions>,
+}
+
+/// The version-1 layout: [`PolicyBlob`] without `conditions`.
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct PolicyBlobV1<'a> {
+    magic: [u8; 4],
+    version: u16,
+    #[serde(borrow)]
+    scenario: Scenario<'a>,
+    dims: Dims,
+    agent: AgentId,
+    obs: ObsLayout,
+    frame: CampusFrame,
+    #[cfg_attr(test, serde(serialize_with = "as_bytes"))]
+    pois: &'a [u8],
+    #[serde(borrow)]
+    actor: Actor<'a>,
+    #[serde(borrow)]
+    road: Option<RoadGrid<'a>>,
+}
+
+impl<'a> From<PolicyBlobV1<'a>> for PolicyBlob<'a> {
+    fn from(b: PolicyBlobV1<'a>) -> Self {
+        PolicyBlob {
+            magic: b.magic,
+            version: b.version,
+            scenario: b.scenario,
+            dims: b.dims,
+            agent: b.agent,
+            obs: b.obs,
+            frame: b.frame,
+            pois: b.pois,
+            actor: b.actor,
+            road: b.road,
+            conditions: None,
+        }
+    }
 }
 
 /// Serialise a borrowed byte slice with `serialize_bytes` (varint length + raw bytes).
@@ -750,13 +827,18 @@ impl<'a> PolicyBlob<'a> {
         if header.magic != MAGIC {
             return Err(BlobError::BadMagic);
         }
-        if header.version != FORMAT_VERSION {
+        if !(OLDEST_READABLE_VERSION..=FORMAT_VERSION).contains(&header.version) {
             return Err(BlobError::UnsupportedVersion {
                 found: header.version,
             });
         }
-        let (blob, rest) =
-            postcard::take_from_bytes::<PolicyBlob<'a>>(body).map_err(|_| BlobError::Malformed)?;
+        let (blob, rest) = if header.version == 1 {
+            let (v1, rest) = postcard::take_from_bytes::<PolicyBlobV1<'a>>(body)
+                .map_err(|_| BlobError::Malformed)?;
+            (PolicyBlob::from(v1), rest)
+        } else {
+            postcard::take_from_bytes::<PolicyBlob<'a>>(body).map_err(|_| BlobError::Malformed)?
+        };
         if !rest.is_empty() {
             return Err(BlobError::TrailingBytes { extra: rest.len() });
         }
@@ -765,7 +847,13 @@ impl<'a> PolicyBlob<'a> {
     }
 
     /// Validates, encodes into `buf` and appends the CRC; returns the number of bytes written.
+    /// Only [`FORMAT_VERSION`] is written.
     pub fn encode_into(&self, buf: &mut [u8]) -> Result<usize, BlobError> {
+        if self.version != FORMAT_VERSION {
+            return Err(BlobError::UnsupportedVersion {
+                found: self.version,
+            });
+        }
         self.validate()?;
         self.encode_unchecked(buf)
     }
@@ -800,10 +888,23 @@ impl<'a> PolicyBlob<'a> {
         if self.magic != MAGIC {
             return Err(BlobError::BadMagic);
         }
-        if self.version != FORMAT_VERSION {
+        if !(OLDEST_READABLE_VERSION..=FORMAT_VERSION).contains(&self.version) {
             return Err(BlobError::UnsupportedVersion {
                 found: self.version,
             });
+        }
+        match (self.version, self.conditions) {
+            (1, None) => {}
+            (1, Some(_)) => return Err(BlobError::Malformed),
+            (_, None) => return Err(Invalid::Conditions.into()),
+            (_, Some(c)) => {
+                let ok = [c.sinr_threshold, c.nei_range, c.uav_speed_max, c.tau_move]
+                    .into_iter()
+                    .all(|v| v.is_finite() && v > 0.0);
+                if !ok {
+                    return Err(Invalid::Conditions.into());
+                }
+            }
         }
         let name = self.scenario.campus.as_bytes();
         if name.is_empty()
@@ -1197,6 +1298,12 @@ mod tests {
                 nodes: &p.nodes,
                 candidates: &p.cands,
             }),
+            conditions: Some(Conditions {
+                sinr_threshold: 1.0,
+                nei_range: 305.25,
+                uav_speed_max: 20.0,
+                tau_move: 10.0,
+            }),
         }
     }
 
@@ -1215,7 +1322,7 @@ mod tests {
         let n = b.encode_into(&mut buf).unwrap();
         assert_eq!(n, b.encoded_len().unwrap());
         assert_eq!(&buf[..4], b"AGSC");
-        assert_eq!(buf[4], 1, "version 1 is a one-byte varint");
+        assert_eq!(buf[4], 2, "version 2 is a one-byte varint");
         let decoded = PolicyBlob::from_bytes(&buf[..n]).unwrap();
         assert_eq!(decoded, b);
         assert_eq!(decoded.poi(1), Some([3.0, 4.0]));
@@ -1295,12 +1402,25 @@ mod tests {
         let p = parts();
         let bytes = encode(&blob(&p));
         let body = bytes[..bytes.len() - CRC_LEN].to_vec();
-        let mut v2 = body.clone();
-        v2[4] = 2;
+        let mut v3 = body.clone();
+        v3[4] = 3;
         assert_eq!(
-            PolicyBlob::from_bytes(&reseal(v2)),
-            Err(BlobError::UnsupportedVersion { found: 2 })
+            PolicyBlob::from_bytes(&reseal(v3)),
+            Err(BlobError::UnsupportedVersion { found: 3 })
         );
+        let mut v0 = body.clone();
+        v0[4] = 0;
+        assert_eq!(
+            PolicyBlob::from_bytes(&reseal(v0)),
+            Err(BlobError::UnsupportedVersion { found: 0 })
+        );
+        // A version-2 body relabelled as version 1 has the conditions left over.
+        let mut relabelled = body.clone();
+        relabelled[4] = 1;
+        assert!(matches!(
+            PolicyBlob::from_bytes(&reseal(relabelled)),
+            Err(BlobError::TrailingBytes { .. })
+        ));
         let mut long = body.clone();
         long.extend_from_slice(&[0, 0]);
         assert_eq!(
@@ -1326,6 +1446,52 @@ mod tests {
         assert_eq!(
             PolicyBlob::from_bytes(&reseal(profile)),
             Err(BlobError::Malformed)
+        );
+    }
+
+    #[test]
+    fn version_1_blobs_still_load() {
+        let p = parts();
+        let b = blob(&p);
+        let old = PolicyBlobV1 {
+            magic: MAGIC,
+            version: 1,
+            scenario: b.scenario,
+            dims: b.dims,
+            agent: b.agent,
+            obs: b.obs,
+            frame: b.frame,
+            pois: b.pois,
+            actor: b.actor.clone(),
+            road: b.road,
+        };
+        let mut buf = [0u8; 4096];
+        let body_len = postcard::to_slice(&old, &mut buf).unwrap().len();
+        let crc = crc32(&buf[..body_len]);
+        buf[body_len..body_len + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
+        let bytes = &buf[..body_len + CRC_LEN];
+        let v2 = encode(&b);
+        assert_eq!(
+            bytes.len() + 1 + 4 * 8,
+            v2.len(),
+            "v2 appends Some + four f64"
+        );
+        let decoded = PolicyBlob::from_bytes(bytes).unwrap();
+        assert_eq!(decoded.version, 1);
+        assert_eq!(decoded.conditions, None);
+        assert_eq!(
+            PolicyBlob {
+                version: 2,
+                conditions: b.conditions,
+                ..decoded.clone()
+            },
+            b
+        );
+        // Version 1 is read, never written.
+        let mut buf = [0u8; 4096];
+        assert_eq!(
+            decoded.encode_into(&mut buf),
+            Err(BlobError::UnsupportedVersion { found: 1 })
         );
     }
 
@@ -1554,6 +1720,23 @@ mod tests {
                 boxed(|b| {
                     if let Some(r) = &mut b.road {
                         r.candidates = &cand_no_stay;
+                    }
+                }),
+            ),
+            (Invalid::Conditions, boxed(|b| b.conditions = None)),
+            (
+                Invalid::Conditions,
+                boxed(|b| {
+                    if let Some(c) = &mut b.conditions {
+                        c.sinr_threshold = f64::NAN;
+                    }
+                }),
+            ),
+            (
+                Invalid::Conditions,
+                boxed(|b| {
+                    if let Some(c) = &mut b.conditions {
+                        c.nei_range = 0.0;
                     }
                 }),
             ),

@@ -6,8 +6,9 @@
 //! and bias into a [`DenseSpec`], and pick a [`Precision`].
 
 use agsc_core::blob::{
-    Activation, Actor, AgentId, AgentKind, BlobError, CampusFrame, Dims, Head, Layer, ObsLayout,
-    PolicyBlob, Precision, Profile, RoadGrid, Scenario, Trunk, Weights, FORMAT_VERSION, MAGIC,
+    Activation, Actor, AgentId, AgentKind, BlobError, CampusFrame, Conditions, Dims, Head, Layer,
+    ObsLayout, PolicyBlob, Precision, Profile, RoadGrid, Scenario, Trunk, Weights, FORMAT_VERSION,
+    MAGIC,
 };
 
 /// SplitMix64: a tiny deterministic generator for synthetic weights and inputs.
@@ -172,6 +173,8 @@ pub struct BlobSpec {
     pub actor: ActorSpec,
     /// Road grid (UGV only).
     pub road: Option<RoadSpec>,
+    /// Scenario conditions the policy was trained for.
+    pub conditions: Conditions,
 }
 
 /// Symmetric per-output-channel int8 quantisation of a row-major `[out][in]` matrix.
@@ -327,6 +330,7 @@ impl BlobSpec {
             pois: &pois,
             actor: Actor { trunk, head },
             road,
+            conditions: Some(self.conditions),
         };
         let mut buf = vec![0u8; blob.encoded_len()?];
         let n = blob.encode_into(&mut buf)?;
@@ -374,6 +378,7 @@ impl BlobSpec {
             pois,
             actor,
             road,
+            conditions: Conditions::of(&purdue),
         }
     }
 }

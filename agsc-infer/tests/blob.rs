@@ -147,7 +147,7 @@ fn wrong_magic_and_version() {
     magic[..4].copy_from_slice(b"AGSD");
     reseal(&mut magic);
     assert_eq!(Policy::from_bytes(&magic), Err(BlobError::BadMagic));
-    for version in [0u8, 2, 0x7F] {
+    for version in [0u8, 3, 0x7F] {
         let mut v = good.clone();
         v[4] = version;
         reseal(&mut v);

@@ -4,9 +4,12 @@
 //! A blob carries everything a vehicle needs: the scenario id and dims, the observation
 //! normalisers, the campus frame and PoI positions, the actor's layers (f32, or int8 with
 //! symmetric per-output-channel scales), and for a UGV the road-grid node coordinates with each
-//! node's top-K candidate list. The byte format is documented in `docs/policy-format.md`.
+//! node's top-K candidate list, and (format version 2) the scenario conditions it was trained for
+//! (SINR threshold, neighbour range, UAV speed and slot length). The byte format is documented in `docs/policy-format.md`.
 
-use agsc_core::blob::{self, AgentId, AgentKind, BlobError, Dims, ObsLayout as WireObs, Precision};
+use agsc_core::blob::{
+    self, AgentId, AgentKind, BlobError, Conditions, Dims, ObsLayout as WireObs, Precision,
+};
 use agsc_core::metrics::Metrics;
 use agsc_core::Scenario;
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
@@ -174,6 +177,7 @@ pub fn blob_spec(
             head,
         },
         road,
+        conditions: Conditions::of(sc),
     })
 }
 

@@ -12,7 +12,7 @@ use agsc_train::bench;
 use agsc_train::learn::config::{Algo, TrainConfig};
 use agsc_train::learn::policy::Which;
 use agsc_train::learn::{eval, train};
-use agsc_train::scenario::load_env;
+use agsc_train::scenario::{load_env_with, ScenarioOverrides};
 use agsc_train::sim::replay;
 use agsc_train::sitl;
 
@@ -74,6 +74,8 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        #[command(flatten)]
+        scenario: ScenarioOverrides,
     },
     /// Evaluate a trained run: one deterministic episode plus N stochastic ones.
     Eval {
@@ -98,6 +100,9 @@ enum Command {
         /// Write the deterministic episode as an action file (replayable with `agsc replay`).
         #[arg(long)]
         save_actions: Option<PathBuf>,
+        /// Evaluate in a changed scenario (on top of the run's; the vehicle counts must stay).
+        #[command(flatten)]
+        scenario: ScenarioOverrides,
     },
     /// Run the simulator as MAVLink vehicles (SITL) for onboard agents; see docs/mavlink.md.
     Sitl(SitlOpts),
@@ -254,6 +259,8 @@ struct ScenarioOpts {
     /// Read the campus files from this directory instead of the built-in copy of data/<campus>.
     #[arg(long)]
     data_dir: Option<PathBuf>,
+    #[command(flatten)]
+    overrides: ScenarioOverrides,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -288,10 +295,11 @@ impl ScenarioOpts {
         }
     }
     fn env(&self) -> Result<agsc_train::sim::Env> {
-        Ok(load_env(
+        Ok(load_env_with(
             self.campus(),
             self.profile(),
             self.data_dir.as_deref(),
+            &self.overrides,
         )?)
     }
 }
@@ -461,6 +469,7 @@ fn run(cli: Cli) -> Result<()> {
             config,
             resume,
             quiet,
+            scenario,
         } => {
             let req = train::TrainRequest {
                 campus: campus.map(|c| c.name().to_string()),
@@ -472,6 +481,7 @@ fn run(cli: Cli) -> Result<()> {
                 config,
                 resume,
                 progress: !quiet,
+                scenario,
             };
             let dir = train::train_command(&req)?;
             eprintln!("run directory: {}", dir.display());
@@ -483,14 +493,22 @@ fn run(cli: Cli) -> Result<()> {
             episodes,
             json,
             save_actions,
+            scenario,
         } => {
             let r = match runtime {
-                eval::Runtime::Trainer => {
-                    eval::eval_run_dir(&run, policy, episodes, save_actions.as_deref())?
-                }
+                eval::Runtime::Trainer => eval::eval_run_dir_with(
+                    &run,
+                    policy,
+                    episodes,
+                    save_actions.as_deref(),
+                    &scenario,
+                )?,
                 onboard => {
                     if save_actions.is_some() {
                         anyhow::bail!("--save-actions needs --runtime trainer");
+                    }
+                    if !scenario.is_empty() {
+                        anyhow::bail!("scenario overrides need --runtime trainer (the blobs fly the run's scenario)");
                     }
                     let precision = if onboard == eval::Runtime::F32 {
                         agsc_core::blob::Precision::F32

@@ -128,18 +128,25 @@ pub struct AgentConfig {
 
 impl AgentConfig {
     /// Defaults for `blob`: area `max_x × max_y` from the blob; `v_max` and `τ_move` from the
-    /// scenario defaults of the blob's campus and profile (blob version 1 does not carry them;
-    /// unknown campus names fall back to purdue's, which has the same speed and slot length);
-    /// 1 s telemetry timeout, 1 Hz heartbeat, NED origin at the campus corner.
+    /// blob's conditions (format version 2), or for a version-1 blob from the scenario defaults
+    /// of its campus and profile (unknown campus names fall back to purdue's, which has the same
+    /// speed and slot length); 1 s telemetry timeout, 1 Hz heartbeat, NED origin at the campus
+    /// corner.
     pub fn for_blob(blob: &PolicyBlob<'_>) -> Self {
-        let campus = Campus::from_name(blob.scenario.campus).unwrap_or(Campus::Purdue);
-        let sc = Scenario::new(campus, blob.scenario.profile.into());
+        let (speed_max, tau_move) = match blob.conditions {
+            Some(c) => (c.uav_speed_max, c.tau_move),
+            None => {
+                let campus = Campus::from_name(blob.scenario.campus).unwrap_or(Campus::Purdue);
+                let sc = Scenario::new(campus, blob.scenario.profile.into());
+                (sc.uav_speed_max, sc.tau_move)
+            }
+        };
         AgentConfig {
             uav_limits: UavLimits {
                 max_x: blob.obs.max_x,
                 max_y: blob.obs.max_y,
-                speed_max: sc.uav_speed_max,
-                tau_move: sc.tau_move,
+                speed_max,
+                tau_move,
             },
             telemetry_timeout_ms: 1000,
             heartbeat_period_ms: 1000,

@@ -183,6 +183,10 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Worker threads (0 = all cores). Default 0.
     pub threads: usize,
+    /// Scenario overrides (the `[scenario]` table: numbers of UAVs / UGVs, subchannels, UAV
+    /// height, SINR threshold, neighbour range). Default: none, the campus's reference scenario.
+    /// Kept last: TOML writes tables after plain values.
+    pub scenario: crate::scenario::ScenarioOverrides,
 }
 
 impl Default for TrainConfig {
@@ -223,6 +227,7 @@ impl Default for TrainConfig {
             value_norm_beta: 0.99999,
             checkpoint_every: 10,
             threads: 0,
+            scenario: Default::default(),
         }
     }
 }
@@ -298,13 +303,26 @@ impl TrainConfig {
         })
     }
 
+    /// The scenario this configuration trains on: the campus's reference scenario with the
+    /// `[scenario]` overrides applied.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] for an unknown campus or an out-of-range override.
+    pub fn scenario(&self) -> Result<agsc_core::Scenario, ConfigError> {
+        let mut sc = agsc_core::Scenario::reference(self.campus()?);
+        self.scenario
+            .apply(&mut sc)
+            .map_err(|e| ConfigError::Invalid(format!("[scenario] {e}")))?;
+        Ok(sc)
+    }
+
     /// Checks ranges and consistency.
     ///
     /// # Errors
     /// [`ConfigError::Invalid`] naming the offending field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
-        self.campus()?;
+        self.scenario()?;
         if self.envs == 0 {
             return bad("envs must be at least 1".into());
         }
@@ -366,6 +384,27 @@ mod tests {
         assert_eq!(e.eoi_reward, EoiReward::Envs);
         e.validate().unwrap();
         assert!(toml::from_str::<TrainConfig>("eoi_reward = \"batch\"\n").is_err());
+        let s: TrainConfig =
+            toml::from_str("envs = 4\n[scenario]\nnum_uav = 3\nnum_ugv = 1\nuav_height = 70.0\n")
+                .unwrap();
+        assert_eq!(s.scenario.num_uav, Some(3));
+        let sc = s.scenario().unwrap();
+        assert_eq!((sc.num_uav, sc.num_ugv, sc.uav_height()), (3, 1, 70.0));
+        assert_eq!(sc.obs_dim(), 4 * 3 + 4 + 3 * 100);
+        let back: TrainConfig = toml::from_str(&s.to_toml()).unwrap();
+        assert_eq!(back, s);
+        assert!(toml::from_str::<TrainConfig>("[scenario]\nuavs = 3\n").is_err());
+        let zero: TrainConfig = toml::from_str("[scenario]\nnum_ugv = 0\n").unwrap();
+        let e = zero.validate().unwrap_err().to_string();
+        assert!(e.contains("num_ugv"), "{e}");
+        let high: TrainConfig = toml::from_str("[scenario]\nuav_height = 150.0\n").unwrap();
+        assert_eq!(high.scenario().unwrap().uav_height(), 150.0);
+        let neg: TrainConfig = toml::from_str("[scenario]\nsinr_threshold = -1.0\n").unwrap();
+        assert!(neg
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("sinr_threshold"));
         d.validate().unwrap();
         let bad = TrainConfig {
             envs: 30,

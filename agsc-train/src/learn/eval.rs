@@ -122,9 +122,38 @@ pub fn eval_run_dir(
     episodes: usize,
     save_actions: Option<&std::path::Path>,
 ) -> Result<EvalReport, super::train::TrainError> {
+    eval_run_dir_with(dir, which, episodes, save_actions, &Default::default())
+}
+
+/// [`eval_run_dir`] in a scenario changed by `overrides` on top of the run's own (e.g. another
+/// SINR threshold or UAV height). The numbers of UAVs and UGVs must stay those the run was
+/// trained for: they fix the observation size.
+///
+/// # Errors
+/// As [`eval_run_dir`], or [`TrainError::Mismatch`](super::train::TrainError::Mismatch) when
+/// the overrides change the vehicle counts.
+pub fn eval_run_dir_with(
+    dir: &std::path::Path,
+    which: super::policy::Which,
+    episodes: usize,
+    save_actions: Option<&std::path::Path>,
+    overrides: &crate::scenario::ScenarioOverrides,
+) -> Result<EvalReport, super::train::TrainError> {
     use super::train::TrainError;
     let run = super::policy::load(dir, which)?;
-    let env = super::train::template_env(&run.cfg)?;
+    let trained = run.cfg.scenario()?;
+    let mut cfg = run.cfg.clone();
+    cfg.scenario = cfg.scenario.merged(overrides);
+    let sc = cfg.scenario()?;
+    if (sc.num_uav, sc.num_ugv) != (trained.num_uav, trained.num_ugv) {
+        return Err(TrainError::Mismatch(format!(
+            "{}: the policy was trained for {} UAVs and {} UGVs; --num-uav / --num-ugv cannot change that",
+            dir.display(),
+            trained.num_uav,
+            trained.num_ugv
+        )));
+    }
+    let env = super::train::template_env(&cfg)?;
     let (report, file) = evaluate(&run.agents, &env, episodes, run.cfg.seed)?;
     if let Some(p) = save_actions {
         std::fs::write(p, crate::sim::replay::format_action_file(&file)).map_err(|source| {

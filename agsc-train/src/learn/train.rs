@@ -669,7 +669,7 @@ pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), TrainError> 
 /// Drops the lines of `log.jsonl` written after the checkpoint a run resumes from (updates
 /// `> updates`, logged before an interruption and about to be redone), so the resumed log reads
 /// like an uninterrupted one. A missing log is fine; the rewrite is atomic.
-fn truncate_log(path: &Path, updates: u64) -> Result<(), TrainError> {
+pub fn truncate_log(path: &Path, updates: u64) -> Result<(), TrainError> {
     let io = |source| TrainError::Io {
         path: path.to_path_buf(),
         source,
@@ -786,20 +786,31 @@ pub struct TrainRequest {
     pub config: Option<PathBuf>,
     /// Run directory to resume.
     pub resume: Option<PathBuf>,
+    /// Scenario overrides from the command line (on top of the file's `[scenario]`).
+    pub scenario: crate::scenario::ScenarioOverrides,
     /// Draw a progress bar.
     pub progress: bool,
 }
 
-/// Loads the environment of a configuration's campus (reference profile, built-in data).
+/// Loads the environment of a configuration's campus (reference profile, built-in data) with
+/// the configuration's `[scenario]` overrides.
 ///
 /// # Errors
 /// [`TrainError::Config`] for an unknown campus, [`TrainError::Sim`] if the data fail to load.
 pub fn template_env(cfg: &TrainConfig) -> Result<Env, TrainError> {
-    Ok(crate::scenario::load_env(
+    use crate::scenario::LoadError;
+    crate::scenario::load_env_with(
         cfg.campus()?,
         agsc_core::Profile::Reference,
         None,
-    )?)
+        &cfg.scenario,
+    )
+    .map_err(|e| match e {
+        LoadError::Override(o) => {
+            TrainError::Config(ConfigError::Invalid(format!("[scenario] {o}")))
+        }
+        LoadError::Sim(s) => TrainError::Sim(s),
+    })
 }
 
 /// Runs `agsc train`: a fresh run into `out` (default `runs/<algo>-<campus>-s<seed>`), or the
@@ -830,6 +841,11 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
         if req.envs.is_some_and(|e| e != cfg.envs) {
             return Err(clash("envs"));
         }
+        if cfg.scenario.merged(&req.scenario) != cfg.scenario {
+            return Err(clash(
+                "num-uav/num-ugv/num-subchannel/uav-height/sinr-threshold/nei-scale",
+            ));
+        }
         if let Some(s) = req.steps {
             cfg.steps = s;
         }
@@ -859,10 +875,17 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
     if let Some(e) = req.envs {
         cfg.envs = e;
     }
+    cfg.scenario = cfg.scenario.merged(&req.scenario);
     cfg.validate()?;
     let dir = req.out.clone().unwrap_or_else(|| {
+        let tag = cfg.scenario.tag();
+        let tag = if tag.is_empty() {
+            tag
+        } else {
+            format!("-{tag}")
+        };
         PathBuf::from(format!(
-            "runs/{}-{}-s{}",
+            "runs/{}-{}{tag}-s{}",
             cfg.algo.name(),
             cfg.campus,
             cfg.seed
