@@ -8,6 +8,8 @@
 //! * [`learn`] — learner building blocks on dfdx: networks, Beta / masked categorical
 //!   distributions, GAE, PPO losses, h-CoPO coordination factors.
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
+//! * [`experiments`] — studies (plan, local / Slurm runs, collect), statistics across seeds,
+//!   plots.
 //! * [`bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
@@ -15,6 +17,7 @@
 
 pub mod bench;
 pub mod data;
+pub mod experiments;
 pub mod export;
 pub mod learn;
 pub mod scenario;

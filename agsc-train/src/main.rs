@@ -136,6 +136,16 @@ enum Command {
         #[arg(long)]
         slots: Option<u32>,
     },
+    /// Studies: plan many runs from a study file, run them here or on Slurm, collect statistics.
+    Study {
+        #[command(subcommand)]
+        cmd: agsc_train::experiments::cli::StudyCmd,
+    },
+    /// Figures: trajectory maps from action files, LCF angles from a run's log.
+    Plot {
+        #[command(subcommand)]
+        cmd: agsc_train::experiments::cli::PlotCmd,
+    },
     /// Measure throughput.
     Bench {
         #[command(subcommand)]
@@ -580,6 +590,8 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Sitl(opts) => sitl(opts)?,
+        Command::Study { cmd } => agsc_train::experiments::cli::study(cmd)?,
+        Command::Plot { cmd } => agsc_train::experiments::cli::plot(cmd)?,
         Command::Export {
             run,
             policy,

@@ -54,6 +54,11 @@ impl Trip {
         (self.position(), driven, arrived)
     }
 
+    /// The road polyline (campus x, y) from the start point to the destination node.
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.points
+    }
+
     /// Current interpolated position.
     pub fn position(&self) -> [f64; 2] {
         if self.seg >= self.seg_len.len() {

@@ -1,0 +1,1414 @@
+//! Study files and the `agsc study` commands: plan, run one job, run all jobs locally, write
+//! (and submit) a Slurm array, collect.
+//!
+//! # Study file
+//! ```toml
+//! name = "table6"
+//! description = "Table VI: ablation and baselines"
+//! campuses = ["purdue", "ncsu"]
+//! seeds = [0, 1, 2]
+//! steps = 1_000_000            # transitions per run
+//!
+//! [config]                     # training configuration for every run (any TrainConfig key
+//! envs = 32                    # except campus, algo, seed, steps and scenario)
+//!
+//! [scenario]                   # scenario overrides for every run (optional)
+//! num_subchannel = 3
+//!
+//! [sweep]                      # optional: one run set per value
+//! parameter = "num_uv"         # num_uv (UAVs = UGVs), num_uav, num_ugv, num_subchannel,
+//! values = [1, 2, 3]           # uav_height, sinr_threshold, nei_scale
+//!
+//! [eval]
+//! episodes = 50                # stochastic test episodes (the paper's protocol)
+//! policy = "final"             # or "best"; the deterministic episode is always evaluated
+//!
+//! [[method]]
+//! name = "hi-madrl"            # label in tables and directory names
+//! algo = "hi-madrl"            # a trainer preset, or a method that is not implemented yet
+//! config = { hcopo_phi_deg = 30.0 }   # optional, on top of [config]
+//! ```
+//! Methods whose `algo` names something not built yet (`random`, `shortest-path`, `e-divert`,
+//! the shared-parameter and centralised-critic variants of Table III, the linear ω_in decay of
+//! Table IV) are listed in the plan as skipped, with the reason, and get no jobs.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::{io_err, write_atomic, StudyError};
+use crate::learn::agent::mix_seed;
+use crate::learn::checkpoint::{self, CHECKPOINT_FILE};
+use crate::learn::config::{Algo, TrainConfig};
+use crate::learn::policy::{self, Which, FINAL_POLICY_FILE};
+use crate::learn::train::{self, Trainer};
+use crate::scenario::ScenarioOverrides;
+
+/// File names inside a study directory.
+pub const STUDY_FILE: &str = "study.toml";
+/// The job list (JSON lines).
+pub const JOBS_FILE: &str = "jobs.jsonl";
+/// A job's evaluation, inside its run directory.
+pub const EVAL_FILE: &str = "eval.json";
+/// The deterministic evaluation episode as an action file, inside the run directory.
+pub const ACTIONS_FILE: &str = "actions.csv";
+const LOCK_FILE: &str = ".agsc-job.lock";
+
+/// A study file (see the module documentation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyFile {
+    /// Short name (directory- and job-name safe).
+    pub name: String,
+    /// What the study reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// Campuses (`purdue`, `ncsu`).
+    pub campuses: Vec<String>,
+    /// Master seeds; one run per seed and cell.
+    pub seeds: Vec<u64>,
+    /// Transition budget of every run.
+    pub steps: u64,
+    /// Training configuration shared by every run (a TrainConfig subset).
+    #[serde(default)]
+    pub config: toml::Table,
+    /// Scenario overrides shared by every run.
+    #[serde(default)]
+    pub scenario: ScenarioOverrides,
+    /// An optional one-parameter sweep.
+    #[serde(default)]
+    pub sweep: Option<Sweep>,
+    /// The evaluation protocol.
+    #[serde(default)]
+    pub eval: EvalProtocol,
+    /// The methods (`[[method]]` tables).
+    #[serde(rename = "method")]
+    pub methods: Vec<MethodSpec>,
+}
+
+/// A one-parameter sweep over scenario overrides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    /// `num_uv` (sets UAVs and UGVs alike, like the reference's `--num_uv`), `num_uav`,
+    /// `num_ugv`, `num_subchannel`, `uav_height`, `sinr_threshold` or `nei_scale`.
+    pub parameter: String,
+    /// The values, in plot order.
+    pub values: Vec<f64>,
+}
+
+/// How every run is evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalProtocol {
+    /// Stochastic test episodes (the paper tests each model 50 times). Default 50.
+    pub episodes: usize,
+    /// `final` (default) or `best` (the best training episode's actors).
+    pub policy: String,
+}
+
+impl Default for EvalProtocol {
+    fn default() -> Self {
+        EvalProtocol {
+            episodes: 50,
+            policy: "final".into(),
+        }
+    }
+}
+
+impl EvalProtocol {
+    fn which(&self) -> Result<Which, StudyError> {
+        match self.policy.as_str() {
+            "final" => Ok(Which::Final),
+            "best" => Ok(Which::Best),
+            other => Err(StudyError::Invalid(format!(
+                "[eval] policy = \"{other}\": expected \"final\" or \"best\""
+            ))),
+        }
+    }
+}
+
+/// One method of a study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodSpec {
+    /// Label in tables, plots and directory names.
+    pub name: String,
+    /// Trainer preset (`hi-madrl`, `ippo`, …) or a method that is not implemented yet.
+    pub algo: String,
+    /// Training-configuration keys on top of the study's `[config]`.
+    #[serde(default)]
+    pub config: toml::Table,
+}
+
+/// Methods the studies name that this build cannot run yet, with the reason printed by `plan`.
+pub const NOT_IMPLEMENTED: &[(&str, &str)] = &[
+    ("random", "the Random baseline is not in this build yet"),
+    (
+        "shortest-path",
+        "the Shortest Path (GA) baseline is not in this build yet",
+    ),
+    ("e-divert", "the e-Divert baseline is not in this build yet"),
+    (
+        "shared-params",
+        "shared actor parameters (Table III, w/ SP) are not implemented",
+    ),
+    (
+        "centralised-critic",
+        "a centralised critic for h/i-MADRL (Table III, w/ CC) is not implemented",
+    ),
+    (
+        "shared-params-centralised-critic",
+        "shared parameters with a centralised critic (Table III) are not implemented",
+    ),
+    (
+        "linear-eoi-decay",
+        "a linearly decayed ω_in (Table IV) is not implemented (only multiplicative eoi_coef_decay)",
+    ),
+];
+
+/// What a method name resolves to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MethodKind {
+    /// A trainer preset.
+    Train(Algo),
+    /// Named but not implemented; the reason.
+    NotYet(&'static str),
+}
+
+/// Resolves a method's `algo`.
+///
+/// # Errors
+/// [`StudyError::Invalid`] for a name that is neither a preset nor a known future method.
+pub fn resolve_method(algo: &str) -> Result<MethodKind, StudyError> {
+    if let Ok(a) = toml::Value::String(algo.to_string()).try_into::<Algo>() {
+        return Ok(MethodKind::Train(a));
+    }
+    if let Some((_, why)) = NOT_IMPLEMENTED.iter().find(|(n, _)| *n == algo) {
+        return Ok(MethodKind::NotYet(why));
+    }
+    let known: Vec<&str> = [
+        "hi-madrl",
+        "hi-madrl-copo",
+        "ippo",
+        "ippo-eoi",
+        "ippo-hcopo",
+        "mappo",
+    ]
+    .into_iter()
+    .chain(NOT_IMPLEMENTED.iter().map(|(n, _)| *n))
+    .collect();
+    Err(StudyError::Invalid(format!(
+        "unknown method algo \"{algo}\" (known: {})",
+        known.join(", ")
+    )))
+}
+
+/// One run of a study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Job {
+    /// Position in the job list (the Slurm array index).
+    pub index: usize,
+    /// Campus.
+    pub campus: String,
+    /// Method label.
+    pub method: String,
+    /// Master seed.
+    pub seed: u64,
+    /// Scenario overrides of this run (study `[scenario]` plus the sweep point).
+    pub overrides: ScenarioOverrides,
+    /// The swept value, if the study sweeps.
+    pub sweep_value: Option<f64>,
+    /// Run directory, relative to the study directory.
+    pub run_dir: String,
+    /// The full training configuration.
+    pub config: TrainConfig,
+}
+
+impl Job {
+    /// The task this run belongs to in the statistics: the campus, plus the scenario tag when
+    /// overrides are set (e.g. `purdue/u3-g3`).
+    pub fn task(&self) -> String {
+        let tag = self.overrides.tag();
+        if tag.is_empty() {
+            self.campus.clone()
+        } else {
+            format!("{}/{tag}", self.campus)
+        }
+    }
+}
+
+/// A method the plan skips.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Skipped {
+    /// Method label.
+    pub method: String,
+    /// Its `algo`.
+    pub algo: String,
+    /// Why.
+    pub reason: String,
+    /// Runs it would have had.
+    pub runs: usize,
+}
+
+/// A planned study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The study file.
+    pub study: StudyFile,
+    /// Runs, in index order.
+    pub jobs: Vec<Job>,
+    /// Methods without jobs.
+    pub skipped: Vec<Skipped>,
+}
+
+fn safe_name(what: &str, s: &str) -> Result<(), StudyError> {
+    let ok = !s.is_empty()
+        && s.len() <= 64
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        && !s.starts_with('.');
+    if ok {
+        Ok(())
+    } else {
+        Err(StudyError::Invalid(format!(
+            "{what} \"{s}\": use 1-64 letters, digits, '-', '_' or '.' (it names directories)"
+        )))
+    }
+}
+
+/// The overrides of one sweep point.
+///
+/// # Errors
+/// [`StudyError::Invalid`] for an unknown parameter or a non-integer count.
+pub fn sweep_point(parameter: &str, value: f64) -> Result<ScenarioOverrides, StudyError> {
+    let count = || {
+        if value >= 1.0 && value.fract() == 0.0 && value <= 100.0 {
+            Ok(value as usize)
+        } else {
+            Err(StudyError::Invalid(format!(
+                "[sweep] {parameter} = {value}: expected a whole number from 1 to 100"
+            )))
+        }
+    };
+    let mut o = ScenarioOverrides::default();
+    match parameter {
+        "num_uv" => {
+            o.num_uav = Some(count()?);
+            o.num_ugv = Some(count()?);
+        }
+        "num_uav" => o.num_uav = Some(count()?),
+        "num_ugv" => o.num_ugv = Some(count()?),
+        "num_subchannel" => o.num_subchannel = Some(count()?),
+        "uav_height" => o.uav_height = Some(value),
+        "sinr_threshold" => o.sinr_threshold = Some(value),
+        "nei_scale" => o.nei_scale = Some(value),
+        other => {
+            return Err(StudyError::Invalid(format!(
+                "[sweep] parameter \"{other}\": expected num_uv, num_uav, num_ugv, num_subchannel, uav_height, sinr_threshold or nei_scale"
+            )))
+        }
+    }
+    Ok(o)
+}
+
+/// Reads a study file.
+///
+/// # Errors
+/// [`StudyError::Io`] / [`StudyError::Parse`] naming the file (with line and column).
+pub fn read_study(path: &Path) -> Result<StudyFile, StudyError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    toml::from_str(&text).map_err(|e| StudyError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// The training configuration of one run: defaults, then the study's `[config]`, then the
+/// method's `config`, then the run's campus, algo, seed, budget and scenario.
+fn run_config(
+    study: &StudyFile,
+    method: &MethodSpec,
+    algo: Algo,
+    campus: &str,
+    seed: u64,
+    overrides: &ScenarioOverrides,
+) -> Result<TrainConfig, StudyError> {
+    let mut table = toml::Table::new();
+    for (origin, t) in [
+        ("[config]", &study.config),
+        (
+            &*format!("method \"{}\" config", method.name),
+            &method.config,
+        ),
+    ] {
+        for (k, v) in t {
+            if matches!(
+                k.as_str(),
+                "campus" | "algo" | "seed" | "steps" | "scenario"
+            ) {
+                return Err(StudyError::Invalid(format!(
+                    "{origin}: `{k}` comes from the study itself (campuses, method algo, seeds, steps, [scenario] / [sweep])"
+                )));
+            }
+            table.insert(k.clone(), v.clone());
+        }
+    }
+    table.insert("campus".into(), toml::Value::String(campus.into()));
+    table.insert("algo".into(), toml::Value::String(algo.name().into()));
+    table.insert("seed".into(), toml::Value::Integer(seed as i64));
+    table.insert("steps".into(), toml::Value::Integer(study.steps as i64));
+    let sc = toml::Value::try_from(overrides)
+        .map_err(|e| StudyError::Invalid(format!("scenario overrides: {e}")))?;
+    table.insert("scenario".into(), sc);
+    let cfg: TrainConfig = toml::Value::Table(table).try_into().map_err(|e| {
+        StudyError::Invalid(format!("method \"{}\": configuration: {e}", method.name))
+    })?;
+    cfg.validate()
+        .map_err(|e| StudyError::Invalid(format!("method \"{}\" on {campus}: {e}", method.name)))?;
+    Ok(cfg)
+}
+
+/// Expands a study file into its job list.
+///
+/// # Errors
+/// [`StudyError::Invalid`] naming the problem (empty axes, unknown methods or campuses,
+/// duplicate names, invalid configurations).
+pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
+    safe_name("study name", &study.name)?;
+    if study.campuses.is_empty() || study.seeds.is_empty() || study.methods.is_empty() {
+        return Err(StudyError::Invalid(
+            "a study needs at least one campus, one seed and one [[method]]".into(),
+        ));
+    }
+    if study.steps == 0 {
+        return Err(StudyError::Invalid("steps must be at least 1".into()));
+    }
+    study.eval.which()?;
+    for c in &study.campuses {
+        if agsc_core::Campus::from_name(c).is_none() {
+            return Err(StudyError::Invalid(format!(
+                "campus \"{c}\" (expected purdue or ncsu)"
+            )));
+        }
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for m in &study.methods {
+        safe_name("method name", &m.name)?;
+        if !seen.insert(m.name.clone()) {
+            return Err(StudyError::Invalid(format!(
+                "method name \"{}\" appears twice",
+                m.name
+            )));
+        }
+    }
+    let points: Vec<(Option<f64>, ScenarioOverrides)> = match &study.sweep {
+        None => vec![(None, study.scenario.clone())],
+        Some(s) => {
+            if s.values.is_empty() {
+                return Err(StudyError::Invalid("[sweep] values is empty".into()));
+            }
+            s.values
+                .iter()
+                .map(|&v| {
+                    Ok((
+                        Some(v),
+                        study.scenario.merged(&sweep_point(&s.parameter, v)?),
+                    ))
+                })
+                .collect::<Result<_, StudyError>>()?
+        }
+    };
+    let per_method = study.campuses.len() * points.len() * study.seeds.len();
+    let mut jobs = Vec::new();
+    let mut skipped = Vec::new();
+    for m in &study.methods {
+        let algo = match resolve_method(&m.algo)? {
+            MethodKind::Train(a) => a,
+            MethodKind::NotYet(why) => {
+                skipped.push(Skipped {
+                    method: m.name.clone(),
+                    algo: m.algo.clone(),
+                    reason: why.to_string(),
+                    runs: per_method,
+                });
+                continue;
+            }
+        };
+        for campus in &study.campuses {
+            let campus = campus.to_ascii_lowercase();
+            for (value, overrides) in &points {
+                for &seed in &study.seeds {
+                    let config = run_config(&study, m, algo, &campus, seed, overrides)?;
+                    let tag = overrides.tag();
+                    let tag = if tag.is_empty() {
+                        "default".into()
+                    } else {
+                        tag
+                    };
+                    jobs.push(Job {
+                        index: jobs.len(),
+                        campus: campus.clone(),
+                        method: m.name.clone(),
+                        seed,
+                        overrides: overrides.clone(),
+                        sweep_value: *value,
+                        run_dir: format!("runs/{}/{campus}/{tag}/s{seed}", m.name),
+                        config,
+                    });
+                }
+            }
+        }
+    }
+    Ok(Plan {
+        study,
+        jobs,
+        skipped,
+    })
+}
+
+/// The job list as JSON lines.
+pub fn jobs_jsonl(jobs: &[Job]) -> String {
+    let mut s = String::new();
+    for j in jobs {
+        // A Job is plain data: serialisation cannot fail.
+        s.push_str(&serde_json::to_string(j).unwrap_or_default());
+        s.push('\n');
+    }
+    s
+}
+
+/// Writes `plan` into `dir` (`study.toml`, `jobs.jsonl`). Re-planning the same study into the
+/// same directory is a no-op; a different study is refused so no run is orphaned.
+///
+/// # Errors
+/// [`StudyError::Invalid`] when `dir` holds another plan, or an I/O error.
+pub fn write_plan(plan: &Plan, dir: &Path) -> Result<(), StudyError> {
+    let jobs = jobs_jsonl(&plan.jobs);
+    let jobs_path = dir.join(JOBS_FILE);
+    if let Ok(old) = std::fs::read_to_string(&jobs_path) {
+        if old != jobs {
+            return Err(StudyError::Invalid(format!(
+                "{} already holds a different plan; plan into a new directory (or delete it)",
+                dir.display()
+            )));
+        }
+    }
+    let study = toml::to_string(&plan.study)
+        .map_err(|e| StudyError::Invalid(format!("study file: {e}")))?;
+    std::fs::create_dir_all(dir.join("logs")).map_err(io_err(dir))?;
+    write_atomic(&dir.join(STUDY_FILE), study.as_bytes())?;
+    write_atomic(&jobs_path, jobs.as_bytes())
+}
+
+/// Loads a planned study directory.
+///
+/// # Errors
+/// A missing or corrupt `study.toml` / `jobs.jsonl`, naming the file and line.
+pub fn load(dir: &Path) -> Result<(StudyFile, Vec<Job>), StudyError> {
+    let study = read_study(&dir.join(STUDY_FILE))?;
+    let path = dir.join(JOBS_FILE);
+    let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+    let mut jobs = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let j: Job = serde_json::from_str(line).map_err(|e| StudyError::Parse {
+            path: path.clone(),
+            message: format!("line {}: {e}", n + 1),
+        })?;
+        if j.index != jobs.len() {
+            return Err(StudyError::Parse {
+                path: path.clone(),
+                message: format!("line {}: index {} out of order", n + 1, j.index),
+            });
+        }
+        jobs.push(j);
+    }
+    Ok((study, jobs))
+}
+
+/// Throughput of `agsc bench train` per algorithm and campus (transitions/s, rollout + update,
+/// 2 UAVs + 2 UGVs, width 150, E = 32): the measurements of `BENCHMARKS-train.md` on the 2-core
+/// development machine. `plan --tps ALGO=X` replaces them.
+pub fn default_tps(algo: Algo, campus: &str) -> f64 {
+    let purdue = match algo {
+        Algo::Ippo | Algo::Mappo => 3817.0,
+        _ => 1668.0,
+    };
+    // NCSU measured 1391 against 1668 for hi-madrl (more road-grid candidates and PoI work).
+    if campus == "ncsu" {
+        purdue * 1391.0 / 1668.0
+    } else {
+        purdue
+    }
+}
+
+/// Projected compute of a plan.
+#[derive(Debug, Clone, Serialize)]
+pub struct Projection {
+    /// Runs.
+    pub runs: usize,
+    /// Transitions over all runs.
+    pub transitions: u64,
+    /// Projected single-machine minutes of training (sequential), from the throughputs.
+    pub minutes: f64,
+    /// Projected minutes per method.
+    pub per_method: BTreeMap<String, f64>,
+}
+
+/// Projects the compute of `jobs`: steps / throughput of the run's algorithm and campus, scaled
+/// by agents / 4 (the update cost is per agent) and by (width / 150)² (the hidden layers
+/// dominate the matmuls). `tps` overrides [`default_tps`] by algorithm name.
+pub fn project(jobs: &[Job], tps: &BTreeMap<String, f64>) -> Projection {
+    let mut per_method = BTreeMap::new();
+    let mut total = 0.0;
+    let mut transitions = 0;
+    for j in jobs {
+        let c = &j.config;
+        let base = tps
+            .get(c.algo.name())
+            .copied()
+            .unwrap_or_else(|| default_tps(c.algo, &j.campus));
+        let agents = c.scenario().map(|s| s.num_agents()).unwrap_or(4) as f64;
+        let width = (c.width as f64 / 150.0).powi(2).max(0.05);
+        let min = c.steps as f64 / base * (agents / 4.0) * width / 60.0;
+        total += min;
+        transitions += c.steps;
+        *per_method.entry(j.method.clone()).or_insert(0.0) += min;
+    }
+    Projection {
+        runs: jobs.len(),
+        transitions,
+        minutes: total,
+        per_method,
+    }
+}
+
+/// The evaluation metrics of one episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MetricSet {
+    /// Data collection ratio ψ.
+    pub psi: f64,
+    /// Data loss ratio σ.
+    pub sigma: f64,
+    /// Energy consumption ratio ξ.
+    pub xi: f64,
+    /// Fairness κ.
+    pub kappa: f64,
+    /// Efficiency λ.
+    pub lambda: f64,
+}
+
+impl MetricSet {
+    /// The metric names in table order.
+    pub const NAMES: [&'static str; 5] = ["psi", "sigma", "xi", "kappa", "lambda"];
+
+    /// A metric by name.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        Some(match name {
+            "psi" => self.psi,
+            "sigma" => self.sigma,
+            "xi" => self.xi,
+            "kappa" => self.kappa,
+            "lambda" => self.lambda,
+            _ => return None,
+        })
+    }
+
+    fn of(m: &agsc_core::metrics::Metrics) -> Self {
+        MetricSet {
+            psi: m.psi,
+            sigma: m.sigma,
+            xi: m.xi,
+            kappa: m.kappa,
+            lambda: m.lambda,
+        }
+    }
+}
+
+/// A job's `eval.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobEval {
+    /// Which actors were evaluated (`final` / `best`).
+    pub policy: String,
+    /// The deterministic episode (Beta mean, masked argmax; what flies).
+    pub deterministic: MetricSet,
+    /// Every stochastic test episode, in order.
+    pub stochastic: Vec<MetricSet>,
+}
+
+/// Evaluates a trained run with the study's protocol, writes `eval.json` and the deterministic
+/// episode's `actions.csv`. The episodes and their seeds are those of `agsc eval` (deterministic
+/// episode from reset seed 0, stochastic episode `i` from reset seed `i + 1` on stream `i`).
+///
+/// # Errors
+/// A missing or corrupt policy, or an unwritable file.
+pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, StudyError> {
+    let mut which = protocol.which()?;
+    if which == Which::Final && !run.join(FINAL_POLICY_FILE).exists() {
+        // Killed between the last checkpoint and the final-policy file: the checkpoint holds
+        // the same actors once it covers the whole budget.
+        let (cfg, state) = checkpoint::read(&run.join(CHECKPOINT_FILE))?;
+        if state.updates >= cfg.total_updates() {
+            which = Which::Checkpoint;
+        }
+    }
+    let rp = policy::load(run, which)?;
+    let mut env = train::template_env(&rp.cfg)?;
+    let actions = crate::learn::eval::episode(&rp.agents, &mut env, 0, None)
+        .map_err(train::TrainError::from)?;
+    let deterministic = MetricSet::of(&env.metrics());
+    let mut stochastic = Vec::with_capacity(protocol.episodes);
+    for ep in 0..protocol.episodes {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(rp.cfg.seed, 2022));
+        rng.set_stream(ep as u64);
+        crate::learn::eval::episode(&rp.agents, &mut env, ep as u64 + 1, Some(&mut rng))
+            .map_err(train::TrainError::from)?;
+        stochastic.push(MetricSet::of(&env.metrics()));
+    }
+    let out = JobEval {
+        policy: protocol.policy.clone(),
+        deterministic,
+        stochastic,
+    };
+    write_atomic(
+        &run.join(ACTIONS_FILE),
+        crate::sim::replay::format_action_file(&actions).as_bytes(),
+    )?;
+    let json = serde_json::to_string_pretty(&out)
+        .map_err(|e| StudyError::Invalid(format!("eval.json: {e}")))?;
+    write_atomic(&run.join(EVAL_FILE), json.as_bytes())?;
+    Ok(out)
+}
+
+/// Reads a job's `eval.json` if it exists.
+///
+/// # Errors
+/// A corrupt file.
+pub fn read_eval(run: &Path) -> Result<Option<JobEval>, StudyError> {
+    let p = run.join(EVAL_FILE);
+    match std::fs::read_to_string(&p) {
+        Ok(t) => serde_json::from_str(&t)
+            .map(Some)
+            .map_err(|e| StudyError::Parse {
+                path: p,
+                message: e.to_string(),
+            }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(StudyError::Io { path: p, source: e }),
+    }
+}
+
+/// Where a job stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobState {
+    /// Nothing on disk yet.
+    Fresh,
+    /// A checkpoint exists; training is not finished (updates done so far).
+    Partial(u64),
+    /// Training finished; not evaluated.
+    Trained,
+    /// Evaluated.
+    Done,
+}
+
+/// The state of `job` in study directory `dir`.
+pub fn job_state(dir: &Path, job: &Job) -> JobState {
+    let run = dir.join(&job.run_dir);
+    if run.join(EVAL_FILE).exists() {
+        return JobState::Done;
+    }
+    if run.join(FINAL_POLICY_FILE).exists() {
+        return JobState::Trained;
+    }
+    match checkpoint::read(&run.join(CHECKPOINT_FILE)) {
+        Ok((cfg, st)) if st.updates >= cfg.total_updates() => JobState::Trained,
+        Ok((_, st)) => JobState::Partial(st.updates),
+        Err(_) => JobState::Fresh,
+    }
+}
+
+/// A lock on a run directory while a process works on it. A lock left by a dead process on this
+/// host is taken over; one held on another host (or by a live process) refuses the job.
+struct JobLock(PathBuf);
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "unknown-host".into())
+}
+
+impl JobLock {
+    fn acquire(run: &Path, index: usize) -> Result<JobLock, StudyError> {
+        std::fs::create_dir_all(run).map_err(io_err(run))?;
+        let path = run.join(LOCK_FILE);
+        let me = format!("{} {}", hostname(), std::process::id());
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    f.write_all(me.as_bytes()).map_err(io_err(&path))?;
+                    return Ok(JobLock(path));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let held = std::fs::read_to_string(&path).unwrap_or_default();
+                    let mut it = held.split_whitespace();
+                    let (host, pid) = (it.next().unwrap_or(""), it.next().unwrap_or(""));
+                    let stale = host == hostname()
+                        && !pid.is_empty()
+                        && !Path::new("/proc").join(pid).exists();
+                    if !stale {
+                        return Err(StudyError::Job {
+                            index,
+                            message: format!(
+                                "{} is held by `{held}` (another process runs this job; delete the file if none does)",
+                                path.display()
+                            ),
+                        });
+                    }
+                    std::fs::remove_file(&path).map_err(io_err(&path))?;
+                }
+                Err(e) => return Err(StudyError::Io { path, source: e }),
+            }
+        }
+        Err(StudyError::Job {
+            index,
+            message: format!("could not take {}", path.display()),
+        })
+    }
+}
+
+impl Drop for JobLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// What [`run_job`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobOutcome {
+    /// Already evaluated: nothing to do.
+    AlreadyDone,
+    /// Trained from scratch and evaluated.
+    Trained,
+    /// Resumed from a checkpoint (at this many updates), finished and evaluated.
+    Resumed(u64),
+    /// Training was finished; evaluated.
+    Evaluated,
+}
+
+/// Runs job `index` of the study in `dir`: trains (or resumes from the checkpoint), then
+/// evaluates. `threads` sets the trainer's worker threads (0 = all cores) without changing the
+/// stored configuration; results do not depend on it.
+///
+/// # Errors
+/// An index out of range, a job locked by another process, or any training error.
+pub fn run_job(
+    dir: &Path,
+    index: usize,
+    threads: usize,
+    progress: bool,
+) -> Result<JobOutcome, StudyError> {
+    let (study, jobs) = load(dir)?;
+    let job = jobs.get(index).ok_or_else(|| StudyError::Job {
+        index,
+        message: format!(
+            "no such job: the study has {} (0..{})",
+            jobs.len(),
+            jobs.len()
+        ),
+    })?;
+    let run = dir.join(&job.run_dir);
+    if job_state(dir, job) == JobState::Done {
+        return Ok(JobOutcome::AlreadyDone);
+    }
+    let _lock = JobLock::acquire(&run, index)?;
+    let outcome = match job_state(dir, job) {
+        JobState::Done => return Ok(JobOutcome::AlreadyDone),
+        JobState::Trained => JobOutcome::Evaluated,
+        JobState::Partial(updates) => {
+            let (mut cfg, state) = checkpoint::read(&run.join(CHECKPOINT_FILE))?;
+            if !same_run(&cfg, &job.config) {
+                return Err(StudyError::Job {
+                    index,
+                    message: format!(
+                        "{} holds a checkpoint of another configuration; move it away",
+                        run.display()
+                    ),
+                });
+            }
+            cfg.threads = threads;
+            let env = train::template_env(&cfg)?;
+            let mut t = Trainer::restore(cfg, state, &env)?;
+            train::prepare_run_dir(&run, &job.config)?;
+            train::truncate_log(&run.join("log.jsonl"), t.updates())?;
+            t.run(Some(&run), progress)?;
+            JobOutcome::Resumed(updates)
+        }
+        JobState::Fresh => {
+            let mut cfg = job.config.clone();
+            cfg.threads = threads;
+            let env = train::template_env(&cfg)?;
+            let mut t = Trainer::new(cfg, &env)?;
+            train::prepare_run_dir(&run, &job.config)?;
+            let log = run.join("log.jsonl");
+            if log.exists() {
+                std::fs::remove_file(&log).map_err(io_err(&log))?;
+            }
+            t.run(Some(&run), progress)?;
+            JobOutcome::Trained
+        }
+    };
+    evaluate_run(&run, &study.eval)?;
+    Ok(outcome)
+}
+
+/// Two configurations describe the same run (the worker thread count does not matter).
+fn same_run(a: &TrainConfig, b: &TrainConfig) -> bool {
+    TrainConfig {
+        threads: 0,
+        ..a.clone()
+    } == TrainConfig {
+        threads: 0,
+        ..b.clone()
+    }
+}
+
+/// Counts of job states.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StateCounts {
+    /// Evaluated.
+    pub done: usize,
+    /// Trained, not evaluated.
+    pub trained: usize,
+    /// Interrupted (checkpoint).
+    pub partial: usize,
+    /// Not started.
+    pub fresh: usize,
+}
+
+/// Counts the job states of a study.
+pub fn counts(dir: &Path, jobs: &[Job]) -> StateCounts {
+    let mut c = StateCounts::default();
+    for j in jobs {
+        match job_state(dir, j) {
+            JobState::Done => c.done += 1,
+            JobState::Trained => c.trained += 1,
+            JobState::Partial(_) => c.partial += 1,
+            JobState::Fresh => c.fresh += 1,
+        }
+    }
+    c
+}
+
+/// Runs every unfinished job of the study on this machine, `parallel` at a time, each as a
+/// child process `agsc study run DIR --index I` (`exe`) with its output in `DIR/logs/job-I.log`,
+/// under a progress bar. Interrupted jobs resume from their checkpoints; rerunning after a crash
+/// continues where it stopped.
+///
+/// # Errors
+/// A study that cannot be loaded, or (after every job was tried) the failed jobs.
+pub fn run_local(
+    dir: &Path,
+    exe: &Path,
+    parallel: usize,
+    progress: bool,
+) -> Result<StateCounts, StudyError> {
+    let (_, jobs) = load(dir)?;
+    let parallel = parallel.max(1);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let threads = (cores / parallel).max(1);
+    let pending: Vec<usize> = jobs
+        .iter()
+        .filter(|j| job_state(dir, j) != JobState::Done)
+        .map(|j| j.index)
+        .collect();
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    if !progress {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} jobs, {msg}, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_position((jobs.len() - pending.len()) as u64);
+    let mut queue = pending.into_iter();
+    let mut running: Vec<(usize, Child)> = Vec::new();
+    let mut failed: Vec<usize> = Vec::new();
+    loop {
+        while running.len() < parallel {
+            let Some(i) = queue.next() else { break };
+            let log_path = logs.join(format!("job-{i}.log"));
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&log_path)
+                .map_err(io_err(&log_path))?;
+            let err = log.try_clone().map_err(io_err(&log_path))?;
+            let child = Command::new(exe)
+                .args(["study", "run"])
+                .arg(dir)
+                .args(["--index", &i.to_string(), "--threads", &threads.to_string()])
+                .stdin(Stdio::null())
+                .stdout(log)
+                .stderr(err)
+                .spawn()
+                .map_err(io_err(exe))?;
+            running.push((i, child));
+        }
+        if running.is_empty() {
+            break;
+        }
+        let names: Vec<String> = running.iter().map(|(i, _)| i.to_string()).collect();
+        bar.set_message(format!("running {}", names.join(", ")));
+        std::thread::sleep(Duration::from_millis(200));
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].1.try_wait() {
+                Ok(Some(status)) => {
+                    let (i, _) = running.swap_remove(k);
+                    if !status.success() {
+                        failed.push(i);
+                        bar.println(format!(
+                            "job {i} failed ({status}); see {}",
+                            logs.join(format!("job-{i}.log")).display()
+                        ));
+                    }
+                    bar.inc(1);
+                }
+                Ok(None) => k += 1,
+                Err(e) => {
+                    return Err(StudyError::Job {
+                        index: running[k].0,
+                        message: format!("waiting for the child process: {e}"),
+                    })
+                }
+            }
+        }
+    }
+    bar.finish_with_message("finished");
+    if !failed.is_empty() {
+        failed.sort_unstable();
+        return Err(StudyError::Invalid(format!(
+            "{} job(s) failed: {:?} (logs in {}); rerun `agsc study local` to retry them",
+            failed.len(),
+            failed,
+            logs.display()
+        )));
+    }
+    Ok(counts(dir, &jobs))
+}
+
+/// Options of `agsc study slurm`.
+#[derive(Debug, Clone, Default)]
+pub struct SlurmOptions {
+    /// At most this many array tasks at once (`%P`).
+    pub max_parallel: Option<usize>,
+    /// Partition (`--partition`).
+    pub partition: Option<String>,
+    /// CPUs per task (`--cpus-per-task`), also the trainer's thread count.
+    pub cpus_per_task: usize,
+    /// Wall-clock limit per task (`--time`, Slurm syntax, e.g. `02:00:00`).
+    pub time: Option<String>,
+    /// Include finished jobs too (they exit at once); default: only unfinished ones.
+    pub all: bool,
+}
+
+/// `0-3,5,7-9` from sorted indices.
+pub fn compress_ranges(idx: &[usize]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < idx.len() {
+        let start = idx[i];
+        let mut end = start;
+        while i + 1 < idx.len() && idx[i + 1] == end + 1 {
+            i += 1;
+            end = idx[i];
+        }
+        parts.push(if start == end {
+            start.to_string()
+        } else {
+            format!("{start}-{end}")
+        });
+        i += 1;
+    }
+    parts.join(",")
+}
+
+/// Writes `DIR/slurm/array.sbatch` for the study's (unfinished) jobs and returns its path and
+/// the number of array tasks; `None` when nothing is left to run.
+///
+/// # Errors
+/// A study that cannot be loaded or an unwritable script.
+pub fn write_slurm_script(
+    dir: &Path,
+    exe: &Path,
+    opts: &SlurmOptions,
+) -> Result<Option<(PathBuf, usize)>, StudyError> {
+    let (study, jobs) = load(dir)?;
+    let idx: Vec<usize> = jobs
+        .iter()
+        .filter(|j| opts.all || job_state(dir, j) != JobState::Done)
+        .map(|j| j.index)
+        .collect();
+    if idx.is_empty() {
+        return Ok(None);
+    }
+    let abs = std::fs::canonicalize(dir).map_err(io_err(dir))?;
+    let exe = std::fs::canonicalize(exe).map_err(io_err(exe))?;
+    let cpus = opts.cpus_per_task.max(1);
+    let mut array = compress_ranges(&idx);
+    if let Some(p) = opts.max_parallel {
+        array.push_str(&format!("%{}", p.max(1)));
+    }
+    let mut s = String::new();
+    s.push_str("#!/bin/bash\n");
+    s.push_str(&format!("#SBATCH --job-name=agsc-{}\n", study.name));
+    s.push_str(&format!("#SBATCH --array={array}\n"));
+    s.push_str("#SBATCH --ntasks=1\n");
+    s.push_str(&format!("#SBATCH --cpus-per-task={cpus}\n"));
+    s.push_str(&format!(
+        "#SBATCH --output={}/logs/slurm-%A_%a.log\n",
+        abs.display()
+    ));
+    if let Some(p) = &opts.partition {
+        s.push_str(&format!("#SBATCH --partition={p}\n"));
+    }
+    if let Some(t) = &opts.time {
+        s.push_str(&format!("#SBATCH --time={t}\n"));
+    }
+    s.push_str(&format!(
+        "# {} runs of study {}; written by `agsc study slurm`. Each task runs one job\n\
+         # (SLURM_ARRAY_TASK_ID), skips it if finished and resumes it from its checkpoint\n\
+         # if interrupted, so the script can be resubmitted at any time.\n",
+        idx.len(),
+        study.name
+    ));
+    s.push_str("set -eu\n");
+    s.push_str(&format!(
+        "exec '{}' study run '{}' --threads \"${{SLURM_CPUS_PER_TASK:-{cpus}}}\"\n",
+        exe.display(),
+        abs.display()
+    ));
+    let path = dir.join("slurm").join("array.sbatch");
+    write_atomic(&path, s.as_bytes())?;
+    Ok(Some((path, idx.len())))
+}
+
+/// Submits a script with `sbatch --parsable` (and `--wait`); returns the Slurm job id.
+///
+/// # Errors
+/// `sbatch` missing or refusing the script (its message is passed on).
+pub fn submit(script: &Path, wait: bool) -> Result<String, StudyError> {
+    let mut cmd = Command::new("sbatch");
+    cmd.arg("--parsable");
+    if wait {
+        cmd.arg("--wait");
+    }
+    let t0 = Instant::now();
+    let out = cmd
+        .arg(script)
+        .output()
+        .map_err(|e| StudyError::Invalid(format!("running sbatch: {e} (is Slurm installed?)")))?;
+    let stdout = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() {
+        return Err(StudyError::Invalid(format!(
+            "sbatch {} failed ({}) after {:.0} s: {}{}",
+            script.display(),
+            out.status,
+            t0.elapsed().as_secs_f64(),
+            String::from_utf8_lossy(&out.stderr).trim(),
+            if stdout.is_empty() {
+                String::new()
+            } else {
+                format!(" (stdout: {stdout})")
+            }
+        )));
+    }
+    Ok(stdout.split(';').next().unwrap_or("").to_string())
+}
+
+/// One evaluated run with its training curve, as the statistics read it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunRecord {
+    /// Method label.
+    pub method: String,
+    /// Task (campus, plus scenario tag).
+    pub task: String,
+    /// Campus.
+    pub campus: String,
+    /// Swept value.
+    pub sweep_value: Option<f64>,
+    /// Seed.
+    pub seed: u64,
+    /// Evaluation.
+    pub eval: JobEval,
+    /// Training curve: (transitions, mean λ over the round's E episodes).
+    pub curve: Vec<(u64, f64)>,
+}
+
+/// The training curve of a run from its `log.jsonl`: one point per finished round.
+///
+/// # Errors
+/// An unreadable log or a line that is not JSON (naming the line).
+pub fn read_curve(run: &Path) -> Result<Vec<(u64, f64)>, StudyError> {
+    let p = run.join("log.jsonl");
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(StudyError::Io { path: p, source: e }),
+    };
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| StudyError::Parse {
+            path: p.clone(),
+            message: format!("line {}: {e}", n + 1),
+        })?;
+        let steps = v.get("total_steps").and_then(|s| s.as_u64());
+        let lam = v
+            .get("episode")
+            .and_then(|e| e.get("lambda_mean"))
+            .and_then(|l| l.as_f64());
+        if let (Some(s), Some(l)) = (steps, lam) {
+            out.push((s, l));
+        }
+    }
+    Ok(out)
+}
+
+/// What `collect` found.
+#[derive(Debug, Clone, Default)]
+pub struct Collected {
+    /// Evaluated runs.
+    pub records: Vec<RunRecord>,
+    /// Runs evaluated by this call.
+    pub evaluated_now: usize,
+    /// Jobs not trained yet (index, run dir).
+    pub missing: Vec<(usize, String)>,
+}
+
+/// Gathers every job's evaluation, evaluating trained runs that have none yet.
+///
+/// # Errors
+/// A corrupt evaluation or log, or an evaluation failure.
+pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
+    let (study, jobs) = load(dir)?;
+    let mut c = Collected::default();
+    for j in &jobs {
+        let run = dir.join(&j.run_dir);
+        let eval = match job_state(dir, j) {
+            JobState::Done => read_eval(&run)?,
+            JobState::Trained => {
+                c.evaluated_now += 1;
+                Some(evaluate_run(&run, &study.eval)?)
+            }
+            _ => None,
+        };
+        match eval {
+            Some(eval) => c.records.push(RunRecord {
+                method: j.method.clone(),
+                task: j.task(),
+                campus: j.campus.clone(),
+                sweep_value: j.sweep_value,
+                seed: j.seed,
+                eval,
+                curve: read_curve(&run)?,
+            }),
+            None => c.missing.push((j.index, j.run_dir.clone())),
+        }
+    }
+    Ok((study, c))
+}
+
+/// What [`collect`] wrote.
+#[derive(Debug, Clone)]
+pub struct CollectSummary {
+    /// Evaluated runs aggregated.
+    pub runs: usize,
+    /// Runs evaluated by this call.
+    pub evaluated_now: usize,
+    /// Jobs still to run.
+    pub missing: Vec<(usize, String)>,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+}
+
+/// `agsc study collect`: evaluates trained runs without an evaluation, aggregates every
+/// evaluated run ([`super::stats`]) and writes `DIR/results/`: `summary.json` (marl-eval
+/// layout), `stats.json` (every statistic), `cells.csv`, `curves.csv`, `improvements.csv`,
+/// `table.md`, and the figures under `plots/` (learning curves, sweep panels).
+///
+/// # Errors
+/// As [`gather`], or an unwritable output.
+pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSummary, StudyError> {
+    use super::stats;
+    let (study, c) = gather(dir)?;
+    let skipped = plan(study.clone())?.skipped;
+    let out = dir.join("results");
+    let report = stats::aggregate(&c.records, opt);
+    let mut files = Vec::new();
+    let mut put = |name: &str, body: String| -> Result<(), StudyError> {
+        let p = out.join(name);
+        write_atomic(&p, body.as_bytes())?;
+        files.push(p);
+        Ok(())
+    };
+    put("summary.json", pretty(&stats::marl_eval_json(&c.records)))?;
+    put(
+        "stats.json",
+        pretty(&serde_json::to_value(&report).unwrap_or_default()),
+    )?;
+    put("cells.csv", stats::cells_csv(&report.cells))?;
+    put("curves.csv", stats::curves_csv(&report.curves))?;
+    put(
+        "improvements.csv",
+        stats::improvements_csv(&report.improvements),
+    )?;
+    put(
+        "table.md",
+        stats::markdown(&study, &report, &c.records, &skipped, c.missing.len(), opt),
+    )?;
+    let plots = out.join("plots");
+    files.extend(super::plots::learning_curves(&report.curves, &plots)?);
+    files.extend(super::plots::sweep_figures(&study, &report.cells, &plots)?);
+    Ok(CollectSummary {
+        runs: c.records.len(),
+        evaluated_now: c.evaluated_now,
+        missing: c.missing,
+        files,
+    })
+}
+
+/// Pretty JSON text of a value with a final newline (serialising a `Value` cannot fail).
+fn pretty(v: &serde_json::Value) -> String {
+    let mut s = serde_json::to_string_pretty(v).unwrap_or_default();
+    s.push('\n');
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn study(text: &str) -> StudyFile {
+        toml::from_str(text).unwrap()
+    }
+
+    const BASE: &str = r#"
+name = "t"
+campuses = ["purdue", "ncsu"]
+seeds = [0, 1]
+steps = 2048
+[config]
+envs = 4
+[[method]]
+name = "a"
+algo = "ippo"
+[[method]]
+name = "b"
+algo = "hi-madrl"
+config = { hcopo_phi_deg = 30.0 }
+[[method]]
+name = "rnd"
+algo = "random"
+"#;
+
+    #[test]
+    fn plan_expands_axes_and_skips_unimplemented() {
+        let p = plan(study(BASE)).unwrap();
+        assert_eq!(p.jobs.len(), 2 * 2 * 2);
+        assert_eq!(p.skipped.len(), 1);
+        assert_eq!(
+            (p.skipped[0].method.as_str(), p.skipped[0].runs),
+            ("rnd", 4)
+        );
+        let j = &p.jobs[5];
+        assert_eq!(
+            (j.index, j.method.as_str(), j.campus.as_str(), j.seed),
+            (5, "b", "purdue", 1)
+        );
+        assert_eq!(j.config.hcopo_phi_deg, 30.0);
+        assert_eq!(j.config.envs, 4);
+        assert_eq!(j.config.steps, 2048);
+        assert_eq!(j.run_dir, "runs/b/purdue/default/s1");
+        assert_eq!(p.jobs[0].config.hcopo_phi_deg, 0.0);
+        // The job list round-trips.
+        let text = jobs_jsonl(&p.jobs);
+        let back: Vec<Job> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(back, p.jobs);
+    }
+
+    #[test]
+    fn sweeps_set_scenarios() {
+        let s = format!("{BASE}\n[sweep]\nparameter = \"num_uv\"\nvalues = [1, 3]\n");
+        let p = plan(study(&s)).unwrap();
+        assert_eq!(p.jobs.len(), 2 * 2 * 2 * 2);
+        let j = &p.jobs[2];
+        assert_eq!(j.sweep_value, Some(3.0));
+        assert_eq!(j.config.scenario.num_uav, Some(3));
+        assert_eq!(j.config.scenario.num_ugv, Some(3));
+        assert_eq!(j.task(), "purdue/u3-g3");
+        assert_eq!(j.run_dir, "runs/a/purdue/u3-g3/s0");
+        let bad = format!("{BASE}\n[sweep]\nparameter = \"num_uv\"\nvalues = [1.5]\n");
+        assert!(plan(study(&bad))
+            .unwrap_err()
+            .to_string()
+            .contains("whole number"));
+        let bad = format!("{BASE}\n[sweep]\nparameter = \"speed\"\nvalues = [1]\n");
+        assert!(plan(study(&bad)).unwrap_err().to_string().contains("speed"));
+    }
+
+    #[test]
+    fn bad_studies_are_refused_with_the_reason() {
+        let e = plan(study(&BASE.replace("\"ippo\"", "\"ipo\""))).unwrap_err();
+        assert!(e.to_string().contains("unknown method algo \"ipo\""), "{e}");
+        let e = plan(study(&BASE.replace("envs = 4", "envs = 4\nseed = 3"))).unwrap_err();
+        assert!(e.to_string().contains("`seed`"), "{e}");
+        let e = plan(study(&BASE.replace("envs = 4", "envz = 4"))).unwrap_err();
+        assert!(e.to_string().contains("envz"), "{e}");
+        let e = plan(study(&BASE.replace("envs = 4", "envs = 3"))).unwrap_err();
+        assert!(e.to_string().contains("t_horizon"), "{e}");
+        let e = plan(study(&BASE.replace("name = \"b\"", "name = \"a\""))).unwrap_err();
+        assert!(e.to_string().contains("twice"), "{e}");
+        let e = plan(study(&BASE.replace("\"ncsu\"", "\"mit\""))).unwrap_err();
+        assert!(e.to_string().contains("mit"), "{e}");
+        assert!(toml::from_str::<StudyFile>(&format!("{BASE}\nbogus = 1\n")).is_err());
+    }
+
+    #[test]
+    fn ranges_and_projection() {
+        assert_eq!(compress_ranges(&[0, 1, 2, 3, 5, 7, 8]), "0-3,5,7-8");
+        assert_eq!(compress_ranges(&[4]), "4");
+        let p = plan(study(BASE)).unwrap();
+        let none = BTreeMap::new();
+        let pr = project(&p.jobs, &none);
+        assert_eq!(pr.runs, 8);
+        assert_eq!(pr.transitions, 8 * 2048);
+        // ippo purdue: 2048 / 3817 s for each of 2 seeds.
+        let ippo_purdue = 2.0 * 2048.0 / 3817.0 / 60.0;
+        let ippo_ncsu = 2.0 * 2048.0 / (3817.0 * 1391.0 / 1668.0) / 60.0;
+        assert!((pr.per_method["a"] - ippo_purdue - ippo_ncsu).abs() < 1e-12);
+        let mut fast = BTreeMap::new();
+        fast.insert("ippo".to_string(), 2048.0);
+        let pr = project(&p.jobs, &fast);
+        assert!((pr.per_method["a"] - 4.0 / 60.0).abs() < 1e-12);
+    }
+}
