@@ -368,9 +368,9 @@ pub mod cli {
                 let (_, jobs) = study::load(&dir)?;
                 for j in &jobs {
                     println!(
-                        "{:>5} {:<14?} {}",
+                        "{:>5} {:<14} {}",
                         j.index,
-                        study::job_state(&dir, j),
+                        format!("{:?}", study::job_state(&dir, j)),
                         j.run_dir
                     );
                 }

@@ -156,13 +156,52 @@ fn bounds(fig: &LineFigure) -> (f64, f64, f64, f64) {
     (x0 - px, x1 + px, y0 - py, y1 + py)
 }
 
+/// Width of the legend column to the right of every chart, pixels.
+const LEGEND_W: u32 = 200;
+
+/// How a legend entry is drawn.
+enum Key {
+    /// A line of this width (0: a hollow square, the start marker).
+    Line(u32),
+    /// A filled dot.
+    Dot,
+}
+
+/// Draws a legend in its own column (so it never hides data): a key and a label per entry.
+fn side_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[(String, RGBColor, Key)],
+) -> Result<(), String> {
+    let style = ("sans-serif", 14).into_font().color(&BLACK);
+    for (i, (label, c, key)) in entries.iter().enumerate() {
+        let y = 60 + 24 * i as i32;
+        match key {
+            Key::Line(0) => area
+                .draw(&Rectangle::new(
+                    [(12, y - 6), (24, y + 6)],
+                    c.stroke_width(2),
+                ))
+                .map_err(s)?,
+            Key::Line(w) => area
+                .draw(&PathElement::new(vec![(6, y), (30, y)], c.stroke_width(*w)))
+                .map_err(s)?,
+            Key::Dot => area.draw(&Circle::new((18, y), 4, c.filled())).map_err(s)?,
+        }
+        area.draw(&Text::new(label.clone(), (38, y - 8), style.clone()))
+            .map_err(s)?;
+    }
+    Ok(())
+}
+
 fn draw_lines<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     fig: &LineFigure,
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(s)?;
+    let (w, _) = root.dim_in_pixel();
+    let (plot, side) = root.split_horizontally(w.saturating_sub(LEGEND_W));
     let (x0, x1, y0, y1) = bounds(fig);
-    let mut chart = ChartBuilder::on(root)
+    let mut chart = ChartBuilder::on(&plot)
         .caption(&fig.title, ("sans-serif", 22))
         .margin(14)
         .x_label_area_size(48)
@@ -216,24 +255,20 @@ fn draw_lines<DB: DrawingBackend>(
         }
         chart
             .draw_series(LineSeries::new(l.points.iter().copied(), c.stroke_width(2)))
-            .map_err(s)?
-            .label(&l.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(3)));
+            .map_err(s)?;
         if fig.error_bars || l.points.len() <= 12 {
             chart
                 .draw_series(l.points.iter().map(|&p| Circle::new(p, 4, c.filled())))
                 .map_err(s)?;
         }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(120, 120, 120))
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(s)?;
-    Ok(())
+    let entries: Vec<(String, RGBColor, Key)> = fig
+        .lines
+        .iter()
+        .enumerate()
+        .map(|(i, l)| (l.label.clone(), colour(i), Key::Line(3)))
+        .collect();
+    side_legend(&side, &entries)
 }
 
 /// Draws a line chart into `path` (`.svg` or `.png`, 900 × 560).
@@ -241,7 +276,9 @@ fn draw_lines<DB: DrawingBackend>(
 /// # Errors
 /// [`StudyError::Plot`] for another extension or a backend error.
 pub fn line_figure(path: &Path, fig: &LineFigure) -> Result<(), StudyError> {
-    render!(path, (900, 560), |root: &_| draw_lines(root, fig))
+    render!(path, (900 + LEGEND_W, 560), |root: &_| draw_lines(
+        root, fig
+    ))
 }
 
 /// The axis label of a metric.
@@ -477,6 +514,7 @@ pub fn trajectory(
         .collect();
     let w = 900u32;
     let h = ((w as f64 - 120.0) * max_x / max_y + 140.0).round() as u32;
+    let w = w + LEGEND_W;
     render!(path, (w, h.clamp(300, 1400)), |root: &_| draw_map(
         root, title, max_x, max_y, &roads, &tr, &p
     ))
@@ -492,7 +530,14 @@ fn draw_map<DB: DrawingBackend>(
     p: &dyn Fn([f64; 2]) -> (f64, f64),
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(s)?;
-    let mut chart = ChartBuilder::on(root)
+    let (w, _) = root.dim_in_pixel();
+    let (plot, side) = root.split_horizontally(w.saturating_sub(LEGEND_W));
+    let mut entries: Vec<(String, RGBColor, Key)> = vec![
+        ("PoI, all data left".into(), RGBColor(150, 0, 20), Key::Dot),
+        ("PoI, emptied".into(), RGBColor(225, 225, 225), Key::Dot),
+        ("road".into(), RGBColor(190, 190, 190), Key::Line(1)),
+    ];
+    let mut chart = ChartBuilder::on(&plot)
         .caption(title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(44)
@@ -524,22 +569,39 @@ fn draw_map<DB: DrawingBackend>(
             let c = RGBColor(mix(225.0, 150.0), mix(225.0, 0.0), mix(225.0, 20.0));
             Circle::new(p([q[0], q[1]]), 4, c.filled())
         }))
-        .map_err(s)?
-        .label("PoI (darker = more data left)")
-        .legend(|(x, y)| Circle::new((x + 10, y), 4, RGBColor(150, 0, 20).filled()));
-    let mut k = 0;
+        .map_err(s)?;
+    // UGVs first, the first one widest, so UGVs sharing a road all stay visible.
+    let nu = tr.uavs.len();
+    for (g, path) in tr.ugvs.iter().enumerate() {
+        let c = colour(nu + g);
+        let width = 8u32.saturating_sub(2 * g as u32).max(2);
+        let pts: Vec<(f64, f64)> = path.iter().map(|&q| p(q)).collect();
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                pts.clone(),
+                c.stroke_width(width),
+            )))
+            .map_err(s)?;
+        entries.push((format!("UGV {} (on roads)", g + 1), c, Key::Line(width)));
+        if let Some(&s0) = pts.first() {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(s0.0 - 14.0, s0.1 - 14.0), (s0.0 + 14.0, s0.1 + 14.0)],
+                    c.filled(),
+                )))
+                .map_err(s)?;
+        }
+    }
     for (u, path) in tr.uavs.iter().enumerate() {
-        let c = colour(k);
-        k += 1;
+        let c = colour(u);
         let pts: Vec<(f64, f64)> = path.iter().map(|&q| p(q)).collect();
         chart
             .draw_series(std::iter::once(PathElement::new(
                 pts.clone(),
                 c.stroke_width(2),
             )))
-            .map_err(s)?
-            .label(format!("UAV {}", u + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(2)));
+            .map_err(s)?;
+        entries.push((format!("UAV {}", u + 1), c, Key::Line(2)));
         chart
             .draw_series(pts.iter().map(|&q| Circle::new(q, 2, c.filled())))
             .map_err(s)?;
@@ -552,36 +614,8 @@ fn draw_map<DB: DrawingBackend>(
                 .map_err(s)?;
         }
     }
-    for (g, path) in tr.ugvs.iter().enumerate() {
-        let c = colour(k);
-        k += 1;
-        let pts: Vec<(f64, f64)> = path.iter().map(|&q| p(q)).collect();
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                pts.clone(),
-                c.stroke_width(4),
-            )))
-            .map_err(s)?
-            .label(format!("UGV {} (on roads)", g + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(4)));
-        if let Some(&s0) = pts.first() {
-            chart
-                .draw_series(std::iter::once(Rectangle::new(
-                    [(s0.0 - 14.0, s0.1 - 14.0), (s0.0 + 14.0, s0.1 + 14.0)],
-                    c.filled(),
-                )))
-                .map_err(s)?;
-        }
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(120, 120, 120))
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(s)?;
-    Ok(())
+    entries.push(("start (square)".into(), BLACK, Key::Line(0)));
+    side_legend(&side, &entries)
 }
 
 /// The learned coordination angles per agent over training (Fig. 11(d)) from a run's
@@ -656,7 +690,10 @@ pub fn lcf_figure(run: &Path, path: &Path) -> Result<(), StudyError> {
     };
     let top = mk(&phi, "LCF φ");
     let bottom = mk(&theta, "LCF θ (χ)");
-    render!(path, (900, 900), |root: &DrawingArea<_, Shift>| {
+    render!(path, (900 + LEGEND_W, 900), |root: &DrawingArea<
+        _,
+        Shift,
+    >| {
         let (a, b) = root.split_vertically(450);
         draw_lines(&a, &top)?;
         if bottom.lines.is_empty() {

@@ -815,7 +815,7 @@ mod tests {
 
     #[test]
     fn bootstrap_is_seeded_and_brackets_the_statistic() {
-        let xs = vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let xs = vec![1.3, 2.9, 3.1, 4.7, 5.2, 6.8, 7.4, 8.9];
         let ci = |seed| {
             bootstrap_ci(
                 std::slice::from_ref(&xs),
@@ -829,7 +829,7 @@ mod tests {
         assert_eq!(ci(1), (lo, hi), "same seed, same interval");
         assert_ne!(ci(2), (lo, hi), "another seed resamples differently");
         assert!(lo < iqm(&xs) && iqm(&xs) < hi);
-        assert!(lo >= 1.0 && hi <= 8.0);
+        assert!(lo >= 1.3 && hi <= 8.9);
         // Constant data: a zero-width interval.
         let (a, b) = bootstrap_ci(&[vec![2.0; 5]], iqm_strata, 50, 0.95, &mut cell_rng(0, "k"));
         assert!(close(a, 2.0) && close(b, 2.0));

@@ -723,12 +723,12 @@ pub fn job_state(dir: &Path, job: &Job) -> JobState {
     if run.join(EVAL_FILE).exists() {
         return JobState::Done;
     }
-    if run.join(FINAL_POLICY_FILE).exists() {
-        return JobState::Trained;
-    }
+    // The job's budget decides, not the checkpoint's: a run started with a smaller budget
+    // (or by hand with `agsc train`) is continued up to the study's.
     match checkpoint::read(&run.join(CHECKPOINT_FILE)) {
-        Ok((cfg, st)) if st.updates >= cfg.total_updates() => JobState::Trained,
+        Ok((_, st)) if st.updates >= job.config.total_updates() => JobState::Trained,
         Ok((_, st)) => JobState::Partial(st.updates),
+        Err(_) if run.join(FINAL_POLICY_FILE).exists() => JobState::Trained,
         Err(_) => JobState::Fresh,
     }
 }
@@ -846,6 +846,7 @@ pub fn run_job(
                 });
             }
             cfg.threads = threads;
+            cfg.steps = job.config.steps;
             let env = train::template_env(&cfg)?;
             let mut t = Trainer::restore(cfg, state, &env)?;
             train::prepare_run_dir(&run, &job.config)?;
@@ -871,15 +872,16 @@ pub fn run_job(
     Ok(outcome)
 }
 
-/// Two configurations describe the same run (the worker thread count does not matter).
+/// Two configurations describe the same run up to what a resume may change (the budget, the
+/// checkpoint period and the worker thread count, as `agsc train --resume`).
 fn same_run(a: &TrainConfig, b: &TrainConfig) -> bool {
-    TrainConfig {
+    let norm = |c: &TrainConfig| TrainConfig {
         threads: 0,
-        ..a.clone()
-    } == TrainConfig {
-        threads: 0,
-        ..b.clone()
-    }
+        steps: 0,
+        checkpoint_every: 1,
+        ..c.clone()
+    };
+    norm(a) == norm(b)
 }
 
 /// Counts of job states.
