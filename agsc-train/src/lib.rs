@@ -9,6 +9,8 @@
 //!   distributions, GAE, PPO losses, h-CoPO coordination factors.
 //! * [`baselines`] — the non-learning baselines Random and Shortest Path (GA tours).
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
+//! * [`experiments`] — studies (plan, local / Slurm runs, collect), statistics across seeds,
+//!   plots.
 //! * [`bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
@@ -17,6 +19,7 @@
 pub mod baselines;
 pub mod bench;
 pub mod data;
+pub mod experiments;
 pub mod export;
 pub mod learn;
 pub mod scenario;
