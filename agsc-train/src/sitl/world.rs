@@ -10,9 +10,10 @@ use agsc_core::action::UavLimits;
 use agsc_core::frame::NedFrame;
 use agsc_core::Scenario;
 use mavlink::dialects::common::{
-    MavAutopilot, MavBatteryFunction, MavBatteryType, MavFrame, MavMessage, MavModeFlag, MavState,
-    MavType, ATTITUDE_DATA, BATTERY_STATUS_DATA, DEBUG_FLOAT_ARRAY_DATA, GLOBAL_POSITION_INT_DATA,
-    HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, SYSTEM_TIME_DATA,
+    MavAutopilot, MavBatteryFault, MavBatteryFunction, MavBatteryType, MavFrame, MavMessage,
+    MavModeFlag, MavState, MavType, ATTITUDE_DATA, BATTERY_STATUS_DATA, DEBUG_FLOAT_ARRAY_DATA,
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, SYSTEM_TIME_DATA,
 };
 use mavlink::MavHeader;
 
@@ -34,6 +35,34 @@ pub const POI_CHUNK: usize = 58;
 pub const POI_ARRAY_NAME: &str = "POI_DATA";
 /// The most vehicles the sysid scheme allows (`1 + k` must stay below the task server's 250).
 pub const MAX_VEHICLES: usize = TASK_SERVER_SYSID as usize - 1;
+
+/// `DEBUG_FLOAT_ARRAY.name` of the task server's mission announcement.
+pub const MISSION_ARRAY_NAME: &str = "MISSION";
+
+/// The mission fields the task server announces (`docs/mavlink.md`, "Mission"): format 1,
+/// campus code (purdue 1, ncsu 2), profile code (reference 0, paper 1), U, G, I, T, and the
+/// area `max_x`, `max_y` in metres.
+pub fn mission_fields(sc: &Scenario) -> [f32; 9] {
+    let campus = match sc.campus {
+        agsc_core::Campus::Purdue => 1.0,
+        agsc_core::Campus::Ncsu => 2.0,
+    };
+    let profile = match sc.profile {
+        agsc_core::Profile::Reference => 0.0,
+        agsc_core::Profile::Paper => 1.0,
+    };
+    [
+        1.0,
+        campus,
+        profile,
+        sc.num_uav as f32,
+        sc.num_ugv as f32,
+        sc.num_poi as f32,
+        sc.num_slots as f32,
+        sc.max_x as f32,
+        sc.max_y as f32,
+    ]
+}
 
 /// One outgoing message with the header of the system that sends it.
 pub type Outgoing = (MavHeader, MavMessage);
@@ -300,6 +329,45 @@ impl SitlWorld {
             });
             out.push((self.header(self.num_vehicles), msg));
         }
+        self.vehicle_telemetry(env, ms, true, &mut out);
+        let st = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            time_unix_usec: 0,
+            time_boot_ms: ms,
+        });
+        out.push((self.header(self.num_vehicles), st));
+        out
+    }
+
+    /// The vehicles' state between two bursts (clock mode sends it at 1 Hz, so that an agent's
+    /// own position never looks lost while a real-time slot lasts): per vehicle ATTITUDE,
+    /// BATTERY_STATUS and LOCAL_POSITION_NED of the current slot, stamped with its
+    /// `time_boot_ms`, and no SYSTEM_TIME (it is not the end of a slot).
+    pub fn telemetry(&mut self, env: &Env) -> Vec<Outgoing> {
+        let ms = self.slot_ms(env);
+        let mut out = Vec::with_capacity(3 * self.num_vehicles);
+        self.vehicle_telemetry(env, ms, false, &mut out);
+        out
+    }
+
+    /// The task server's mission announcement: a `DEBUG_FLOAT_ARRAY` named
+    /// [`MISSION_ARRAY_NAME`] whose `data` is [`mission_fields`] (see `docs/mavlink.md`), so that an onboard agent can refuse to fly a policy
+    /// made for another campus or scenario.
+    pub fn mission(&mut self, env: &Env) -> Outgoing {
+        let ms = self.slot_ms(env);
+        let mut data = [f32::NAN; POI_CHUNK];
+        for (d, v) in data.iter_mut().zip(mission_fields(&self.sc)) {
+            *d = v;
+        }
+        let msg = MavMessage::DEBUG_FLOAT_ARRAY(DEBUG_FLOAT_ARRAY_DATA {
+            time_usec: u64::from(ms) * 1000,
+            array_id: 0,
+            name: MISSION_ARRAY_NAME.into(),
+            data,
+        });
+        (self.header(self.num_vehicles), msg)
+    }
+
+    fn vehicle_telemetry(&mut self, env: &Env, ms: u32, global: bool, out: &mut Vec<Outgoing>) {
         let frame = self.sc.frame;
         for k in 0..self.num_vehicles {
             let (state, e0) = if self.is_uav(k) {
@@ -333,6 +401,8 @@ impl SitlWorld {
                 battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
                 mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
                 battery_remaining: pct,
+                // No fault known (the crate's default is DEEP_DISCHARGE, bit 0).
+                fault_bitmask: MavBatteryFault::empty(),
                 ..Default::default()
             });
             let (lon, lat) = frame.xy_to_lonlat(state.x, state.y);
@@ -362,16 +432,16 @@ impl SitlWorld {
                 vy: ve as f32,
                 vz: vd as f32,
             });
-            for msg in [att, bat, gpi, lpn] {
-                out.push((self.header(k), msg));
+            if global {
+                for msg in [att, bat, gpi, lpn] {
+                    out.push((self.header(k), msg));
+                }
+            } else {
+                for msg in [att, bat, lpn] {
+                    out.push((self.header(k), msg));
+                }
             }
         }
-        let st = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-            time_unix_usec: 0,
-            time_boot_ms: ms,
-        });
-        out.push((self.header(self.num_vehicles), st));
-        out
     }
 
     /// Takes one incoming message: stores a valid setpoint (the latest per vehicle, with its
@@ -419,7 +489,13 @@ impl SitlWorld {
         };
         let current = sp.time_boot_ms == self.slot_ms(env);
         if self.mode == Advance::Lockstep && !current {
+            // Ignored: in lockstep only the current slot's setpoint counts, and a late
+            // duplicate of an earlier slot's must not replace the one that already arrived.
             self.counters.stale += 1;
+            return Handled::Setpoint {
+                vehicle: k,
+                current,
+            };
         }
         self.setpoints[k] = Some(Stored {
             setpoint,
@@ -739,6 +815,109 @@ mod tests {
         );
         let st = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA::default());
         assert_eq!(w.handle(&env, &header(1), &st), Handled::Ignored);
+    }
+
+    /// Issue 9 item 1: a setpoint stamped for another slot that arrives after the vehicle's
+    /// valid one for this slot (a late duplicate of the previous slot's) is ignored; before the
+    /// fix it replaced the valid one and the vehicle counted as missing.
+    #[test]
+    fn late_stale_setpoint_does_not_replace_the_current_one() {
+        let mut env = env();
+        let mut w = SitlWorld::new(&env, Advance::Lockstep).unwrap();
+        // Slot 0 → 1 with everybody's valid setpoints.
+        send_actions(&mut w, &env, &[[0.25, 1.0], [0.75, 1.0]], &[0, 0]);
+        w.advance(&mut env).unwrap();
+        let ms = w.slot_ms(&env);
+        assert_eq!(ms, 10_000);
+        send_actions(&mut w, &env, &[[0.25, 1.0], [0.75, 0.5]], &[0, 0]);
+        assert!(w.all_current(&env));
+        // Late duplicates of slot 0's setpoint for uav1 and ugv1.
+        let m = setpoint(0, 0, TYPE_MASK_VELOCITY, [0.0; 2], [-20.0, 0.0]);
+        assert_eq!(
+            w.handle(&env, &header(1), &m),
+            Handled::Setpoint {
+                vehicle: 0,
+                current: false
+            }
+        );
+        let m = setpoint(2, 0, TYPE_MASK_POSITION, [0.0, 0.0], [0.0; 2]);
+        w.handle(&env, &header(3), &m);
+        assert!(w.all_current(&env), "{:?}", w.missing_current(&env));
+        let acts = w.actions(&env);
+        assert_eq!(acts.fallbacks, vec![None; 4]);
+        assert!((acts.uav[0][0] - 0.25).abs() < 1e-6 && (acts.uav[0][1] - 1.0).abs() < 1e-6);
+        assert_eq!(w.counters().stale, 2);
+    }
+
+    /// Issue 9 item 11: BATTERY_STATUS reports no fault (the crate's default bitmask is
+    /// `MAV_BATTERY_FAULT_DEEP_DISCHARGE`).
+    #[test]
+    fn battery_status_reports_no_fault() {
+        let env = env();
+        let mut w = SitlWorld::new(&env, Advance::Clock).unwrap();
+        for burst in [w.burst(&env), w.telemetry(&env)] {
+            let bats: Vec<_> = burst
+                .iter()
+                .filter_map(|(_, m)| match m {
+                    MavMessage::BATTERY_STATUS(b) => Some(b.clone()),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(bats.len(), 4);
+            for b in bats {
+                assert!(b.fault_bitmask.is_empty(), "{:?}", b.fault_bitmask);
+            }
+        }
+    }
+
+    /// Issue 9 item 13: between bursts the vehicles' attitude, battery and position of the
+    /// current slot (no SYSTEM_TIME, which would end a slot).
+    #[test]
+    fn telemetry_between_bursts_is_the_slot_state_without_a_slot_end() {
+        let env = env();
+        let mut w = SitlWorld::new(&env, Advance::Clock).unwrap();
+        let burst = w.burst(&env);
+        let tel = w.telemetry(&env);
+        let ids: Vec<(u32, u32)> = tel
+            .iter()
+            .map(|(h, m)| (h.system_id, mavlink::Message::message_id(m)))
+            .collect();
+        let want: Vec<(u32, u32)> = (1..=4).flat_map(|s| [(s, 30), (s, 147), (s, 32)]).collect();
+        assert_eq!(ids, want);
+        for (_, m) in &tel {
+            let same = burst.iter().any(|(_, b)| {
+                mavlink::Message::message_id(b) == mavlink::Message::message_id(m) && b == m
+            });
+            assert!(same, "{m:?} is not the burst's");
+        }
+    }
+
+    #[test]
+    fn mission_names_the_campus_and_scenario() {
+        let env = env();
+        let mut w = SitlWorld::new(&env, Advance::Clock).unwrap();
+        let (h, m) = w.mission(&env);
+        assert_eq!(h.system_id, u32::from(TASK_SERVER_SYSID));
+        let MavMessage::DEBUG_FLOAT_ARRAY(d) = m else {
+            panic!("{m:?}")
+        };
+        assert_eq!(d.name.to_str().unwrap(), MISSION_ARRAY_NAME);
+        let sc = env.scenario();
+        assert_eq!(
+            &d.data[..9],
+            &[
+                1.0,
+                1.0,
+                0.0,
+                2.0,
+                2.0,
+                100.0,
+                sc.num_slots as f32,
+                sc.max_x as f32,
+                sc.max_y as f32
+            ]
+        );
+        assert!(d.data[9..].iter().all(|v| v.is_nan()));
     }
 
     #[test]
