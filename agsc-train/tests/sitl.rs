@@ -53,6 +53,8 @@ struct Client {
     seq: u8,
     queue: VecDeque<(MavHeader, MavMessage)>,
     buf: Vec<u8>,
+    /// Times each setpoint is sent (duplicates must not change anything).
+    repeat: usize,
 }
 
 /// A failsafe against a hung test, not a timing assertion: the server sends at least a heartbeat
@@ -81,6 +83,7 @@ impl Client {
             seq: 0,
             queue: VecDeque::new(),
             buf: vec![0; 65_536],
+            repeat: 1,
         }
     }
 
@@ -253,7 +256,9 @@ fn fly(
                         [0.0; 2],
                     )
                 };
-                c.send(&msg);
+                for _ in 0..c.repeat {
+                    c.send(&msg);
+                }
                 acted = Some(t);
                 slots += 1;
             }
@@ -537,4 +542,328 @@ fn bad_sitl_flags_are_clear_errors() {
     assert!(run(&["--episodes", "0"]).contains("episodes must be at least 1"));
     assert!(run(&["--tcp", "0", "0", "0", "0", "0"]).contains("5 TCP ports for 4 vehicles"));
     assert!(run(&["--udp-base", "65534"]).contains("go past 65535"));
+}
+
+// ---- issue 9: robustness of the server under hostile peers ----------------------------------
+
+/// Records, for `window` after the episode starts, the arrival times of uav1's HEARTBEAT and
+/// LOCAL_POSITION_NED at a UDP peer of port 0, in clock mode at real time (10 s slots), with
+/// `extra` more peers arriving together shortly after the start. Returns the largest gaps
+/// (heartbeat, position) in seconds, measured from the first of each.
+fn clock_mode_gaps(extra: usize, window: Duration) -> (f64, f64) {
+    use std::time::Instant;
+    let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
+    let config = SitlConfig {
+        udp_base: 0,
+        tcp_ports: vec![],
+        mode: Mode::Clock { speedup: 1.0 },
+        episodes: 1,
+    };
+    let server = Server::bind(config, &env).unwrap();
+    let stop = server.stop_handle();
+    let addrs = server.udp_addrs();
+    thread::scope(|s| {
+        let srv = s.spawn(move || server.run(&mut env));
+        let mut a = Client::connect(addrs[0], 1);
+        a.heartbeat();
+        let start = Instant::now();
+        let (mut hb, mut pos) = (Vec::new(), Vec::new());
+        let mut others = Vec::new();
+        while start.elapsed() < window {
+            if others.is_empty() && extra > 0 && start.elapsed() > Duration::from_millis(300) {
+                for j in 0..extra {
+                    let mut c = Client::connect(addrs[j % addrs.len()], 1 + (j % 4) as u32);
+                    c.heartbeat();
+                    others.push(c);
+                }
+            }
+            let Some((h, m)) = a.recv() else { break };
+            let t = start.elapsed().as_secs_f64();
+            match m {
+                MavMessage::HEARTBEAT(_) if h.system_id == 1 => hb.push(t),
+                MavMessage::LOCAL_POSITION_NED(_) if h.system_id == 1 => pos.push(t),
+                _ => {}
+            }
+        }
+        stop.stop();
+        let _ = srv.join().unwrap();
+        let max_gap = |v: &[f64]| {
+            let mut g = 0.0f64;
+            for w in v.windows(2) {
+                g = g.max(w[1] - w[0]);
+            }
+            // The time from the last arrival to the end of the window is a gap too.
+            g.max(window.as_secs_f64() - v.last().copied().unwrap_or(0.0))
+        };
+        (max_gap(&hb), max_gap(&pos))
+    })
+}
+
+/// Issue 9 item 12: each new peer used to push every vehicle's next 1 Hz HEARTBEAT back by a
+/// second (4 peers arriving together: a 4 s gap). A peer never waits much more than 1 s.
+#[test]
+fn new_peers_do_not_delay_the_heartbeats_of_the_others() {
+    let (hb, _) = clock_mode_gaps(4, Duration::from_millis(3500));
+    eprintln!("largest heartbeat gap with 4 peers arriving: {hb:.3} s");
+    assert!(hb < 1.3, "a peer waited {hb:.3} s for a heartbeat");
+}
+
+/// Issue 9 item 13: in clock mode at real time (10 s slots) the vehicles' LOCAL_POSITION_NED
+/// arrives at ≥ 1 Hz between bursts, so an agent's own telemetry never looks lost.
+#[test]
+fn clock_mode_sends_positions_between_bursts() {
+    let (_, pos) = clock_mode_gaps(0, Duration::from_millis(3500));
+    eprintln!("largest LOCAL_POSITION_NED gap in a 10 s slot: {pos:.3} s");
+    assert!(pos < 1.3, "{pos:.3} s without LOCAL_POSITION_NED");
+}
+
+/// Issue 9 item 10: a TCP peer that keeps streaming garbage used to hold the server (and its
+/// final JSON) until the peer stopped. The server returns once its episodes are done.
+#[test]
+fn a_tcp_peer_streaming_garbage_does_not_hold_the_server() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
+    let config = SitlConfig {
+        udp_base: 0,
+        tcp_ports: vec![0],
+        // 100 slots of 1 ms: the episode is over long before the peer stops.
+        mode: Mode::Clock { speedup: 1.0e4 },
+        episodes: 1,
+    };
+    let server = Server::bind(config, &env).unwrap();
+    let tcp = server.tcp_addrs()[0];
+    let stop = server.stop_handle();
+    let writing = AtomicBool::new(true);
+    let (tx, rx) = std::sync::mpsc::channel();
+    thread::scope(|s| {
+        s.spawn(move || {
+            let r = server.run(&mut env);
+            let _ = tx.send(r.map(|r| r.discarded_bytes));
+        });
+        let writing = &writing;
+        s.spawn(move || {
+            let mut peer = TcpStream::connect(tcp).unwrap();
+            let junk = [0x55u8; 1024];
+            while writing.load(Ordering::Relaxed) {
+                if peer.write_all(&junk).is_err() {
+                    break;
+                }
+            }
+        });
+        let got = rx.recv_timeout(Duration::from_secs(8));
+        writing.store(false, Ordering::Relaxed);
+        stop.stop();
+        let discarded = got
+            .expect("the server did not return within 8 s of a 0.1 s episode")
+            .expect("server run");
+        // Issue 9 item 14: the garbage is counted at the end of the run.
+        assert!(discarded > 0);
+    });
+}
+
+/// The bounded soak test (issue 9): the four vehicles fly the reference episode in lockstep
+/// while a flood hits every port — garbage bytes, CRC-broken frames, setpoints stamped for
+/// the previous slots or between slots, setpoints for systems and components that do not
+/// exist, NaN setpoints and NaN telemetry, and every client sending each setpoint three times —
+/// plus a TCP peer streaming garbage. The metrics must be identical to the clean run's, and
+/// the whole test is bounded (≤ 30 s).
+#[test]
+fn soak_under_a_mixed_flood_gives_the_clean_runs_metrics() {
+    const SOAK_EPISODES: usize = 3;
+    use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+    use std::time::Instant;
+    let started = Instant::now();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../data/episodes")
+        .join(EPISODE);
+    let client_env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
+    let sc = *client_env.scenario();
+    let file = replay::read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
+
+    let run = |flood: bool| {
+        let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
+        let config = SitlConfig {
+            udp_base: 0,
+            tcp_ports: vec![0],
+            mode: Mode::Lockstep {
+                slot_timeout: Duration::from_secs(20),
+            },
+            episodes: SOAK_EPISODES,
+        };
+        let server = Server::bind(config, &env).unwrap();
+        let stop = server.stop_handle();
+        let addrs = server.udp_addrs();
+        let addrs = &addrs;
+        let tcp = server.tcp_addrs()[0];
+        let done = AtomicBool::new(false);
+        let sent = AtomicU32::new(0);
+        let (report, flown) = thread::scope(|s| {
+            let srv = s.spawn(move || server.run(&mut env));
+            let (done, sent) = (&done, &sent);
+            // The bound: a run still going after 30 s is stopped (and the test fails).
+            let watchdog = stop.clone();
+            s.spawn(move || {
+                while !done.load(Ordering::Relaxed) {
+                    if started.elapsed() > Duration::from_secs(30) {
+                        watchdog.stop();
+                        break;
+                    }
+                    thread::sleep(Duration::from_millis(50));
+                }
+            });
+            if flood {
+                // The flood is a peer itself: it learns the current slot from SYSTEM_TIME and
+                // stamps its setpoints so that none can ever be a slot's current one.
+                s.spawn(move || {
+                    let mut f = Client::connect(addrs[0], 255);
+                    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+                    sock.set_nonblocking(true).unwrap();
+                    f.heartbeat();
+                    let mut slot_ms = 0u32;
+                    let mut i = 0u32;
+                    let mut buf = vec![0u8; 65_536];
+                    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+                    while !done.load(Ordering::Relaxed) {
+                        if let Link::Udp(u) = &f.link {
+                            u.set_nonblocking(true).unwrap();
+                            while let Ok(n) = u.recv(&mut buf) {
+                                let mut r = MavlinkReader::new(&buf[..n]);
+                                while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
+                                    if let (250, MavMessage::SYSTEM_TIME(st)) = (h.system_id, m) {
+                                        slot_ms = st.time_boot_ms;
+                                    }
+                                }
+                            }
+                        }
+                        let k = (i % 4) as usize;
+                        let target = 1 + k as u32;
+                        let (mask, vel) = if k < 2 {
+                            (3527, [25.0f32, -3.0])
+                        } else {
+                            (3576, [0.0; 2])
+                        };
+                        let stale = [
+                            slot_ms.wrapping_sub(10_000),
+                            slot_ms.wrapping_sub(20_000),
+                            slot_ms + 1,
+                            slot_ms + 5_000,
+                        ][(i / 4 % 4) as usize];
+                        let mut bytes = Vec::new();
+                        let put = |sysid: u32, msg: &MavMessage, bytes: &mut Vec<u8>| {
+                            let h = MavHeader {
+                                system_id: sysid,
+                                component_id: 190,
+                                sequence: i as u8,
+                            };
+                            mavlink::write_v2_msg(bytes, h, msg).unwrap();
+                        };
+                        match i % 7 {
+                            0 => {
+                                bytes.extend_from_slice(b"\xfd\x20\x00\x00garbage\xfe\x10 \x00\xff")
+                            }
+                            1 => {
+                                put(
+                                    255,
+                                    &setpoint(target, stale, mask, [100.0, 100.0], vel),
+                                    &mut bytes,
+                                );
+                                let last = bytes.len() - 1;
+                                bytes[last] ^= 0xff; // CRC broken
+                            }
+                            2 => put(
+                                255,
+                                &setpoint(target, stale, mask, [5.0, 5.0], vel),
+                                &mut bytes,
+                            ),
+                            3 => put(
+                                255,
+                                &setpoint(77, slot_ms, 3527, [0.0; 2], [9.0, 9.0]),
+                                &mut bytes,
+                            ),
+                            4 => {
+                                let mut m = setpoint(target, slot_ms, mask, [0.0; 2], vel);
+                                if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut m {
+                                    d.target_component = 7;
+                                }
+                                put(255, &m, &mut bytes);
+                            }
+                            5 => put(
+                                255,
+                                &setpoint(target, stale, mask, [f32::NAN; 2], [f32::NAN; 2]),
+                                &mut bytes,
+                            ),
+                            _ => {
+                                let m = MavMessage::LOCAL_POSITION_NED(
+                                    mavlink::dialects::common::LOCAL_POSITION_NED_DATA {
+                                        time_boot_ms: slot_ms,
+                                        x: f32::NAN,
+                                        y: f32::NAN,
+                                        z: f32::NAN,
+                                        vx: f32::NAN,
+                                        vy: f32::NAN,
+                                        vz: f32::NAN,
+                                    },
+                                );
+                                put(target, &m, &mut bytes);
+                                put(target, &hb, &mut bytes);
+                            }
+                        }
+                        let _ = sock.send_to(&bytes, addrs[k]);
+                        sent.fetch_add(1, Ordering::Relaxed);
+                        i = i.wrapping_add(1);
+                        thread::sleep(Duration::from_micros(500));
+                    }
+                });
+                s.spawn(move || {
+                    let mut peer = TcpStream::connect(tcp).unwrap();
+                    while !done.load(Ordering::Relaxed) {
+                        if peer.write_all(&[0xfd; 512]).is_err() {
+                            break;
+                        }
+                        thread::sleep(Duration::from_millis(1));
+                    }
+                });
+            }
+            let clients: Vec<_> = (0..4)
+                .map(|k| {
+                    let mut client = Client::connect(addrs[k], 1 + k as u32);
+                    client.repeat = if flood { 3 } else { 1 };
+                    let (file, env, stop) = (&file, &client_env, &stop);
+                    s.spawn(move || {
+                        guarded(&|| stop.stop(), || fly(client, k, SOAK_EPISODES, file, env))
+                    })
+                })
+                .collect();
+            let flown: Vec<Result<usize, String>> =
+                clients.into_iter().map(|c| c.join().unwrap()).collect();
+            let report = srv.join().unwrap();
+            done.store(true, Ordering::Relaxed);
+            (report, flown)
+        });
+        let report = report.unwrap_or_else(|e| panic!("server: {e}; clients: {flown:?}"));
+        (report, sent.load(Ordering::Relaxed))
+    };
+    let (clean, _) = run(false);
+    let (soaked, sent) = run(true);
+    let elapsed = started.elapsed();
+    let c = soaked.counters;
+    eprintln!(
+        "soak: {sent} flood datagrams in {elapsed:.1?}; counters {c:?}; discarded {} bytes",
+        soaked.discarded_bytes
+    );
+    assert!(sent > 100, "the flood sent only {sent} datagrams");
+    assert!(
+        c.stale > 0 && c.wrong_target > 0 && soaked.discarded_bytes > 0,
+        "{c:?}"
+    );
+    assert_eq!(
+        (soaked.timeouts, c.missing, c.not_finite),
+        (0, 0, 0),
+        "{c:?}"
+    );
+    assert_eq!(
+        soaked.episodes, clean.episodes,
+        "the flood changed the episode"
+    );
+    assert!(elapsed < Duration::from_secs(30), "soak took {elapsed:?}");
 }

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use agsc_core::metrics::Metrics;
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
-use mavlink::{MavHeader, MavlinkReader};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader};
 
 use super::world::{Advance, Fallback, Handled, Outgoing, SitlWorld};
 use super::SitlError;
@@ -34,6 +34,10 @@ const MAX_UDP_PEERS: usize = 8;
 const TCP_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Occurrences of one kind of warning printed before the rest are only counted.
 const WARN_LIMIT: u32 = 5;
+/// Longest MAVLink frame: v2 header 10, payload 255, CRC 2, signature 13.
+const MAX_FRAME: usize = 280;
+/// Bytes read from a TCP connection at a time.
+const TCP_CHUNK: usize = 4096;
 
 /// Ids of TCP connections, unique in the process.
 static NEXT_CONN_ID: AtomicU64 = AtomicU64::new(0);
@@ -97,8 +101,11 @@ pub struct SitlReport {
     pub counters: super::world::Counters,
     /// Lockstep slots that advanced on the timeout.
     pub timeouts: u64,
-    /// CRC-valid frames that did not decode (unknown message id, bad enum value).
+    /// CRC-valid frames that did not decode (bad enum value, bad length).
     pub undecodable: u64,
+    /// Received bytes that were not part of a valid frame of the common dialect (garbage,
+    /// frames with a bad CRC or of an unknown message id).
+    pub discarded_bytes: u64,
 }
 
 impl SitlReport {
@@ -142,6 +149,8 @@ enum Event {
     Message(Box<(MavHeader, MavMessage)>),
     /// A CRC-valid frame that did not decode.
     Undecodable { link: String, error: String },
+    /// Received bytes that were no valid frame.
+    Discarded { link: String, bytes: u64 },
     /// A new peer on a link.
     Peer { link: String, addr: SocketAddr },
     /// A TCP connection closed.
@@ -345,6 +354,7 @@ impl Server {
             warn: Warnings::default(),
             timeouts: 0,
             undecodable: 0,
+            discarded_bytes: 0,
             peers_seen: false,
             next_heartbeat: Instant::now(),
         };
@@ -410,12 +420,21 @@ struct Warnings {
 impl Warnings {
     /// Prints the first few warnings of each kind to stderr.
     fn warn(&mut self, kind: &'static str, text: impl FnOnce() -> String) {
+        self.print(kind, "warning: ", text);
+    }
+
+    /// Prints the first few notes (peer arrivals, disconnects) of each kind to stderr.
+    fn note(&mut self, kind: &'static str, text: impl FnOnce() -> String) {
+        self.print(kind, "", text);
+    }
+
+    fn print(&mut self, kind: &'static str, prefix: &str, text: impl FnOnce() -> String) {
         let n = self.counts.entry(kind).or_insert(0);
-        *n += 1;
+        *n = n.saturating_add(1);
         if *n <= WARN_LIMIT {
-            eprintln!("sitl: warning: {}", text());
+            eprintln!("sitl: {prefix}{}", text());
             if *n == WARN_LIMIT {
-                eprintln!("sitl: further `{kind}` warnings are only counted");
+                eprintln!("sitl: further `{kind}` lines are only counted");
             }
         }
     }
@@ -430,6 +449,7 @@ struct Runner<'a> {
     warn: Warnings,
     timeouts: u64,
     undecodable: u64,
+    discarded_bytes: u64,
     peers_seen: bool,
     next_heartbeat: Instant,
 }
@@ -441,7 +461,8 @@ impl Runner<'_> {
             Mode::Clock { .. } => Advance::Clock,
         };
         let mut world = SitlWorld::new(env, advance)?;
-        let mut outcomes = Vec::with_capacity(self.config.episodes);
+        // Not pre-allocated: the count comes from the command line.
+        let mut outcomes = Vec::new();
         for ep in 0..self.config.episodes {
             env.reset(ep as u64);
             world.begin_episode(env);
@@ -466,7 +487,8 @@ impl Runner<'_> {
         eprintln!(
             "sitl: {} setpoints; stale {}, wrong target {}, wrong type_mask/frame {}, \
              missing {}, not finite {}, masked {}, not a candidate {}; \
-             lockstep timeouts {}, undecodable frames {}",
+             lockstep timeouts {}, undecodable frames {}, discarded bytes {} \
+             (garbage, bad CRC or unknown message)",
             c.setpoints,
             c.stale,
             c.wrong_target,
@@ -476,13 +498,15 @@ impl Runner<'_> {
             c.masked,
             c.not_a_candidate,
             self.timeouts,
-            self.undecodable
+            self.undecodable,
+            self.discarded_bytes
         );
         Ok(SitlReport {
             episodes: outcomes,
             counters: c,
             timeouts: self.timeouts,
             undecodable: self.undecodable,
+            discarded_bytes: self.discarded_bytes,
         })
     }
 
@@ -496,7 +520,6 @@ impl Runner<'_> {
         loop {
             let burst = world.burst(env);
             self.links.send(&burst);
-            self.heartbeat(world, true);
             if env.done() {
                 return Ok(());
             }
@@ -537,11 +560,16 @@ impl Runner<'_> {
                     break;
                 }
                 if now >= self.next_heartbeat {
-                    self.heartbeat(world, false);
+                    self.heartbeat(env, world);
                     if lockstep {
                         // A peer that lost (or missed) the burst gets it again.
                         let burst = world.burst(env);
                         self.links.send(&burst);
+                    } else {
+                        // Real-time slots last seconds: the vehicles' state at 1 Hz, so an
+                        // agent's own position is never older than its telemetry timeout.
+                        let tel = world.telemetry(env);
+                        self.links.send(&tel);
                     }
                 }
                 let until = deadline.min(self.next_heartbeat);
@@ -569,15 +597,22 @@ impl Runner<'_> {
         }
     }
 
-    fn heartbeat(&mut self, world: &mut SitlWorld, reset: bool) {
-        let hb = world.heartbeats();
-        self.links.send(&hb);
+    /// The scheduled 1 Hz round: every vehicle's HEARTBEAT and the task server's MISSION.
+    fn heartbeat(&mut self, env: &Env, world: &mut SitlWorld) {
+        self.send_heartbeats(env, world);
         let now = Instant::now();
-        self.next_heartbeat = if reset || self.next_heartbeat + HEARTBEAT <= now {
+        self.next_heartbeat = if self.next_heartbeat + HEARTBEAT <= now {
             now + HEARTBEAT
         } else {
             self.next_heartbeat + HEARTBEAT
         };
+    }
+
+    /// HEARTBEATs and MISSION now, outside the schedule (which an extra round must not move).
+    fn send_heartbeats(&mut self, env: &Env, world: &mut SitlWorld) {
+        let mut msgs = world.heartbeats();
+        msgs.push(world.mission(env));
+        self.links.send(&msgs);
     }
 
     /// Waits for one event until `until` and handles it; fails once the server is stopped.
@@ -637,16 +672,24 @@ impl Runner<'_> {
                 self.warn
                     .warn("undecodable", || format!("{link}: ignored frame: {error}"));
             }
+            Event::Discarded { link, bytes } => {
+                self.discarded_bytes += bytes;
+                self.warn.warn("discarded", || {
+                    format!("{link}: discarded {bytes} bytes that are no valid MAVLink frame")
+                });
+            }
             Event::Peer { link, addr } => {
-                eprintln!("sitl: {link}: peer {addr}");
+                self.warn.note("peer", || format!("{link}: peer {addr}"));
                 // A new peer gets the current slot at once (a repeat is harmless for the others:
-                // agents act once per slot).
+                // agents act once per slot) without moving the 1 Hz schedule of the others.
                 self.peers_seen = true;
-                self.heartbeat(world, false);
+                self.send_heartbeats(env, world);
                 let burst = world.burst(env);
                 self.links.send(&burst);
             }
-            Event::Closed { link, addr } => eprintln!("sitl: {link}: {addr} disconnected"),
+            Event::Closed { link, addr } => self
+                .warn
+                .note("disconnect", || format!("{link}: {addr} disconnected")),
         }
         if !self.peers_seen && self.links.any_peer() {
             self.peers_seen = true;
@@ -662,19 +705,69 @@ fn later(base: Instant, d: Duration) -> Instant {
         .unwrap_or(base)
 }
 
-/// Decodes every MAVLink 1 or 2 frame of one datagram; frames with bad CRCs and stray bytes are
-/// skipped by the reader.
-fn decode_datagram(bytes: &[u8], mut on_error: impl FnMut(String)) -> Vec<(MavHeader, MavMessage)> {
+/// What [`decode_bytes`] found in a buffer.
+#[derive(Default)]
+struct Decoded {
+    /// The decoded messages.
+    msgs: Vec<(MavHeader, MavMessage)>,
+    /// CRC-valid frames that did not parse.
+    errors: Vec<String>,
+    /// Bytes before `used` that were no valid frame.
+    discarded: usize,
+    /// End of the last valid frame: the bytes after it may start a frame not yet complete.
+    used: usize,
+}
+
+fn raw_frame(raw: &MAVLinkMessageRaw) -> &[u8] {
+    match raw {
+        MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
+        MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+    }
+}
+
+/// Decodes every MAVLink 1 or 2 frame of `bytes` and counts the bytes that belong to none
+/// (garbage, frames with bad CRCs or of unknown message ids, which the reader skips).
+fn decode_bytes(bytes: &[u8]) -> Decoded {
     let mut reader = MavlinkReader::new(bytes);
-    let mut out = Vec::new();
+    let mut out = Decoded::default();
     loop {
-        match reader.read_any_message::<MavMessage>() {
-            Ok(m) => out.push(m),
-            Err(MessageReadError::Parse(e)) => on_error(e.to_string()),
+        match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => {
+                let frame = raw_frame(&raw);
+                // The frame's place in the buffer: the first copy after the previous frame.
+                let at = bytes[out.used..]
+                    .windows(frame.len().max(1))
+                    .position(|w| w == frame)
+                    .map_or(out.used, |p| out.used + p);
+                out.discarded += at - out.used;
+                out.used = (at + frame.len()).min(bytes.len());
+                let header = MavHeader {
+                    system_id: raw.system_id(),
+                    component_id: raw.component_id(),
+                    sequence: raw.sequence(),
+                };
+                match <MavMessage as mavlink::Message>::parse(
+                    raw.version(),
+                    raw.message_id(),
+                    raw.payload(),
+                ) {
+                    Ok(m) => out.msgs.push((header, m)),
+                    Err(e) => out.errors.push(e.to_string()),
+                }
+            }
+            Err(MessageReadError::Parse(e)) => out.errors.push(e.to_string()),
             Err(MessageReadError::Io(_)) => break,
         }
     }
     out
+}
+
+/// [`decode_bytes`] of a whole datagram: nothing is carried over, the tail after the last
+/// frame is discarded too. Returns the messages, parse errors and discarded bytes.
+fn decode_datagram(bytes: &[u8]) -> (Vec<(MavHeader, MavMessage)>, Vec<String>, usize) {
+    let d = decode_bytes(bytes);
+    let discarded = d.discarded + (bytes.len() - d.used);
+    (d.msgs, d.errors, discarded)
 }
 
 fn spawn_udp_reader(
@@ -692,8 +785,16 @@ fn spawn_udp_reader(
                     // Timeouts poll the stop flag; ICMP errors from departed peers are noise.
                     Err(_) => continue,
                 };
-                let mut errors = Vec::new();
-                let msgs = decode_datagram(&buf[..n], |e| errors.push(e));
+                let (msgs, errors, discarded) = decode_datagram(&buf[..n]);
+                if discarded > 0 {
+                    let ev = Event::Discarded {
+                        link: link.name.clone(),
+                        bytes: discarded as u64,
+                    };
+                    if tx.send(ev).is_err() {
+                        return;
+                    }
+                }
                 for error in errors {
                     let ev = Event::Undecodable {
                         link: link.name.clone(),
@@ -819,8 +920,11 @@ fn spawn_tcp_acceptor(
         })
 }
 
+/// Reads one TCP connection in chunks until it closes or the server stops. The stop flag is
+/// checked after every read (at most [`POLL`] apart), so a peer that keeps streaming garbage
+/// cannot hold the server open after its episodes.
 fn tcp_reader(
-    stream: TcpStream,
+    mut stream: TcpStream,
     id: u64,
     addr: SocketAddr,
     name: String,
@@ -828,31 +932,53 @@ fn tcp_reader(
     stop: Arc<AtomicBool>,
     conns: Arc<Mutex<Vec<TcpConn>>>,
 ) {
-    let mut reader = MavlinkReader::new(stream);
+    use std::io::Read;
+    let mut buf: Vec<u8> = Vec::with_capacity(TCP_CHUNK + MAX_FRAME);
+    let mut chunk = vec![0u8; TCP_CHUNK];
     while !stop.load(Ordering::Relaxed) {
-        match reader.read_any_message::<MavMessage>() {
-            Ok(m) => {
-                if tx.send(Event::Message(Box::new(m))).is_err() {
-                    return;
-                }
-            }
-            Err(MessageReadError::Parse(e)) => {
-                let ev = Event::Undecodable {
-                    link: name.clone(),
-                    error: e.to_string(),
-                };
-                if tx.send(ev).is_err() {
-                    return;
-                }
-            }
-            Err(MessageReadError::Io(e))
+        let n = match stream.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e)
                 if matches!(
                     e.kind(),
                     io::ErrorKind::WouldBlock
                         | io::ErrorKind::TimedOut
                         | io::ErrorKind::Interrupted
-                ) => {}
-            Err(MessageReadError::Io(_)) => break,
+                ) =>
+            {
+                continue
+            }
+            Err(_) => break,
+        };
+        buf.extend_from_slice(&chunk[..n]);
+        let d = decode_bytes(&buf);
+        // Keep what may be the start of a frame not yet complete; older bytes are garbage.
+        let keep_from = d.used.max(buf.len().saturating_sub(MAX_FRAME));
+        let discarded = d.discarded + (keep_from - d.used);
+        buf.drain(..keep_from);
+        if discarded > 0 {
+            let ev = Event::Discarded {
+                link: name.clone(),
+                bytes: discarded as u64,
+            };
+            if tx.send(ev).is_err() {
+                return;
+            }
+        }
+        for error in d.errors {
+            let ev = Event::Undecodable {
+                link: name.clone(),
+                error,
+            };
+            if tx.send(ev).is_err() {
+                return;
+            }
+        }
+        for m in d.msgs {
+            if tx.send(Event::Message(Box::new(m))).is_err() {
+                return;
+            }
         }
     }
     lock(&conns).retain(|c| c.id != id);
@@ -899,25 +1025,55 @@ mod tests {
         // A truncated frame at the end.
         let f = frame(true, 6, &hb);
         dgram.extend(&f[..f.len() / 2]);
-        let mut errors = Vec::new();
-        let got = decode_datagram(&dgram, |e| errors.push(e));
+        let (got, errors, discarded) = decode_datagram(&dgram);
         let ids: Vec<(u32, u32)> = got
             .iter()
             .map(|(h, m)| (h.system_id, mavlink::Message::message_id(m)))
             .collect();
         assert_eq!(ids, vec![(3, 0), (4, 2)]);
         assert!(errors.is_empty(), "{errors:?}");
-        assert!(decode_datagram(b"", |_| ()).is_empty());
+        // Issue 9 item 14: everything but the two good frames is counted as discarded.
+        let good = frame(true, 3, &hb).len() + frame(false, 4, &st).len();
+        assert_eq!(discarded, dgram.len() - good);
+        assert_eq!(decode_datagram(b"").2, 0);
+    }
+
+    /// Issue 9 item 14: 100 CRC-corrupted frames are 100 frames' worth of discarded bytes.
+    #[test]
+    fn corrupted_frames_are_counted() {
+        let st = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            time_unix_usec: 0,
+            time_boot_ms: 42,
+        });
+        let mut total = 0;
+        for i in 0..100u8 {
+            let mut bad = frame(true, 5, &st);
+            let at = 10 + usize::from(i) % (bad.len() - 10);
+            bad[at] ^= 0x5a;
+            let (msgs, _, discarded) = decode_datagram(&bad);
+            assert!(msgs.is_empty());
+            assert_eq!(discarded, bad.len());
+            total += discarded;
+        }
+        assert!(total >= 100 * 12);
+        // Split across reads of a stream: a frame cut in two is kept, not discarded.
+        let good = frame(true, 5, &st);
+        let mut bytes = b"garbage".to_vec();
+        bytes.extend(&good[..5]);
+        let d = decode_bytes(&bytes);
+        assert!(d.msgs.is_empty());
+        assert_eq!(d.used, 0);
     }
 
     proptest! {
         #[test]
         fn any_bytes_decode_without_panicking(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
-            let _ = decode_datagram(&bytes, |_| ());
+            let (_, _, n) = decode_datagram(&bytes);
+            prop_assert!(n <= bytes.len());
             // Nor with a valid frame after the garbage (which may or may not survive it).
             let mut d = bytes.clone();
             d.extend(frame(true, 9, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())));
-            let _ = decode_datagram(&d, |_| ());
+            let _ = decode_datagram(&d);
         }
     }
 
@@ -951,6 +1107,7 @@ mod tests {
             counters: Default::default(),
             timeouts: 0,
             undecodable: 0,
+            discarded_bytes: 0,
         };
         assert!(rep.mean().is_none());
         rep.episodes.push(outcome(1.0, 0.25));
