@@ -153,6 +153,9 @@ enum BenchWhat {
         /// Environments per thread in the parallel measurement, stepped round-robin.
         #[arg(long, default_value_t = 16)]
         envs_per_thread: usize,
+        /// Accept --threads above the number of cores.
+        #[arg(long)]
+        allow_threads_above_cores: bool,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -581,15 +584,17 @@ fn run(cli: Cli) -> Result<()> {
                     steps,
                     threads,
                     envs_per_thread,
+                    allow_threads_above_cores,
                     json,
                 },
         } => {
-            let env = scenario.env()?;
             let threads = threads.unwrap_or_else(|| {
                 std::thread::available_parallelism()
                     .map(|n| n.get())
                     .unwrap_or(1)
             });
+            bench::check_counts(threads, envs_per_thread, allow_threads_above_cores)?;
+            let env = scenario.env()?;
             let single = bench::env_steps_per_second(&env, steps, 1, 1)
                 .context("single-thread measurement")?;
             let multi = bench::env_steps_per_second(&env, steps, threads, envs_per_thread)

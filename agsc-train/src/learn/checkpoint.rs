@@ -36,13 +36,23 @@ pub enum CheckpointError {
         source: std::io::Error,
     },
     /// The file is not a checkpoint, is truncated, or fails its checksum.
-    #[error("{path}: corrupt checkpoint: {reason}")]
+    #[error("{}: corrupt {}: {reason}", .path.display(), file_kind(.path))]
     Corrupt {
         /// The file.
         path: PathBuf,
         /// What is wrong.
         reason: String,
     },
+}
+
+/// What a file read by this module is, for messages: the run's checkpoint or a policy file
+/// (`best-policy.bin`, `final-policy.bin`), which share the envelope format.
+fn file_kind(path: &Path) -> &'static str {
+    if path.file_name().and_then(|n| n.to_str()) == Some(CHECKPOINT_FILE) {
+        "checkpoint"
+    } else {
+        "policy file"
+    }
 }
 
 /// One env's resumable progress: the seed of its last reset and the actions since.

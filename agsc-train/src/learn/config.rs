@@ -181,9 +181,23 @@ pub struct TrainConfig {
     pub value_norm_beta: f64,
     /// Write a checkpoint every this many updates (and always at the end). Default 10.
     pub checkpoint_every: u64,
-    /// Worker threads (0 = all cores). Default 0.
+    /// Worker threads (0 = all cores). Default 0. More than the machine's cores is refused
+    /// unless `allow_threads_above_cores` is set; never more than [`MAX_THREADS`].
     pub threads: usize,
+    /// Accept `threads` above the number of cores (oversubscription). Default false.
+    pub allow_threads_above_cores: bool,
 }
+
+/// Most parallel environments a configuration may ask for.
+pub const MAX_ENVS: usize = 1024;
+/// Largest `t_horizon` (transitions per update; the rollout buffer grows with it).
+pub const MAX_T_HORIZON: usize = 65_536;
+/// Widest hidden layer (`width`, `eoi_width`): parameters grow with its square.
+pub const MAX_WIDTH: usize = 2048;
+/// Most epochs per update (`k_epochs`, `w_epochs`).
+pub const MAX_EPOCHS: usize = 1000;
+/// Most worker threads, even with `allow_threads_above_cores`.
+pub const MAX_THREADS: usize = 256;
 
 impl Default for TrainConfig {
     fn default() -> Self {
@@ -223,6 +237,7 @@ impl Default for TrainConfig {
             value_norm_beta: 0.99999,
             checkpoint_every: 10,
             threads: 0,
+            allow_threads_above_cores: false,
         }
     }
 }
@@ -298,17 +313,20 @@ impl TrainConfig {
         })
     }
 
-    /// Checks ranges and consistency.
+    /// Checks ranges and consistency: every float finite and in its documented range, every
+    /// count and size within the bounds above (checked before anything is allocated).
     ///
     /// # Errors
     /// [`ConfigError::Invalid`] naming the offending field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         self.campus()?;
+        self.validate_floats()?;
+        self.validate_sizes()?;
         if self.envs == 0 {
             return bad("envs must be at least 1".into());
         }
-        if self.t_horizon == 0 || self.t_horizon % self.envs != 0 {
+        if self.t_horizon == 0 || !self.t_horizon.is_multiple_of(self.envs) {
             return bad(format!(
                 "t_horizon ({}) must be a positive multiple of envs ({})",
                 self.t_horizon, self.envs
@@ -340,6 +358,75 @@ impl TrainConfig {
                 self.hcopo_sqrt2_scale,
             )
             .map_err(|e| ConfigError::Invalid(format!("hcopo_phi_deg / hcopo_theta_deg: {e}")))?;
+        }
+        Ok(())
+    }
+
+    fn validate_floats(&self) -> Result<(), ConfigError> {
+        // (name, value, lowest, lowest included, highest)
+        let checks: [(&str, f64, f64, bool, f64); 15] = [
+            ("actor_lr", f64::from(self.actor_lr), 0.0, false, 1.0),
+            ("critic_lr", f64::from(self.critic_lr), 0.0, false, 1.0),
+            ("eoi_lr", f64::from(self.eoi_lr), 0.0, false, 1.0),
+            ("lcf_lr", self.lcf_lr, 0.0, false, 1.0),
+            ("critic_l2", f64::from(self.critic_l2), 0.0, true, 1.0e3),
+            ("entropy_coef", self.entropy_coef, 0.0, true, 1.0e3),
+            ("entropy_decay", self.entropy_decay, 0.0, false, 1.0),
+            ("actor_grad_clip", self.actor_grad_clip, 0.0, false, 1.0e9),
+            ("eoi_coef", self.eoi_coef, 0.0, true, 1.0e3),
+            ("eoi_coef_decay", self.eoi_coef_decay, 0.0, false, 1.0),
+            ("eoi_entropy", self.eoi_entropy, 0.0, true, 1.0e3),
+            ("value_norm_beta", self.value_norm_beta, 0.0, false, 1.0),
+            ("hcopo_phi_deg", self.hcopo_phi_deg, 0.0, true, 90.0),
+            ("hcopo_theta_deg", self.hcopo_theta_deg, 0.0, true, 360.0),
+            ("gamma", f64::from(self.gamma), 0.0, false, 1.0),
+        ];
+        for (name, v, lo, lo_in, hi) in checks {
+            let above = if lo_in { v >= lo } else { v > lo };
+            if !(v.is_finite() && above && v <= hi) {
+                let open = if lo_in { '[' } else { '(' };
+                return Err(ConfigError::Invalid(format!(
+                    "{name} = {v} must be a finite number in {open}{lo}, {hi}]"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_sizes(&self) -> Result<(), ConfigError> {
+        let counts: [(&str, usize, usize); 7] = [
+            ("envs", self.envs, MAX_ENVS),
+            ("t_horizon", self.t_horizon, MAX_T_HORIZON),
+            ("width", self.width, MAX_WIDTH),
+            ("eoi_width", self.eoi_width, MAX_WIDTH),
+            ("k_epochs", self.k_epochs, MAX_EPOCHS),
+            ("w_epochs", self.w_epochs, MAX_EPOCHS),
+            (
+                "minibatch",
+                self.minibatch.max(self.eoi_minibatch),
+                MAX_T_HORIZON,
+            ),
+        ];
+        for (name, v, max) in counts {
+            if v > max {
+                return Err(ConfigError::Invalid(format!(
+                    "{name} = {v} is above the limit of {max}"
+                )));
+            }
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if self.threads > MAX_THREADS {
+            return Err(ConfigError::Invalid(format!(
+                "threads = {} is above the limit of {MAX_THREADS}",
+                self.threads
+            )));
+        }
+        if self.threads > cores && !self.allow_threads_above_cores {
+            return Err(ConfigError::Invalid(format!(
+                "threads = {} is more than this machine's {cores} cores; set \
+                 allow_threads_above_cores = true to oversubscribe",
+                self.threads
+            )));
         }
         Ok(())
     }
@@ -377,6 +464,68 @@ mod tests {
             ..d
         };
         assert!(bad.validate().is_err());
+    }
+
+    /// Issue 9 item 3: every float of the configuration is validated (`actor_lr = inf` used to
+    /// train to the end with null losses).
+    #[test]
+    fn non_finite_and_out_of_range_floats_are_refused() {
+        for (text, field) in [
+            ("actor_lr = inf", "actor_lr"),
+            ("critic_lr = nan", "critic_lr"),
+            ("actor_lr = -1e-3", "actor_lr"),
+            ("lcf_lr = 0.0", "lcf_lr"),
+            ("entropy_coef = -inf", "entropy_coef"),
+            ("entropy_decay = 1.5", "entropy_decay"),
+            ("actor_grad_clip = 0.0", "actor_grad_clip"),
+            ("eoi_coef = nan", "eoi_coef"),
+            ("value_norm_beta = 1.5", "value_norm_beta"),
+            ("critic_l2 = inf", "critic_l2"),
+            ("eoi_lr = inf", "eoi_lr"),
+            ("hcopo_phi_deg = nan", "hcopo_phi_deg"),
+        ] {
+            let c: TrainConfig = toml::from_str(text).unwrap();
+            let e = c.validate().unwrap_err().to_string();
+            assert!(
+                e.contains(field) && e.contains("finite number"),
+                "{text}: {e}"
+            );
+        }
+    }
+
+    /// Issue 9 item 9: sizes and counts are bounded before anything is allocated
+    /// (`width = 100000` used to abort allocating 40 GB, `threads = 100000` to spawn threads
+    /// until the process died).
+    #[test]
+    fn sizes_and_thread_counts_are_bounded() {
+        for (text, field) in [
+            ("width = 100000", "width"),
+            ("eoi_width = 100000", "eoi_width"),
+            ("envs = 1048576\nt_horizon = 1048576", "envs"),
+            ("k_epochs = 1000000", "k_epochs"),
+            ("threads = 100000", "threads"),
+            (
+                "threads = 100000\nallow_threads_above_cores = true",
+                "threads",
+            ),
+        ] {
+            let c: TrainConfig = toml::from_str(text).unwrap();
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field) && e.contains("limit"), "{text}: {e}");
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let c = TrainConfig {
+            threads: cores + 1,
+            ..TrainConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("allow_threads_above_cores"), "{e}");
+        TrainConfig {
+            allow_threads_above_cores: true,
+            ..c
+        }
+        .validate()
+        .unwrap();
     }
 
     #[test]

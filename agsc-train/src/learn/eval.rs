@@ -69,21 +69,32 @@ pub fn episode(
     })
 }
 
+/// Most stochastic episodes one evaluation runs (about 1.5 h of episodes on one core).
+pub const MAX_EVAL_EPISODES: usize = 100_000;
+
 /// The deterministic episode plus `n` stochastic ones (seeded from `seed`).
 ///
 /// # Errors
-/// As [`episode`].
+/// [`TrainError::Config`] for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
+/// allocated), or a refused step as in [`episode`].
 pub fn evaluate(
     agents: &[Agent],
     template: &Env,
     n: usize,
     seed: u64,
-) -> Result<(EvalReport, ActionFile), StepError> {
+) -> Result<(EvalReport, ActionFile), super::train::TrainError> {
+    if n > MAX_EVAL_EPISODES {
+        return Err(super::config::ConfigError::Invalid(format!(
+            "--episodes {n} is above the limit of {MAX_EVAL_EPISODES} stochastic episodes"
+        ))
+        .into());
+    }
     let mut env = template.clone();
     let file = episode(agents, &mut env, 0, None)?;
     let m = env.metrics();
     let returns = env.returns().to_vec();
-    let mut lambdas = Vec::with_capacity(n);
+    // Grows with the episodes actually run; `n` only bounds it.
+    let mut lambdas = Vec::new();
     for ep in 0..n {
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed, 2022));
         rng.set_stream(ep as u64);

@@ -82,6 +82,7 @@ pub mod optim;
 pub mod policy;
 pub mod ppo;
 pub mod rollout;
+pub mod rundir;
 pub mod special;
 pub mod train;
 

@@ -224,5 +224,18 @@ pub fn load(dir: &Path, which: Which) -> Result<RunPolicy, TrainError> {
             sc.campus.name()
         )));
     }
+    if let Some((k, i)) = agents.iter().enumerate().find_map(|(k, a)| {
+        a.actor
+            .params
+            .iter()
+            .position(|v| !v.is_finite())
+            .map(|i| (k, i))
+    }) {
+        return Err(TrainError::Mismatch(format!(
+            "{}: actor {k} has a non-finite weight (parameter {i}): the run diverged; \
+             refusing to evaluate or export it",
+            path.display()
+        )));
+    }
     Ok(RunPolicy { path, cfg, agents })
 }

@@ -67,6 +67,23 @@ pub enum TrainError {
     /// The checkpoint does not fit the environment (e.g. another campus).
     #[error("{0}")]
     Mismatch(String),
+    /// The run directory is locked by another trainer.
+    #[error(transparent)]
+    Locked(#[from] super::rundir::LockError),
+    /// A loss or a parameter became NaN or infinite: the run stopped before writing anything
+    /// of that update, so the run directory keeps its last good checkpoint.
+    #[error(
+        "update {update}: {what} is not finite; training stopped, the run directory keeps the \
+         checkpoint of update {kept} (lower the learning rates or check the configuration)"
+    )]
+    NonFinite {
+        /// The update that produced it (1-based).
+        update: u64,
+        /// Which quantity.
+        what: String,
+        /// Update of the last checkpoint written (0: none).
+        kept: u64,
+    },
 }
 
 /// Metrics of a finished training episode.
@@ -320,6 +337,19 @@ impl Trainer {
         self.best_lambda
     }
 
+    /// The first network parameter (actor or critic) that is NaN or infinite, named.
+    pub fn non_finite_parameter(&self) -> Option<String> {
+        for (k, a) in self.agents.iter().enumerate() {
+            if let Some(i) = a.actor.params.iter().position(|v| !v.is_finite()) {
+                return Some(format!("actor parameter {i} of agent {k}"));
+            }
+            if let Some(i) = a.critics.params.iter().position(|v| !v.is_finite()) {
+                return Some(format!("critic parameter {i} of agent {k}"));
+            }
+        }
+        None
+    }
+
     fn end_round(&mut self) {
         self.rounds += 1;
         let n = self.venv.envs.len();
@@ -552,8 +582,31 @@ impl Trainer {
             b.set_position(self.updates * self.cfg.t_horizon as u64);
             b
         });
+        let mut kept = self.updates;
+        if let Some(what) = self.non_finite_parameter() {
+            return Err(TrainError::NonFinite {
+                update: self.updates,
+                what,
+                kept,
+            });
+        }
         while self.updates < total {
             let line = self.iterate()?;
+            // Nothing of an update with a non-finite loss or parameter reaches the disk.
+            let bad_stats = line.agents.iter().enumerate().find_map(|(k, a)| {
+                let finite = a.actor_loss.is_finite()
+                    && a.entropy.is_finite()
+                    && a.actor_grad_norm.is_finite()
+                    && a.critic_loss.iter().all(|c| c.is_finite());
+                (!finite).then(|| format!("the loss of agent {k}"))
+            });
+            if let Some(what) = bad_stats.or_else(|| self.non_finite_parameter()) {
+                return Err(TrainError::NonFinite {
+                    update: self.updates,
+                    what,
+                    kept,
+                });
+            }
             if let Some((p, f)) = &mut log {
                 let s = serde_json::to_string(&line).unwrap_or_default();
                 writeln!(f, "{s}").map_err(|source| TrainError::Io {
@@ -574,8 +627,9 @@ impl Trainer {
                 if let Some(snap) = self.new_best.take() {
                     policy::write(&d.join(BEST_POLICY_FILE), &self.cfg, &snap)?;
                 }
-                if self.updates % self.cfg.checkpoint_every == 0 || self.updates == total {
+                if self.updates.is_multiple_of(self.cfg.checkpoint_every) || self.updates == total {
                     self.save(d)?;
+                    kept = self.updates;
                 }
                 if self.updates == total {
                     let snap = Snapshot::of(
@@ -651,6 +705,17 @@ pub fn reward_streams(
             }
         })
         .collect()
+}
+
+/// Locks an existing run directory (a missing one is named as such).
+fn lock_existing(dir: &Path) -> Result<super::rundir::RunLock, TrainError> {
+    if !dir.is_dir() {
+        return Err(TrainError::Io {
+            path: dir.to_path_buf(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such run directory"),
+        });
+    }
+    Ok(super::rundir::RunLock::acquire(dir)?)
 }
 
 /// Creates (if needed) a run directory and writes its `config.toml`.
@@ -811,6 +876,8 @@ pub fn template_env(cfg: &TrainConfig) -> Result<Env, TrainError> {
 /// run, or any training error.
 pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
     if let Some(dir) = &req.resume {
+        // Held until the run returns: a second trainer on this directory is refused.
+        let _lock = lock_existing(dir)?;
         let (mut cfg, state) = checkpoint::read(&dir.join(CHECKPOINT_FILE))?;
         let clash = |what: &str| {
             TrainError::Config(ConfigError::Invalid(format!(
@@ -831,6 +898,13 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
             return Err(clash("envs"));
         }
         if let Some(s) = req.steps {
+            if s < cfg.steps {
+                return Err(TrainError::Config(ConfigError::Invalid(format!(
+                    "--steps {s} is below the resumed run's budget of {} ({} transitions done); \
+                     --steps may only raise it; the run is left untouched",
+                    cfg.steps, state.total_steps
+                ))));
+            }
             cfg.steps = s;
         }
         let env = template_env(&cfg)?;
@@ -868,6 +942,12 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
             cfg.seed
         ))
     });
+    std::fs::create_dir_all(&dir).map_err(|source| TrainError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    // Taken before the directory is inspected, held until the run returns.
+    let _lock = super::rundir::RunLock::acquire(&dir)?;
     if dir.join(CHECKPOINT_FILE).exists() {
         return Err(TrainError::Config(ConfigError::Invalid(format!(
             "{} already holds a run; use --resume {} or another --out",
