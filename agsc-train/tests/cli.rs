@@ -461,3 +461,68 @@ fn train_and_eval_errors_name_the_file() {
     assert!(!o.status.success() && stderr(&o).contains("checkpoint.bin"));
     std::fs::remove_dir_all(&empty).unwrap();
 }
+
+// ---- issue 9 item 16: error messages ------------------------------------------------------
+
+/// Each cause is printed once ("Is a directory" used to appear twice, "UGV choice … is out of
+/// range" three times).
+#[test]
+fn errors_print_each_cause_once() {
+    let dir = std::env::temp_dir();
+    let o = agsc(&["replay", "--actions", dir.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert_eq!(e.matches("Is a directory").count(), 1, "{e}");
+    let good = std::fs::read_to_string(episode("purdue-scripted-a.csv")).unwrap();
+    let mut lines: Vec<String> = good.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[3].split(',').map(String::from).collect();
+    let last = cells.len() - 1;
+    cells[last] = "10".into();
+    lines[3] = cells.join(",");
+    let e = replay_err(&(lines.join("\n") + "\n"), "choice10.csv");
+    assert_eq!(e.matches("out of range").count(), 1, "{e}");
+}
+
+/// A huge one-line file is quoted as a short excerpt, not whole.
+#[test]
+fn errors_quote_excerpts_of_huge_lines() {
+    let line = "x".repeat(1 << 20);
+    let e = replay_err(&line, "huge.csv");
+    assert!(e.len() < 2000, "{} bytes of stderr", e.len());
+    assert!(
+        e.contains("1048576 characters"),
+        "{}",
+        &e[..e.len().min(400)]
+    );
+}
+
+/// An action file with a UTF-8 byte-order mark is accepted, like `human.csv`.
+#[test]
+fn action_files_with_a_bom_are_accepted() {
+    let good = std::fs::read_to_string(episode("purdue-scripted-a.csv")).unwrap();
+    let p = tmp_file("bom.csv", &format!("\u{feff}{good}"));
+    let o = agsc(&["replay", "--actions", p.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let plain = agsc(&[
+        "replay",
+        "--actions",
+        episode("purdue-scripted-a.csv").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(o.stdout, plain.stdout);
+}
+
+/// An endless input is refused after a bounded read (`--actions /dev/zero` used to grow to
+/// gigabytes before failing).
+#[test]
+fn endless_inputs_are_refused_after_a_bounded_read() {
+    if !Path::new("/dev/zero").exists() {
+        return;
+    }
+    let t = std::time::Instant::now();
+    let o = agsc(&["replay", "--actions", "/dev/zero"]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("/dev/zero") && e.contains("larger than"), "{e}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(20));
+}

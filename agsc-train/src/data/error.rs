@@ -34,6 +34,21 @@ impl fmt::Display for ValueIssue {
     }
 }
 
+/// Longest excerpt of a file's text quoted in a message.
+pub const EXCERPT_CHARS: usize = 120;
+
+/// `text` quoted for a message, cut to [`EXCERPT_CHARS`] characters (with the full length
+/// stated) so that a huge one-line file does not end up whole on stderr.
+pub fn excerpt(text: &str) -> String {
+    let n = text.chars().count();
+    if n <= EXCERPT_CHARS {
+        format!("{text:?}")
+    } else {
+        let head: String = text.chars().take(EXCERPT_CHARS).collect();
+        format!("{head:?}… ({n} characters)")
+    }
+}
+
 fn missing_note(missing: Option<&str>) -> String {
     match missing {
         Some(c) => format!(" (column `{c}` is missing)"),
@@ -68,7 +83,7 @@ pub enum DataError {
     // ---- human.csv
     // ---------------------------------------------------------------------------------------
     /// The first line is not exactly the expected header.
-    #[error("{}: line {line}: header is {found:?}, expected {expected:?}", .path.display())]
+    #[error("{}: line {line}: header is {}, expected {expected:?}", .path.display(), excerpt(.found))]
     CsvHeader {
         path: PathBuf,
         line: usize,
@@ -91,7 +106,7 @@ pub enum DataError {
     },
 
     /// A cell does not hold an acceptable value.
-    #[error("{}: line {line}, column `{column}`: value {value:?} {issue}", .path.display())]
+    #[error("{}: line {line}, column `{column}`: value {} {issue}", .path.display(), excerpt(.value))]
     CsvValue {
         path: PathBuf,
         line: usize,

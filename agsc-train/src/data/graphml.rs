@@ -56,11 +56,26 @@ pub fn parse_graphml(text: &str, path: &Path) -> Result<RoadGraph, DataError> {
             path: path.to_path_buf(),
         });
     }
-    let doc = Document::parse(text).map_err(|e| DataError::Xml {
-        path: path.to_path_buf(),
-        line: e.pos().row,
-        column: e.pos().col,
-        message: e.to_string(),
+    let doc = Document::parse(text).map_err(|e| {
+        // roxmltree reports a truncated document at 1:1; the problem is at its end.
+        let (line, column) = if matches!(e, roxmltree::Error::UnexpectedEndOfStream) {
+            let line = text.lines().count().max(1);
+            let last = if text.ends_with('\n') {
+                ""
+            } else {
+                text.lines().last().unwrap_or("")
+            };
+            let line = if text.ends_with('\n') { line + 1 } else { line };
+            (line, last.chars().count() + 1)
+        } else {
+            (e.pos().row as usize, e.pos().col as usize)
+        };
+        DataError::Xml {
+            path: path.to_path_buf(),
+            line: u32::try_from(line).unwrap_or(u32::MAX),
+            column: u32::try_from(column).unwrap_or(u32::MAX),
+            message: e.to_string(),
+        }
     })?;
     let cx = Cx { doc: &doc, path };
 
@@ -424,6 +439,27 @@ mod tests {
         assert_names(&err, &["line 3", "not valid XML"]);
         let err = parse_graphml("hello", p()).unwrap_err();
         assert!(matches!(err, DataError::Xml { line: 1, .. }), "{err:?}");
+    }
+
+    /// Issue 9 item 16: a truncated file is reported where it ends, not at line 1, column 1.
+    #[test]
+    fn truncated_graphml_is_reported_at_its_end() {
+        let full = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../data/purdue/map.graphml"
+        ))
+        .unwrap();
+        let mut cut = full.len() / 2;
+        while !full.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        let text = &full[..cut];
+        let err = parse_graphml(text, p()).unwrap_err();
+        let want_line = text.lines().count() as u32;
+        assert!(
+            matches!(err, DataError::Xml { line, .. } if line == want_line),
+            "{err:?} (the text has {want_line} lines)"
+        );
     }
 
     #[test]

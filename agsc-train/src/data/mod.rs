@@ -12,7 +12,7 @@ mod poi;
 
 use std::path::Path;
 
-pub use error::{DataError, ValueIssue};
+pub use error::{excerpt, DataError, ValueIssue, EXCERPT_CHARS};
 pub use graphml::{parse_graphml, RoadEdge, RoadGraph, RoadNode, GRAPHML_NS};
 pub use grid::{parse_grid_table, GridTable};
 pub use poi::{parse_pois, PoiRecord, POI_HEADER};
@@ -53,10 +53,34 @@ pub fn load_campus_dir(dir: &Path) -> Result<CampusFiles, DataError> {
     Ok(CampusFiles { pois, graph, grid })
 }
 
+/// Largest campus data file read (the real ones are below 1 MB).
+pub const MAX_DATA_FILE_BYTES: u64 = 256 << 20;
+
 fn read(path: &Path) -> Result<String, DataError> {
-    std::fs::read_to_string(path).map_err(|source| DataError::Io {
+    read_capped(path, MAX_DATA_FILE_BYTES).map_err(|source| DataError::Io {
         path: path.to_path_buf(),
         source,
+    })
+}
+
+/// Reads a UTF-8 text file of at most `max` bytes; a longer one (or an endless one such as
+/// `/dev/zero`) is an `InvalidData` error after reading `max + 1` bytes, not a memory blow-up.
+pub fn read_capped(path: &Path, max: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let f = std::fs::File::open(path)?;
+    let mut bytes = Vec::new();
+    f.take(max.saturating_add(1)).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("file is larger than {max} bytes"),
+        ));
+    }
+    String::from_utf8(bytes).map_err(|_| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "stream did not contain valid UTF-8",
+        )
     })
 }
 

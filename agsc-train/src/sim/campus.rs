@@ -34,6 +34,17 @@ pub enum CampusError {
         /// The grid table file.
         path: PathBuf,
     },
+    /// The files describe another area than the campus they are loaded for (e.g.
+    /// `--campus ncsu --data-dir data/purdue`).
+    #[error("{path}: not the {campus} dataset: {detail}")]
+    WrongCampus {
+        /// The campus asked for.
+        campus: &'static str,
+        /// The file whose content does not fit.
+        path: PathBuf,
+        /// What does not fit.
+        detail: String,
+    },
     /// Fewer PoIs in the file than the scenario needs.
     #[error("{path} has {got} PoIs, the scenario needs {need}")]
     TooFewPois {
@@ -81,6 +92,8 @@ pub struct CampusData {
     pub graph: RoadGraph,
     /// Directed road distances between grid nodes, row-major `[src·n + dst]`.
     pub grid_dist: Vec<f64>,
+    /// Where the PoIs were read from (named in errors).
+    pub poi_path: PathBuf,
 }
 
 /// The three files of a campus compiled into the binary, so `agsc` works from any directory.
@@ -126,14 +139,19 @@ impl CampusData {
             graph: data::parse_graphml(gt, Path::new(gp))?,
             grid: data::parse_grid_table(tt, Path::new(tp))?,
         };
-        CampusData::from_files(campus, files, Path::new(tp), k)
+        let mut c = CampusData::from_files(campus, files, Path::new(tp), k)?;
+        c.poi_path = PathBuf::from(pp);
+        Ok(c)
     }
 
     /// The campus from a directory holding `human.csv`, `map.graphml` and
     /// `pair_dis_dict_grid200.json`.
     pub fn from_dir(campus: Campus, dir: &Path, k: usize) -> Result<CampusData, CampusError> {
         let files = data::load_campus_dir(dir)?;
-        CampusData::from_files(campus, files, &dir.join("pair_dis_dict_grid200.json"), k)
+        let mut c =
+            CampusData::from_files(campus, files, &dir.join("pair_dis_dict_grid200.json"), k)?;
+        c.poi_path = dir.join(data::POI_FILE);
+        Ok(c)
     }
 
     /// Prepares parsed files. `grid_path` only names the table in errors.
@@ -166,6 +184,42 @@ impl CampusData {
                 x,
                 y,
             });
+        }
+        // The data must describe this campus: road-grid nodes (lon/lat through the campus
+        // frame) and PoIs (metres) inside its area, up to a margin of a quarter of the extent.
+        let (mx, my) = (frame.max_x(), frame.max_y());
+        let margin = 0.25 * mx.max(my);
+        let inside = |x: f64, y: f64| {
+            (-margin..=mx + margin).contains(&x) && (-margin..=my + margin).contains(&y)
+        };
+        let wrong = |path: PathBuf, detail: String| CampusError::WrongCampus {
+            campus: campus.name(),
+            path,
+            detail,
+        };
+        if let Some(g) = grid.iter().find(|g| !inside(g.x, g.y)) {
+            return Err(wrong(
+                grid_path.with_file_name("map.graphml"),
+                format!(
+                    "road-grid node {} lies at ({:.0} m, {:.0} m), outside the campus area \
+                     {mx:.0} m x {my:.0} m",
+                    g.osm_id, g.x, g.y
+                ),
+            ));
+        }
+        if let Some((i, p)) = files
+            .pois
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !inside(p.x, p.y))
+        {
+            return Err(wrong(
+                grid_path.with_file_name("human.csv"),
+                format!(
+                    "PoI {i} lies at ({:.0} m, {:.0} m), outside the campus area {mx:.0} m x {my:.0} m",
+                    p.x, p.y
+                ),
+            ));
         }
         let n = grid.len();
         let mut candidates = Vec::with_capacity(n * k);
@@ -205,6 +259,7 @@ impl CampusData {
             start_node,
             graph,
             grid_dist,
+            poi_path: grid_path.with_file_name("human.csv"),
         })
     }
 
@@ -218,7 +273,7 @@ impl CampusData {
     pub fn check_pois(&self, need: usize) -> Result<(), CampusError> {
         if self.pois.len() < need {
             return Err(CampusError::TooFewPois {
-                path: PathBuf::from(format!("data/{}/human.csv", self.campus.name())),
+                path: self.poi_path.clone(),
                 got: self.pois.len(),
                 need,
             });
@@ -240,4 +295,56 @@ pub fn nearest_node(graph: &RoadGraph, frame: &CampusFrame, x: f64, y: f64) -> u
         }
     }
     best.1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn data(campus: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data")
+            .join(campus)
+    }
+
+    /// Issue 9 item 4: a dataset of the other campus is refused (it used to run with
+    /// λ = ψ = κ = 0 and a UGV start 500+ km away).
+    #[test]
+    fn a_dataset_of_the_other_campus_is_refused() {
+        for (campus, dir) in [(Campus::Ncsu, "purdue"), (Campus::Purdue, "ncsu")] {
+            let e = CampusData::from_dir(campus, &data(dir), 10).unwrap_err();
+            assert!(matches!(e, CampusError::WrongCampus { .. }), "{e:?}");
+            let msg = e.to_string();
+            assert!(
+                msg.contains(&format!("not the {} dataset", campus.name()))
+                    && msg.contains(dir)
+                    && msg.contains("outside the campus area"),
+                "{msg}"
+            );
+        }
+        for c in Campus::ALL {
+            CampusData::from_dir(c, &data(c.name()), 10).unwrap();
+        }
+    }
+
+    /// Issue 9 item 16: a truncated `human.csv` under `--data-dir` is named by its real path
+    /// (it used to be reported as `data/purdue/human.csv`).
+    #[test]
+    fn too_few_pois_name_the_file_read() {
+        let dir = std::env::temp_dir().join(format!("agsc-campus-few-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in [data::GRAPH_FILE, data::GRID_FILE] {
+            std::fs::copy(data("purdue").join(f), dir.join(f)).unwrap();
+        }
+        let csv = std::fs::read_to_string(data("purdue").join(data::POI_FILE)).unwrap();
+        let short: Vec<&str> = csv.lines().take(11).collect();
+        std::fs::write(dir.join(data::POI_FILE), short.join("\n") + "\n").unwrap();
+        let c = CampusData::from_dir(Campus::Purdue, &dir, 10).unwrap();
+        let msg = c.check_pois(100).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(
+            msg.contains(&*dir.join(data::POI_FILE).to_string_lossy()),
+            "{msg}"
+        );
+    }
 }

@@ -29,7 +29,7 @@ pub enum ReplayError {
         source: std::io::Error,
     },
     /// The header line is not the expected one.
-    #[error("{path}: line 1: header must be `{expected}`, found `{found}`")]
+    #[error("{path}: line 1: header must be `{expected}`, found {}", crate::data::excerpt(.found))]
     Header {
         /// The file.
         path: PathBuf,
@@ -51,7 +51,7 @@ pub enum ReplayError {
         found: usize,
     },
     /// A field is not a valid number for its column.
-    #[error("{path}: line {line}, column `{column}`: `{value}` is not {what}")]
+    #[error("{path}: line {line}, column `{column}`: {} is not {what}", crate::data::excerpt(.value))]
     Value {
         /// The file.
         path: PathBuf,
@@ -122,15 +122,21 @@ pub fn header(num_uav: usize, num_ugv: usize) -> Vec<String> {
 }
 
 /// Reads an action file for U UAVs and G UGVs with exactly `slots` rows.
+/// Largest action file read (an episode of 100 rows is about 10 KB).
+pub const MAX_ACTION_FILE_BYTES: u64 = 16 << 20;
+
+/// Reads and parses an action file (at most [`MAX_ACTION_FILE_BYTES`]).
 pub fn read_action_file(
     path: &Path,
     num_uav: usize,
     num_ugv: usize,
     slots: usize,
 ) -> Result<ActionFile, ReplayError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ReplayError::Io {
-        path: path.to_path_buf(),
-        source,
+    let text = crate::data::read_capped(path, MAX_ACTION_FILE_BYTES).map_err(|source| {
+        ReplayError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
     parse_action_file(&text, path, num_uav, num_ugv, slots)
 }
@@ -145,6 +151,8 @@ pub fn parse_action_file(
 ) -> Result<ActionFile, ReplayError> {
     let cols = header(num_uav, num_ugv);
     let expected = cols.join(",");
+    // A UTF-8 byte-order mark (spreadsheet exports) is not part of the header.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
     let found = lines
         .next()
