@@ -1041,3 +1041,170 @@ fn udp_link_flies_one_slot_over_loopback() {
         }
     }
 }
+
+// ---- issue 9 item 5: the agent trusts only its peer and its mission ----------------------
+
+fn mission_message(policy: &Policy<'_>, tweak: impl FnOnce(&mut [f32; POI_CHUNK])) -> Inbound {
+    let b = policy.blob();
+    let campus = match b.scenario.campus {
+        "purdue" => 1.0,
+        "ncsu" => 2.0,
+        _ => f32::NAN,
+    };
+    let profile = match b.scenario.profile {
+        agsc_core::blob::Profile::Reference => 0.0,
+        agsc_core::blob::Profile::Paper => 1.0,
+    };
+    let mut data = [f32::NAN; POI_CHUNK];
+    data[..9].copy_from_slice(&[
+        1.0,
+        campus,
+        profile,
+        f32::from(b.dims.num_uav),
+        f32::from(b.dims.num_ugv),
+        f32::from(b.dims.num_poi),
+        100.0,
+        b.obs.max_x as f32,
+        b.obs.max_y as f32,
+    ]);
+    tweak(&mut data);
+    let mut name = [0u8; 10];
+    name[..7].copy_from_slice(b"MISSION");
+    Inbound::DebugFloatArray {
+        time_usec: 0,
+        array_id: 0,
+        name,
+        data,
+    }
+}
+
+/// A blob flown against a server announcing another mission (campus, PoI count, area) sends
+/// no setpoint and says what differs; a matching announcement changes nothing.
+#[test]
+fn a_mission_other_than_the_policys_is_refused() {
+    use agsc_infer::agent::MissionCheck;
+    let bytes = blob(AgentKind::Uav, Precision::F32);
+    let policy = Policy::from_bytes(&bytes).expect("valid");
+    let w = exact_world(7);
+    for (tweak, field) in [
+        (None, None),
+        (Some(5usize), Some("num_poi")),
+        (Some(1), Some("campus")),
+        (Some(7), Some("max_x")),
+    ] {
+        let mut agent = Box::new(
+            DefaultAgent::new(policy.clone(), AgentConfig::for_blob(policy.blob())).expect("fits"),
+        );
+        let m = mission_message(&policy, |d| {
+            if let Some(i) = tweak {
+                d[i] += 3.0;
+            }
+        });
+        assert!(agent.handle(&header(TASK_SERVER_SYSID, 1), &m, 0).is_none());
+        let mut link = new_link(64);
+        link.reader_mut()
+            .push(&burst(&policy, &w, 0, Omit::default()));
+        let decisions = pump(&mut agent, &mut link, 1);
+        match field {
+            None => {
+                assert_eq!(agent.mission(), MissionCheck::Matches);
+                assert_eq!(decisions.len(), 1);
+            }
+            Some(f) => {
+                assert!(decisions.is_empty(), "{f}: {decisions:?}");
+                assert_eq!(agent.state(), AgentState::WrongMission);
+                let text = agent.mission().to_string();
+                assert!(text.contains(f) && text.contains("refusing"), "{text}");
+                let msgs = sent(&mut link);
+                assert!(setpoints(&msgs).is_empty());
+                assert!(msgs.iter().any(|(_, m)| matches!(m,
+                    MavMessage::HEARTBEAT(h) if h.system_status
+                        == agsc_infer::agent::mavlink::dialects::common::MavState::MAV_STATE_CRITICAL)));
+            }
+        }
+    }
+}
+
+/// The UDP link accepts datagrams only from its peer: another local socket sending a slot
+/// clock and NaN positions to the agent's port is not heard (it used to cause lockstep
+/// timeouts and a lower λ).
+#[test]
+fn udp_link_ignores_datagrams_from_other_senders() {
+    use agsc_infer::agent::udp::UdpLink;
+    use agsc_infer::agent::Link;
+    use std::net::UdpSocket;
+    use std::time::{Duration, Instant};
+
+    let server = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let mut link =
+        UdpLink::connect(&format!("udpout:{}", server.local_addr().unwrap())).expect("connect");
+    let port = link.local_addr().unwrap().port();
+    let spoofer = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let frame = |sysid: u8, msg: &MavMessage| {
+        let mut b = Vec::new();
+        mavlink::write_v2_msg(&mut b, header(sysid, 1), msg).unwrap();
+        b
+    };
+    let st = MavMessage::SYSTEM_TIME(
+        agsc_infer::agent::mavlink::dialects::common::SYSTEM_TIME_DATA {
+            time_unix_usec: 0,
+            time_boot_ms: 10_000,
+        },
+    );
+    let lpn = MavMessage::LOCAL_POSITION_NED(
+        agsc_infer::agent::mavlink::dialects::common::LOCAL_POSITION_NED_DATA {
+            time_boot_ms: 10_000,
+            x: f32::NAN,
+            y: f32::NAN,
+            z: f32::NAN,
+            vx: 0.0,
+            vy: 0.0,
+            vz: 0.0,
+        },
+    );
+    let to = ("127.0.0.1", port);
+    spoofer.send_to(&frame(TASK_SERVER_SYSID, &st), to).unwrap();
+    spoofer.send_to(&frame(1, &lpn), to).unwrap();
+    let until = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < until {
+        assert!(link.recv().expect("recv").is_none(), "heard the spoofer");
+    }
+    // The peer is heard.
+    server
+        .send_to(&frame(TASK_SERVER_SYSID, &st), link.local_addr().unwrap())
+        .unwrap();
+    let until = Instant::now() + Duration::from_secs(5);
+    loop {
+        assert!(Instant::now() < until, "the peer was not heard");
+        if let Some((h, m)) = link.recv().expect("recv") {
+            assert_eq!(h.system_id, u32::from(TASK_SERVER_SYSID));
+            assert!(matches!(
+                m,
+                Inbound::SystemTime {
+                    time_boot_ms: 10_000
+                }
+            ));
+            break;
+        }
+    }
+}
+
+/// Item 7: with no server, `fly` gives up after its idle timeout with a message (it used to
+/// wait forever).
+#[test]
+fn fly_gives_up_when_nothing_arrives() {
+    use agsc_infer::agent::udp::{fly, FlyError, UdpLink};
+    use std::time::{Duration, Instant};
+    let bytes = blob(AgentKind::Uav, Precision::F32);
+    let policy = Policy::from_bytes(&bytes).expect("valid");
+    let mut agent = Box::new(
+        DefaultAgent::new(policy.clone(), AgentConfig::for_blob(policy.blob())).expect("fits"),
+    );
+    let silent = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut link = UdpLink::connect(&format!("udpout:{}", silent.local_addr().unwrap())).unwrap();
+    let t = Instant::now();
+    let r = fly(&mut agent, &mut link, Duration::from_millis(300), |_| true);
+    assert!(matches!(r, Err(FlyError::Idle(_))), "{r:?}");
+    assert!(r.unwrap_err().to_string().contains("no MAVLink message"));
+    assert!(t.elapsed() < Duration::from_secs(5));
+}

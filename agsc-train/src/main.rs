@@ -127,9 +127,12 @@ enum Command {
         /// MAVLink address, e.g. `udpout:127.0.0.1:14540` (the vehicle's SITL port).
         #[arg(long, default_value = "udpout:127.0.0.1:14540")]
         connect: String,
-        /// Stop after this many slots (default: the scenario's episode length).
+        /// Stop after this many slots (default: the scenario's episode length; 0 flies none).
         #[arg(long)]
         slots: Option<u32>,
+        /// Give up when nothing arrives from the vehicle for this many seconds.
+        #[arg(long, default_value_t = 30.0)]
+        timeout: f64,
     },
     /// Measure throughput.
     Bench {
@@ -363,20 +366,28 @@ fn export(
     Ok(())
 }
 
-fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>) -> Result<()> {
+fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>, timeout: f64) -> Result<()> {
     use agsc_infer::agent::{udp, Agent, AgentConfig};
+    let idle = Duration::try_from_secs_f64(timeout)
+        .ok()
+        .filter(|t| !t.is_zero())
+        .with_context(|| format!("--timeout {timeout} is not a positive duration"))?;
     let bytes = std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
     let p = agsc_infer::Policy::from_bytes(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a valid policy blob: {e}", policy.display()))?;
     let config = AgentConfig::for_blob(p.blob());
     let slots = slots.unwrap_or(100);
+    if slots == 0 {
+        eprintln!("--slots 0: nothing to fly, no setpoint sent");
+        return Ok(());
+    }
     let mut agent: agsc_infer::agent::DefaultAgent<'_> =
         Agent::new(p, config).map_err(|e| anyhow::anyhow!("{}: {e:?}", policy.display()))?;
     let mut link =
         udp::UdpLink::connect(connect).with_context(|| format!("connecting {connect}"))?;
     eprintln!("flying agent {} over {connect}", agent.system_id());
     let mut decided = 0u32;
-    udp::fly(&mut agent, &mut link, |d| {
+    udp::fly(&mut agent, &mut link, idle, |d| {
         decided += 1;
         eprintln!("slot {:>6} ms: {:?}", d.slot_ms, d.action);
         decided < slots
@@ -592,7 +603,8 @@ fn run(cli: Cli) -> Result<()> {
             policy,
             connect,
             slots,
-        } => fly(&policy, &connect, slots)?,
+            timeout,
+        } => fly(&policy, &connect, slots, timeout)?,
         Command::Bench {
             what:
                 BenchWhat::Env {

@@ -526,3 +526,54 @@ fn endless_inputs_are_refused_after_a_bounded_read() {
     assert!(e.contains("/dev/zero") && e.contains("larger than"), "{e}");
     assert!(t.elapsed() < std::time::Duration::from_secs(20));
 }
+
+/// Issue 9 item 7: `agsc fly --slots 0` flies nothing and returns at once (it used to decide
+/// once and then wait forever), and with no server `fly` gives up after `--timeout`.
+#[test]
+fn fly_with_zero_slots_or_no_server_returns() {
+    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-seed0");
+    let blob = std::env::temp_dir().join(format!("agsc-cli-fly-{}.blob", std::process::id()));
+    let o = agsc(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--agent",
+        "0",
+        "--format",
+        "f32",
+        "--out",
+        blob.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Nobody listens on this port: nothing must be needed from it.
+    let silent = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let to = format!("udpout:{}", silent.local_addr().unwrap());
+    let t = std::time::Instant::now();
+    let o = agsc(&[
+        "fly",
+        "--policy",
+        blob.to_str().unwrap(),
+        "--connect",
+        &to,
+        "--slots",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("nothing to fly"), "{}", stderr(&o));
+    let mut buf = [0u8; 512];
+    silent.set_nonblocking(true).unwrap();
+    assert!(silent.recv(&mut buf).is_err(), "--slots 0 sent something");
+    let o = agsc(&[
+        "fly",
+        "--policy",
+        blob.to_str().unwrap(),
+        "--connect",
+        &to,
+        "--timeout",
+        "0.5",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no MAVLink message"), "{}", stderr(&o));
+    assert!(t.elapsed() < std::time::Duration::from_secs(20));
+    let _ = std::fs::remove_file(&blob);
+}

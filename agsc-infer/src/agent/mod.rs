@@ -205,6 +205,62 @@ pub enum AgentState {
     Commanding,
     /// Own position older than the timeout: no setpoints, heartbeat only.
     TelemetryLost,
+    /// The task server announced another mission (campus, scenario) than the policy's: no
+    /// setpoints ever, heartbeat only ([`Agent::mission`] says what differs).
+    WrongMission,
+}
+
+/// `DEBUG_FLOAT_ARRAY.name` of the task server's mission announcement.
+pub const MISSION_NAME: &[u8] = b"MISSION";
+
+/// The fields of the mission announcement, in order (`docs/mavlink.md`, "Mission").
+const MISSION_FIELDS: [&str; 9] = [
+    "format",
+    "campus",
+    "profile",
+    "num_uav",
+    "num_ugv",
+    "num_poi",
+    "num_slots",
+    "max_x",
+    "max_y",
+];
+
+/// What the agent knows about the server's mission.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MissionCheck {
+    /// No announcement received (an autopilot that does not send one).
+    Unknown,
+    /// The announcement matches the policy blob.
+    Matches,
+    /// A field differs: the agent refuses to command.
+    Differs {
+        /// The field (`campus`, `num_poi`, `max_x`, …).
+        field: &'static str,
+        /// The server's value.
+        announced: f32,
+        /// The blob's value.
+        policy: f32,
+    },
+}
+
+impl core::fmt::Display for MissionCheck {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            MissionCheck::Unknown => f.write_str("no mission announced"),
+            MissionCheck::Matches => f.write_str("the mission matches the policy"),
+            MissionCheck::Differs {
+                field,
+                announced,
+                policy,
+            } => write!(
+                f,
+                "the server's mission differs from the policy's: {field} is {announced} on the \
+                 server, {policy} in the policy blob (campus 1 = purdue, 2 = ncsu; profile 0 = \
+                 reference, 1 = paper); refusing to fly it"
+            ),
+        }
+    }
 }
 
 /// Counters since start-up (all wrap around).
@@ -350,6 +406,7 @@ pub struct Agent<'a, const A: usize, const P: usize, const W: usize> {
     last_slot: Option<u32>,
     last_heartbeat_ms: Option<u64>,
     sequence: u8,
+    mission: MissionCheck,
     vehicles: [VehicleState; A],
     pois: [PoiState; P],
     obs: [f32; W],
@@ -398,6 +455,7 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             last_slot: None,
             last_heartbeat_ms: None,
             sequence: 0,
+            mission: MissionCheck::Unknown,
             vehicles: [EMPTY_VEHICLE; A],
             pois: [EMPTY_POI; P],
             obs: [0.0; W],
@@ -424,6 +482,11 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
     /// Counters.
     pub fn stats(&self) -> &Stats {
         &self.stats
+    }
+
+    /// What the task server's mission announcement said, if it sent one.
+    pub fn mission(&self) -> MissionCheck {
+        self.mission
     }
 
     /// Own MAVLink system id, `1 + agent index`.
@@ -533,7 +596,9 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             system_status: match self.state {
                 AgentState::WaitingForTelemetry => MavState::MAV_STATE_STANDBY,
                 AgentState::Commanding => MavState::MAV_STATE_ACTIVE,
-                AgentState::TelemetryLost => MavState::MAV_STATE_CRITICAL,
+                AgentState::TelemetryLost | AgentState::WrongMission => {
+                    MavState::MAV_STATE_CRITICAL
+                }
             },
             mavlink_version: 3,
         })
@@ -600,7 +665,9 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
     }
 
     fn update_state(&mut self, now_ms: u64) {
-        self.state = if !self.own_ready() {
+        self.state = if matches!(self.mission, MissionCheck::Differs { .. }) {
+            AgentState::WrongMission
+        } else if !self.own_ready() {
             AgentState::WaitingForTelemetry
         } else {
             let rx = self.tracks.get(self.me).map_or(0, |t| t.pos_rx_ms);
@@ -614,6 +681,10 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
 
     fn poi_chunk(&mut self, time_usec: u64, array_id: u16, name: &[u8], data: &[f32]) {
         let end = name.iter().position(|&b| b == 0).unwrap_or(name.len());
+        if &name[..end] == MISSION_NAME {
+            self.check_mission(data);
+            return;
+        }
         if &name[..end] != POI_DATA_NAME {
             self.ignore();
             return;
@@ -628,6 +699,52 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                 *slot = Some((time_usec, v));
             }
         }
+    }
+
+    /// Compares the announcement with the blob. A mismatch is final: the agent never commands.
+    fn check_mission(&mut self, data: &[f32]) {
+        if matches!(self.mission, MissionCheck::Differs { .. }) {
+            return;
+        }
+        let blob = self.policy.blob();
+        let campus = match Campus::from_name(blob.scenario.campus) {
+            Some(Campus::Purdue) => 1.0,
+            Some(Campus::Ncsu) => 2.0,
+            None => f32::NAN,
+        };
+        let profile = match blob.scenario.profile {
+            agsc_core::blob::Profile::Reference => 0.0,
+            agsc_core::blob::Profile::Paper => 1.0,
+        };
+        let ours = [
+            (1, campus, 0.0f32),
+            (2, profile, 0.0),
+            (3, f32::from(blob.dims.num_uav), 0.0),
+            (4, f32::from(blob.dims.num_ugv), 0.0),
+            (5, f32::from(blob.dims.num_poi), 0.0),
+            // The area to within half a metre (the announcement is f32).
+            (7, blob.obs.max_x as f32, 0.5),
+            (8, blob.obs.max_y as f32, 0.5),
+        ];
+        if data.first().copied() != Some(1.0) {
+            // Another format of announcement: not understood, not trusted either way.
+            self.ignore();
+            return;
+        }
+        for (i, policy, tol) in ours {
+            let announced = data.get(i).copied().unwrap_or(f32::NAN);
+            let same = libm::fabsf(announced - policy) <= tol;
+            if !same {
+                self.mission = MissionCheck::Differs {
+                    field: MISSION_FIELDS[i],
+                    announced,
+                    policy,
+                };
+                self.state = AgentState::WrongMission;
+                return;
+            }
+        }
+        self.mission = MissionCheck::Matches;
     }
 
     fn end_of_slot(&mut self, slot_ms: u32, now_ms: u64) -> Option<Decision> {
