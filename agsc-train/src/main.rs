@@ -223,8 +223,8 @@ impl CampusOpt {
 struct SitlOpts {
     #[command(flatten)]
     scenario: ScenarioOpts,
-    /// UDP port of vehicle 1 (uav1); vehicle k listens on 127.0.0.1:(udp-base + k - 1).
-    /// 0 picks ephemeral ports (printed on stderr).
+    /// UDP port of uav1; vehicle k (0-based agent index, k = 0 for uav1) listens on
+    /// 127.0.0.1:(udp-base + k). 0 picks ephemeral ports (printed on stderr).
     #[arg(long, default_value_t = 14540)]
     udp_base: u16,
     /// TCP listener ports on 127.0.0.1, one per vehicle in agent order (e.g. for QEMU's

@@ -577,3 +577,24 @@ fn fly_with_zero_slots_or_no_server_returns() {
     assert!(t.elapsed() < std::time::Duration::from_secs(20));
     let _ = std::fs::remove_file(&blob);
 }
+
+/// Issue 9 item 15: `agsc sitl --help` and docs/mavlink.md number the vehicles the same way
+/// (0-based k, uav1 on udp-base), the MAVLink 1 remark is the measured one, and the heading
+/// convention the yaw sentence relies on is stated.
+#[test]
+fn sitl_help_and_the_contract_agree() {
+    let o = agsc(&["sitl", "--help"]);
+    let help = String::from_utf8_lossy(&o.stdout).into_owned();
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/mavlink.md"))
+            .unwrap();
+    assert!(
+        help.contains("udp-base + k)") && help.contains("k = 0 for uav1"),
+        "{help}"
+    );
+    assert!(!help.contains("k - 1"), "{help}");
+    assert!(doc.contains("(udp_base + k)") && doc.contains("k = 0 for uav1"));
+    assert!(!doc.contains("pymavlink without `MAVLINK20=1`"));
+    assert!(doc.contains("UNKNOWN_350") && doc.contains("switches itself to MAVLink 2"));
+    assert!(doc.contains("h = (−θ) mod 2π"));
+}
