@@ -143,9 +143,12 @@ enum Command {
         /// MAVLink address, e.g. `udpout:127.0.0.1:14540` (the vehicle's SITL port).
         #[arg(long, default_value = "udpout:127.0.0.1:14540")]
         connect: String,
-        /// Stop after this many slots (default: the scenario's episode length).
+        /// Stop after this many slots (default: the scenario's episode length; 0 flies none).
         #[arg(long)]
         slots: Option<u32>,
+        /// Give up when nothing arrives from the vehicle for this many seconds.
+        #[arg(long, default_value_t = 30.0)]
+        timeout: f64,
     },
     /// Studies: plan many runs from a study file, run them here or on Slurm, collect statistics.
     Study {
@@ -179,6 +182,9 @@ enum BenchWhat {
         /// Environments per thread in the parallel measurement, stepped round-robin.
         #[arg(long, default_value_t = 16)]
         envs_per_thread: usize,
+        /// Accept --threads above the number of cores.
+        #[arg(long)]
+        allow_threads_above_cores: bool,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -265,8 +271,8 @@ impl CampusOpt {
 struct SitlOpts {
     #[command(flatten)]
     scenario: ScenarioOpts,
-    /// UDP port of vehicle 1 (uav1); vehicle k listens on 127.0.0.1:(udp-base + k - 1).
-    /// 0 picks ephemeral ports (printed on stderr).
+    /// UDP port of uav1; vehicle k (0-based agent index, k = 0 for uav1) listens on
+    /// 127.0.0.1:(udp-base + k). 0 picks ephemeral ports (printed on stderr).
     #[arg(long, default_value_t = 14540)]
     udp_base: u16,
     /// TCP listener ports on 127.0.0.1, one per vehicle in agent order (e.g. for QEMU's
@@ -352,10 +358,26 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes, each printed once: a cause whose text an outer message already
+/// quotes (`{path}: {source}`) is not repeated.
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in e.chain() {
+        let s = cause.to_string();
+        if !msg.contains(&s) {
+            if !msg.is_empty() {
+                msg.push_str(": ");
+            }
+            msg.push_str(&s);
+        }
+    }
+    msg
 }
 
 fn export(
@@ -395,20 +417,28 @@ fn export(
     Ok(())
 }
 
-fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>) -> Result<()> {
+fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>, timeout: f64) -> Result<()> {
     use agsc_infer::agent::{udp, Agent, AgentConfig};
+    let idle = Duration::try_from_secs_f64(timeout)
+        .ok()
+        .filter(|t| !t.is_zero())
+        .with_context(|| format!("--timeout {timeout} is not a positive duration"))?;
     let bytes = std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
     let p = agsc_infer::Policy::from_bytes(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a valid policy blob: {e}", policy.display()))?;
     let config = AgentConfig::for_blob(p.blob());
     let slots = slots.unwrap_or(100);
+    if slots == 0 {
+        eprintln!("--slots 0: nothing to fly, no setpoint sent");
+        return Ok(());
+    }
     let mut agent: agsc_infer::agent::DefaultAgent<'_> =
         Agent::new(p, config).map_err(|e| anyhow::anyhow!("{}: {e:?}", policy.display()))?;
     let mut link =
         udp::UdpLink::connect(connect).with_context(|| format!("connecting {connect}"))?;
     eprintln!("flying agent {} over {connect}", agent.system_id());
     let mut decided = 0u32;
-    udp::fly(&mut agent, &mut link, |d| {
+    udp::fly(&mut agent, &mut link, idle, |d| {
         decided += 1;
         eprintln!("slot {:>6} ms: {:?}", d.slot_ms, d.action);
         decided < slots
@@ -685,7 +715,8 @@ fn run(cli: Cli) -> Result<()> {
             policy,
             connect,
             slots,
-        } => fly(&policy, &connect, slots)?,
+            timeout,
+        } => fly(&policy, &connect, slots, timeout)?,
         Command::Bench {
             what:
                 BenchWhat::Env {
@@ -693,15 +724,17 @@ fn run(cli: Cli) -> Result<()> {
                     steps,
                     threads,
                     envs_per_thread,
+                    allow_threads_above_cores,
                     json,
                 },
         } => {
-            let env = scenario.env()?;
             let threads = threads.unwrap_or_else(|| {
                 std::thread::available_parallelism()
                     .map(|n| n.get())
                     .unwrap_or(1)
             });
+            bench::check_counts(threads, envs_per_thread, allow_threads_above_cores)?;
+            let env = scenario.env()?;
             let single = bench::env_steps_per_second(&env, steps, 1, 1)
                 .context("single-thread measurement")?;
             let multi = bench::env_steps_per_second(&env, steps, threads, envs_per_thread)

@@ -461,3 +461,140 @@ fn train_and_eval_errors_name_the_file() {
     assert!(!o.status.success() && stderr(&o).contains("checkpoint.bin"));
     std::fs::remove_dir_all(&empty).unwrap();
 }
+
+// ---- issue 9 item 16: error messages ------------------------------------------------------
+
+/// Each cause is printed once ("Is a directory" used to appear twice, "UGV choice … is out of
+/// range" three times).
+#[test]
+fn errors_print_each_cause_once() {
+    let dir = std::env::temp_dir();
+    let o = agsc(&["replay", "--actions", dir.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert_eq!(e.matches("Is a directory").count(), 1, "{e}");
+    let good = std::fs::read_to_string(episode("purdue-scripted-a.csv")).unwrap();
+    let mut lines: Vec<String> = good.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[3].split(',').map(String::from).collect();
+    let last = cells.len() - 1;
+    cells[last] = "10".into();
+    lines[3] = cells.join(",");
+    let e = replay_err(&(lines.join("\n") + "\n"), "choice10.csv");
+    assert_eq!(e.matches("out of range").count(), 1, "{e}");
+}
+
+/// A huge one-line file is quoted as a short excerpt, not whole.
+#[test]
+fn errors_quote_excerpts_of_huge_lines() {
+    let line = "x".repeat(1 << 20);
+    let e = replay_err(&line, "huge.csv");
+    assert!(e.len() < 2000, "{} bytes of stderr", e.len());
+    assert!(
+        e.contains("1048576 characters"),
+        "{}",
+        &e[..e.len().min(400)]
+    );
+}
+
+/// An action file with a UTF-8 byte-order mark is accepted, like `human.csv`.
+#[test]
+fn action_files_with_a_bom_are_accepted() {
+    let good = std::fs::read_to_string(episode("purdue-scripted-a.csv")).unwrap();
+    let p = tmp_file("bom.csv", &format!("\u{feff}{good}"));
+    let o = agsc(&["replay", "--actions", p.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let plain = agsc(&[
+        "replay",
+        "--actions",
+        episode("purdue-scripted-a.csv").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(o.stdout, plain.stdout);
+}
+
+/// An endless input is refused after a bounded read (`--actions /dev/zero` used to grow to
+/// gigabytes before failing).
+#[test]
+fn endless_inputs_are_refused_after_a_bounded_read() {
+    if !Path::new("/dev/zero").exists() {
+        return;
+    }
+    let t = std::time::Instant::now();
+    let o = agsc(&["replay", "--actions", "/dev/zero"]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("/dev/zero") && e.contains("larger than"), "{e}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(20));
+}
+
+/// Issue 9 item 7: `agsc fly --slots 0` flies nothing and returns at once (it used to decide
+/// once and then wait forever), and with no server `fly` gives up after `--timeout`.
+#[test]
+fn fly_with_zero_slots_or_no_server_returns() {
+    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-seed0");
+    let blob = std::env::temp_dir().join(format!("agsc-cli-fly-{}.blob", std::process::id()));
+    let o = agsc(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--agent",
+        "0",
+        "--format",
+        "f32",
+        "--out",
+        blob.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Nobody listens on this port: nothing must be needed from it.
+    let silent = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let to = format!("udpout:{}", silent.local_addr().unwrap());
+    let t = std::time::Instant::now();
+    let o = agsc(&[
+        "fly",
+        "--policy",
+        blob.to_str().unwrap(),
+        "--connect",
+        &to,
+        "--slots",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("nothing to fly"), "{}", stderr(&o));
+    let mut buf = [0u8; 512];
+    silent.set_nonblocking(true).unwrap();
+    assert!(silent.recv(&mut buf).is_err(), "--slots 0 sent something");
+    let o = agsc(&[
+        "fly",
+        "--policy",
+        blob.to_str().unwrap(),
+        "--connect",
+        &to,
+        "--timeout",
+        "0.5",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no MAVLink message"), "{}", stderr(&o));
+    assert!(t.elapsed() < std::time::Duration::from_secs(20));
+    let _ = std::fs::remove_file(&blob);
+}
+
+/// Issue 9 item 15: `agsc sitl --help` and docs/mavlink.md number the vehicles the same way
+/// (0-based k, uav1 on udp-base), the MAVLink 1 remark is the measured one, and the heading
+/// convention the yaw sentence relies on is stated.
+#[test]
+fn sitl_help_and_the_contract_agree() {
+    let o = agsc(&["sitl", "--help"]);
+    let help = String::from_utf8_lossy(&o.stdout).into_owned();
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/mavlink.md"))
+            .unwrap();
+    assert!(
+        help.contains("udp-base + k)") && help.contains("k = 0 for uav1"),
+        "{help}"
+    );
+    assert!(!help.contains("k - 1"), "{help}");
+    assert!(doc.contains("(udp_base + k)") && doc.contains("k = 0 for uav1"));
+    assert!(!doc.contains("pymavlink without `MAVLINK20=1`"));
+    assert!(doc.contains("UNKNOWN_350") && doc.contains("switches itself to MAVLink 2"));
+    assert!(doc.contains("h = (−θ) mod 2π"));
+}
