@@ -598,3 +598,61 @@ fn sitl_help_and_the_contract_agree() {
     assert!(doc.contains("UNKNOWN_350") && doc.contains("switches itself to MAVLink 2"));
     assert!(doc.contains("h = (−θ) mod 2π"));
 }
+
+/// Issue 9 item 5: an ncsu blob flown against a purdue `agsc sitl` is refused by `agsc fly`
+/// (it used to fly without a word), before any setpoint.
+#[test]
+fn fly_refuses_a_blob_of_another_campus_than_the_servers() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-seed0");
+    let blob = std::env::temp_dir().join(format!("agsc-cli-ncsu-{}.blob", std::process::id()));
+    let o = agsc(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--agent",
+        "0",
+        "--format",
+        "f32",
+        "--out",
+        blob.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut sitl = Command::new(env!("CARGO_BIN_EXE_agsc"))
+        .args(["sitl", "--campus", "purdue", "--udp-base", "0"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(sitl.stderr.take().unwrap());
+    let mut line = String::new();
+    let addr = loop {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "agsc sitl exited");
+        if let Some(a) = line.trim().split("udp ").nth(1) {
+            break a.to_string();
+        }
+    };
+    std::thread::spawn(move || {
+        let mut rest = String::new();
+        let _ = std::io::Read::read_to_string(&mut err, &mut rest);
+    });
+    let o = agsc(&[
+        "fly",
+        "--policy",
+        blob.to_str().unwrap(),
+        "--connect",
+        &format!("udpout:{addr}"),
+        "--timeout",
+        "10",
+    ]);
+    let _ = sitl.kill();
+    let _ = sitl.wait();
+    let _ = std::fs::remove_file(&blob);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("mission differs") && e.contains("campus"), "{e}");
+    // No decision was made (each is printed as "slot … ms: …").
+    assert!(!e.contains(" ms: "), "{e}");
+}
