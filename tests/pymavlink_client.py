@@ -95,6 +95,7 @@ def main():
     # Command the same velocity for `slots` slots, once per slot on its SYSTEM_TIME.
     sent = []
     poi_chunks = set()
+    mission = None
     latest = {}
     while True:
         m = recv()
@@ -102,6 +103,11 @@ def main():
         src = m.get_srcSystem()
         if src == args.sysid and t in ("LOCAL_POSITION_NED", "ATTITUDE"):
             latest[t] = m
+        elif src == TASK_SERVER and t == "DEBUG_FLOAT_ARRAY" and m.name == "MISSION":
+            # docs/mavlink.md: format 1, campus (1 purdue, 2 ncsu), profile, U, G, I, T, max_x, max_y.
+            if len(m.data) != 58 or m.data[0] != 1.0 or m.data[1] not in (1.0, 2.0):
+                fail(f"unexpected MISSION announcement {list(m.data[:9])}")
+            mission = list(m.data[:9])
         elif src == TASK_SERVER and t == "DEBUG_FLOAT_ARRAY":
             if m.name != "POI_DATA" or len(m.data) != 58:
                 fail(f"unexpected DEBUG_FLOAT_ARRAY {m.name!r} with {len(m.data)} values")
@@ -157,6 +163,8 @@ def main():
         fail(f"altitude changed or is not above ground: z {pos0[3]} -> {p.z}")
     if not poi_chunks:
         fail("no POI_DATA chunks received")
+    if mission is None:
+        fail("no MISSION announcement received")
     print("pymavlink_client: OK")
 
 
