@@ -111,7 +111,8 @@ enum Command {
         /// Write the deterministic episode as an action file (replayable with `agsc replay`).
         #[arg(long)]
         save_actions: Option<PathBuf>,
-        /// Evaluate in a changed scenario (on top of the run's; the vehicle counts must stay).
+        /// Evaluate in a changed scenario: on top of the run's (the vehicle counts must stay),
+        /// or, with --algo, the scenario the baseline plans and flies in (any vehicle counts).
         #[command(flatten)]
         scenario: ScenarioOverrides,
     },
@@ -585,6 +586,7 @@ fn run(cli: Cli) -> Result<()> {
                             episodes,
                             config,
                             save_actions,
+                            scenario,
                         },
                     )?;
                     if json {

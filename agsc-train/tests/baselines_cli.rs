@@ -138,3 +138,114 @@ fn names_and_parameters_that_do_not_apply_are_refused() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no parameters"), "{}", stderr(&o));
 }
+
+/// `agsc eval --algo` takes the scenario flags of `agsc eval --run`: the baselines plan and fly
+/// in the changed scenario (here 3 UAVs, 1 UGV, 2 subchannels, SINR threshold 0.6), the report
+/// records the overrides, and the action file replays under the same flags.
+#[test]
+fn baselines_run_in_overridden_scenarios() {
+    let cfg = tmp("ga-small.toml");
+    std::fs::write(&cfg, "population = 30\nelites = 4\nmax_generations = 30\n").unwrap();
+    let flags = [
+        "--num-uav",
+        "3",
+        "--num-ugv",
+        "1",
+        "--num-subchannel",
+        "2",
+        "--sinr-threshold",
+        "0.6",
+    ];
+    for (algo, extra) in [
+        ("random", vec![]),
+        ("shortest-path", vec!["--config", cfg.to_str().unwrap()]),
+    ] {
+        let actions = tmp(&format!("{algo}-u3g1.csv"));
+        let mut args = vec![
+            "eval",
+            "--algo",
+            algo,
+            "--campus",
+            "purdue",
+            "--episodes",
+            "2",
+            "--json",
+            "--save-actions",
+            actions.to_str().unwrap(),
+        ];
+        args.extend_from_slice(&extra);
+        args.extend_from_slice(&flags);
+        let r = json(&agsc(&args));
+        assert_eq!(r["returns"].as_array().unwrap().len(), 4, "{r}");
+        assert_eq!(r["scenario"]["num_uav"], 3, "{r}");
+        assert_eq!(r["scenario"]["sinr_threshold"], 0.6, "{r}");
+        if algo == "shortest-path" {
+            assert_eq!(r["tours"].as_array().unwrap().len(), 4);
+        }
+        let header = std::fs::read_to_string(&actions).unwrap();
+        let header = header.lines().next().unwrap().to_string();
+        assert!(
+            header.contains("uav3_heading") && header.contains("ugv1_choice"),
+            "{header}"
+        );
+        assert!(!header.contains("ugv2"), "{header}");
+        let mut replay = vec![
+            "replay",
+            "--campus",
+            "purdue",
+            "--actions",
+            actions.to_str().unwrap(),
+            "--json",
+        ];
+        replay.extend_from_slice(&flags);
+        let back = json(&agsc(&replay));
+        for key in ["psi", "sigma", "xi", "kappa", "lambda", "returns"] {
+            assert_eq!(r[key], back[key], "{algo} {key}");
+        }
+        // The default scenario gives another episode (and refuses this file's width).
+        let plain = agsc(&[
+            "replay",
+            "--campus",
+            "purdue",
+            "--actions",
+            actions.to_str().unwrap(),
+        ]);
+        assert!(!plain.status.success(), "{algo}");
+    }
+    // Only the SINR threshold changed: the same Random actions, other metrics.
+    let a = json(&agsc(&[
+        "eval",
+        "--algo",
+        "random",
+        "--campus",
+        "ncsu",
+        "--episodes",
+        "0",
+        "--json",
+    ]));
+    let b = json(&agsc(&[
+        "eval",
+        "--algo",
+        "random",
+        "--campus",
+        "ncsu",
+        "--episodes",
+        "0",
+        "--json",
+        "--sinr-threshold",
+        "5",
+    ]));
+    assert!(a.get("scenario").is_none(), "{a}");
+    assert_ne!(a["lambda"], b["lambda"]);
+    let o = agsc(&[
+        "eval",
+        "--algo",
+        "random",
+        "--campus",
+        "ncsu",
+        "--num-uav",
+        "0",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("num_uav"), "{}", stderr(&o));
+}

@@ -21,18 +21,19 @@ pub mod shortest_path;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use agsc_core::{Campus, Profile};
 
 use crate::learn::eval::EvalReport;
+use crate::scenario::{LoadError, ScenarioOverrides};
 use crate::sim::replay::{format_action_file, ActionFile};
 use crate::sim::{Env, SimError, StepError};
 use ga::{GaConfig, GaConfigError};
 use shortest_path::{Plan, Tour, TourProgress};
 
 /// A baseline of `agsc eval --algo`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Baseline {
     /// Random actions.
@@ -57,6 +58,9 @@ pub enum BaselineError {
     /// Building the environment failed.
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// A scenario override is out of range.
+    #[error(transparent)]
+    Override(#[from] crate::scenario::OverrideError),
     /// The simulator refused an action.
     #[error(transparent)]
     Step(#[from] StepError),
@@ -103,6 +107,9 @@ pub struct BaselineReport {
     /// The same fields as a trained run's evaluation.
     #[serde(flatten)]
     pub eval: EvalReport,
+    /// The scenario overrides the baseline ran under (omitted when none).
+    #[serde(skip_serializing_if = "ScenarioOverrides::is_empty")]
+    pub scenario: ScenarioOverrides,
     /// Shortest Path only: the GA parameters.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ga: Option<GaConfig>,
@@ -115,6 +122,10 @@ pub struct BaselineReport {
     /// Shortest Path only: the deterministic plan's tours with their progress in the horizon.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub tours: Vec<TourReport>,
+    /// The metrics of every statistics episode / GA seed, in order (not printed: the studies
+    /// store them in their `eval.json`).
+    #[serde(skip)]
+    pub episode_metrics: Vec<agsc_core::metrics::Metrics>,
 }
 
 /// One tour of the deterministic plan, as reported.
@@ -164,6 +175,9 @@ pub struct BaselineRequest {
     pub config: Option<PathBuf>,
     /// Where to write the deterministic episode's action file.
     pub save_actions: Option<PathBuf>,
+    /// Scenario overrides (numbers of vehicles, subchannels, height, SINR threshold,
+    /// neighbour range), as for `agsc eval --run`.
+    pub scenario: ScenarioOverrides,
 }
 
 /// Mean and unbiased standard deviation as [`crate::learn::eval::evaluate`] reports them.
@@ -199,21 +213,38 @@ pub fn evaluate_random(
     template: &Env,
     n: usize,
 ) -> Result<(BaselineReport, ActionFile), StepError> {
+    evaluate_random_from(template, 0, n)
+}
+
+/// Random on the episode block starting at `first`: episode `first` is the deterministic one,
+/// episodes `first + 1 ..= first + n` give the statistics (their metrics are in
+/// [`BaselineReport::episode_metrics`]). `first = 0` is [`evaluate_random`].
+///
+/// # Errors
+/// As [`random::episode`].
+pub fn evaluate_random_from(
+    template: &Env,
+    first: u64,
+    n: usize,
+) -> Result<(BaselineReport, ActionFile), StepError> {
     let mut env = template.clone();
-    let mut lambdas = Vec::with_capacity(n);
+    let mut metrics = Vec::with_capacity(n);
     for ep in 1..=n as u64 {
-        random::episode(&mut env, ep)?;
-        lambdas.push(env.metrics().lambda);
+        random::episode(&mut env, first + ep)?;
+        metrics.push(env.metrics());
     }
-    let file = random::episode(&mut env, 0)?;
+    let lambdas: Vec<f64> = metrics.iter().map(|m| m.lambda).collect();
+    let file = random::episode(&mut env, first)?;
     Ok((
         BaselineReport {
             algo: Baseline::Random,
             eval: report(&env, &lambdas),
+            scenario: ScenarioOverrides::default(),
             ga: None,
             plan_seconds: None,
             plan_seconds_mean: None,
             tours: Vec::new(),
+            episode_metrics: metrics,
         },
         file,
     ))
@@ -228,6 +259,21 @@ pub fn evaluate_random(
 pub fn evaluate_shortest_path(
     template: &Env,
     cfg: &GaConfig,
+    n: usize,
+) -> Result<(BaselineReport, ActionFile), BaselineError> {
+    evaluate_shortest_path_from(template, cfg, 0, n)
+}
+
+/// Shortest Path on the GA-seed block starting at `first`: seed `first` plans the
+/// deterministic episode, seeds `first + 1 ..= first + n` give the statistics (their metrics
+/// are in [`BaselineReport::episode_metrics`]). `first = 0` is [`evaluate_shortest_path`].
+///
+/// # Errors
+/// `cfg` out of range, or a refused action.
+pub fn evaluate_shortest_path_from(
+    template: &Env,
+    cfg: &GaConfig,
+    first: u64,
     n: usize,
 ) -> Result<(BaselineReport, ActionFile), BaselineError> {
     cfg.validate().map_err(|problem| BaselineError::Ga {
@@ -246,9 +292,10 @@ pub fn evaluate_shortest_path(
     };
     let outcomes: Vec<Outcome> = (0..=n as u64)
         .into_par_iter()
-        .map(run)
+        .map(|i| run(first + i))
         .collect::<Result<_, _>>()?;
-    let lambdas: Vec<f64> = outcomes[1..].iter().map(|o| o.3.metrics().lambda).collect();
+    let metrics: Vec<_> = outcomes[1..].iter().map(|o| o.3.metrics()).collect();
+    let lambdas: Vec<f64> = metrics.iter().map(|m| m.lambda).collect();
     let plan_mean = outcomes.iter().map(|o| o.0.plan_seconds).sum::<f64>() / outcomes.len() as f64;
     let mut outcomes = outcomes.into_iter();
     // `0..=n` is never empty.
@@ -266,10 +313,12 @@ pub fn evaluate_shortest_path(
         BaselineReport {
             algo: Baseline::ShortestPath,
             eval: report(&env, &lambdas),
+            scenario: ScenarioOverrides::default(),
             ga: Some(*cfg),
             plan_seconds: Some(plan.plan_seconds),
             plan_seconds_mean: Some(plan_mean),
             tours,
+            episode_metrics: metrics,
         },
         file,
     ))
@@ -281,8 +330,12 @@ pub fn evaluate_shortest_path(
 /// # Errors
 /// See [`BaselineError`].
 pub fn eval_baseline(req: &BaselineRequest) -> Result<BaselineReport, BaselineError> {
-    let env = crate::scenario::load_env(req.campus, Profile::Reference, None)?;
-    let (report, file) = match req.algo {
+    let env = crate::scenario::load_env_with(req.campus, Profile::Reference, None, &req.scenario)
+        .map_err(|e| match e {
+        LoadError::Override(o) => BaselineError::Override(o),
+        LoadError::Sim(s) => BaselineError::Sim(s),
+    })?;
+    let (mut report, file) = match req.algo {
         Baseline::Random => {
             if let Some(path) = &req.config {
                 return Err(BaselineError::NoConfig {
@@ -300,6 +353,7 @@ pub fn eval_baseline(req: &BaselineRequest) -> Result<BaselineReport, BaselineEr
             evaluate_shortest_path(&env, &cfg, req.episodes)?
         }
     };
+    report.scenario = req.scenario.clone();
     if let Some(p) = &req.save_actions {
         let io = |problem| BaselineError::Io {
             path: p.clone(),
@@ -393,6 +447,7 @@ mod tests {
             episodes: 1,
             config: Some(p.clone()),
             save_actions: None,
+            scenario: ScenarioOverrides::default(),
         };
         let e = eval_baseline(&req).unwrap_err().to_string();
         assert!(e.contains("random") && e.contains("range.toml"), "{e}");
