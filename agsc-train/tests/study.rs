@@ -27,6 +27,12 @@ fn ok(o: Output) -> String {
     )
 }
 
+/// The one JSON object a successful command printed on stdout.
+fn json_stdout(o: Output) -> serde_json::Value {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("agsc-study-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -59,6 +65,9 @@ algo = "hi-madrl"
 [[method]]
 name = "random"
 algo = "random"
+[[method]]
+name = "e-divert"
+algo = "e-divert"
 "#;
 
 fn s(p: &Path) -> String {
@@ -89,8 +98,8 @@ fn plan_local_resume_collect_slurm() {
     std::fs::write(&file, STUDY).unwrap();
     let a = d.join("a");
     let out = ok(agsc(&["study", "plan", &s(&file), "--out", &s(&a)]));
-    assert!(out.contains("4 runs"), "{out}");
-    assert!(out.contains("notice: method random"), "{out}");
+    assert!(out.contains("6 runs"), "{out}");
+    assert!(out.contains("notice: method e-divert"), "{out}");
     // Planning the same study again is a no-op; another study is refused.
     ok(agsc(&["study", "plan", &s(&file), "--out", &s(&a)]));
     let other = d.join("other.toml");
@@ -100,7 +109,7 @@ fn plan_local_resume_collect_slurm() {
 
     ok(agsc(&["study", "local", &s(&a), "--jobs", "2"]));
     let status = ok(agsc(&["study", "status", &s(&a)]));
-    assert!(status.contains("4 done"), "{status}");
+    assert!(status.contains("6 done"), "{status}");
     // A finished job is skipped.
     let again = ok(agsc(&["study", "run", &s(&a), "--index", "0"]));
     assert!(again.contains("AlreadyDone"), "{again}");
@@ -112,7 +121,8 @@ fn plan_local_resume_collect_slurm() {
         table.contains("| ippo | 2 |") && table.contains("| hi-madrl | 2 |"),
         "{table}"
     );
-    assert!(table.contains("random (`random`, 2 runs)"));
+    assert!(table.contains("| random | 2 |"), "{table}");
+    assert!(table.contains("e-divert (`e-divert`, 2 runs)"), "{table}");
     let png = std::fs::read(a.join("results/plots/curve-purdue.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
     let svg = std::fs::read_to_string(a.join("results/plots/curve-purdue.svg")).unwrap();
@@ -125,7 +135,7 @@ fn plan_local_resume_collect_slurm() {
     ok(agsc(&["study", "plan", &s(&file), "--out", &s(&b)]));
     let j = &jobs(&b)[3];
     let half = d.join("half.toml");
-    let mut cfg = j.config.clone();
+    let mut cfg = j.config.clone().unwrap();
     cfg.steps = 480;
     std::fs::write(&half, cfg.to_toml()).unwrap();
     ok(agsc(&[
@@ -175,7 +185,7 @@ fn plan_local_resume_collect_slurm() {
     ]));
     let script = std::fs::read_to_string(a.join("slurm/array.sbatch")).unwrap();
     for line in [
-        "#SBATCH --array=0-3%2",
+        "#SBATCH --array=0-5%2",
         "#SBATCH --cpus-per-task=2",
         "#SBATCH --partition=gpu",
         "#SBATCH --time=01:00:00",
@@ -233,4 +243,164 @@ fn plots_from_the_command_line() {
         &s(&d.join("map.gif")),
     ]);
     assert!(String::from_utf8_lossy(&e.stderr).contains(".svg or .png"));
+}
+
+/// A learner and both baselines in one study, in a changed scenario: plan, `study local`,
+/// collect. The baselines write the learners' run-directory layout (`eval.json`,
+/// `actions.csv`), study seed s evaluates the episode block starting at s·(E + 1) (seed 0 is
+/// `agsc eval --algo … --episodes E`), the saved episodes replay exactly, and a second
+/// `study local` / `collect` changes nothing.
+#[test]
+fn baselines_run_inside_studies() {
+    let d = tmp("baselines");
+    let file = d.join("b.toml");
+    std::fs::write(
+        &file,
+        r#"
+name = "b"
+campuses = ["purdue"]
+seeds = [0, 1]
+steps = 320
+[config]
+envs = 4
+t_horizon = 160
+width = 16
+k_epochs = 1
+minibatch = 32
+[scenario]
+sinr_threshold = 0.6
+[eval]
+episodes = 3
+[[method]]
+name = "ippo"
+algo = "ippo"
+[[method]]
+name = "random"
+algo = "random"
+[[method]]
+name = "sp"
+algo = "shortest-path"
+config = { population = 30, elites = 4, max_generations = 40 }
+"#,
+    )
+    .unwrap();
+    let a = d.join("a");
+    let out = ok(agsc(&["study", "plan", &s(&file), "--out", &s(&a)]));
+    assert!(out.contains("6 runs"), "{out}");
+    assert!(!out.contains("notice"), "{out}");
+    let js = jobs(&a);
+    ok(agsc(&["study", "local", &s(&a), "--jobs", "2"]));
+    let status = ok(agsc(&["study", "status", &s(&a)]));
+    assert!(status.contains("6 done"), "{status}");
+    let eval = |j: &Job| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(a.join(&j.run_dir).join("eval.json")).unwrap())
+            .unwrap()
+    };
+    let cfg = d.join("ga.toml");
+    std::fs::write(&cfg, "population = 30\nelites = 4\nmax_generations = 40\n").unwrap();
+    for (method, extra) in [
+        ("random", vec![]),
+        ("sp", vec!["--config".to_string(), s(&cfg)]),
+    ] {
+        let mine: Vec<&Job> = js.iter().filter(|j| j.method == method).collect();
+        assert_eq!(mine.len(), 2);
+        let (e0, e1) = (eval(mine[0]), eval(mine[1]));
+        assert_eq!(e0["stochastic"].as_array().unwrap().len(), 3);
+        assert_ne!(e0, e1, "{method}: seeds 0 and 1 gave the same evaluation");
+        // Seed 0 is the command-line evaluation of the same scenario.
+        let algo = if method == "sp" {
+            "shortest-path"
+        } else {
+            "random"
+        };
+        let mut args: Vec<String> = [
+            "eval",
+            "--algo",
+            algo,
+            "--campus",
+            "purdue",
+            "--episodes",
+            "3",
+            "--json",
+            "--sinr-threshold",
+            "0.6",
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        args.extend(extra.iter().cloned());
+        let refs: Vec<&str> = args.iter().map(|x| x.as_str()).collect();
+        let cli = json_stdout(agsc(&refs));
+        assert_eq!(cli["lambda"], e0["deterministic"]["lambda"], "{method}");
+        let lams: Vec<f64> = e0["stochastic"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["lambda"].as_f64().unwrap())
+            .collect();
+        let mean = lams.iter().sum::<f64>() / lams.len() as f64;
+        assert!(
+            (cli["lambda_mean"].as_f64().unwrap() - mean).abs() < 1e-12,
+            "{method}"
+        );
+        // Every saved episode replays to its deterministic metrics under the job's scenario.
+        for j in &mine {
+            let r = json_stdout(agsc(&[
+                "replay",
+                "--campus",
+                "purdue",
+                "--sinr-threshold",
+                "0.6",
+                "--json",
+                "--actions",
+                &s(&a.join(&j.run_dir).join("actions.csv")),
+            ]));
+            for m in ["psi", "sigma", "xi", "kappa", "lambda"] {
+                assert_eq!(r[m], eval(j)["deterministic"][m], "{method} {m}");
+            }
+            assert!(a.join(&j.run_dir).join("baseline.json").exists());
+        }
+    }
+    ok(agsc(&["study", "collect", &s(&a), "--bootstrap", "200"]));
+    let table = std::fs::read_to_string(a.join("results/table.md")).unwrap();
+    for row in ["| ippo | 2 |", "| random | 2 |", "| sp | 2 |"] {
+        assert!(table.contains(row), "{row} missing in\n{table}");
+    }
+    let summary = std::fs::read_to_string(a.join("results/summary.json")).unwrap();
+    assert!(summary.contains("\"sp\"") && summary.contains("\"random\""));
+    let snapshot = |dir: &Path| -> Vec<Vec<u8>> {
+        let mut files: Vec<Vec<u8>> = RESULTS
+            .iter()
+            .map(|f| std::fs::read(dir.join(f)).unwrap())
+            .collect();
+        for j in &js {
+            for f in ["eval.json", "actions.csv"] {
+                files.push(std::fs::read(dir.join(&j.run_dir).join(f)).unwrap());
+            }
+        }
+        files
+    };
+    let before = snapshot(&a);
+    let again = ok(agsc(&["study", "local", &s(&a)]));
+    assert!(again.contains("6 jobs done"), "{again}");
+    let one = ok(agsc(&["study", "run", &s(&a), "--index", "3"]));
+    assert!(one.contains("AlreadyDone"), "{one}");
+    let c = ok(agsc(&["study", "collect", &s(&a), "--bootstrap", "200"]));
+    assert!(c.contains("0 evaluated now"), "{c}");
+    assert_eq!(snapshot(&a), before);
+
+    // `collect` alone evaluates baseline jobs that never ran (they need no training).
+    let b = d.join("b");
+    ok(agsc(&["study", "plan", &s(&file), "--out", &s(&b)]));
+    let c = ok(agsc(&["study", "collect", &s(&b), "--bootstrap", "200"]));
+    assert!(
+        c.contains("4 runs aggregated (4 evaluated now), 2 not finished"),
+        "{c}"
+    );
+    for j in js.iter().filter(|j| j.baseline.is_some()) {
+        assert_eq!(
+            std::fs::read(a.join(&j.run_dir).join("eval.json")).unwrap(),
+            std::fs::read(b.join(&j.run_dir).join("eval.json")).unwrap()
+        );
+    }
 }

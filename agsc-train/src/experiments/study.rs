@@ -43,6 +43,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{io_err, write_atomic, StudyError};
+use crate::baselines::ga::GaConfig;
+use crate::baselines::Baseline;
 use crate::learn::agent::mix_seed;
 use crate::learn::checkpoint::{self, CHECKPOINT_FILE};
 use crate::learn::config::{Algo, TrainConfig};
@@ -149,11 +151,6 @@ pub struct MethodSpec {
 
 /// Methods the studies name that this build cannot run yet, with the reason printed by `plan`.
 pub const NOT_IMPLEMENTED: &[(&str, &str)] = &[
-    ("random", "the Random baseline is not in this build yet"),
-    (
-        "shortest-path",
-        "the Shortest Path (GA) baseline is not in this build yet",
-    ),
     ("e-divert", "the e-Divert baseline is not in this build yet"),
     (
         "shared-params",
@@ -178,6 +175,8 @@ pub const NOT_IMPLEMENTED: &[(&str, &str)] = &[
 pub enum MethodKind {
     /// A trainer preset.
     Train(Algo),
+    /// A baseline that does not train (`random`, `shortest-path`): its job is an evaluation.
+    Baseline(Baseline),
     /// Named but not implemented; the reason.
     NotYet(&'static str),
 }
@@ -190,6 +189,11 @@ pub fn resolve_method(algo: &str) -> Result<MethodKind, StudyError> {
     if let Ok(a) = toml::Value::String(algo.to_string()).try_into::<Algo>() {
         return Ok(MethodKind::Train(a));
     }
+    match algo {
+        "random" => return Ok(MethodKind::Baseline(Baseline::Random)),
+        "shortest-path" => return Ok(MethodKind::Baseline(Baseline::ShortestPath)),
+        _ => {}
+    }
     if let Some((_, why)) = NOT_IMPLEMENTED.iter().find(|(n, _)| *n == algo) {
         return Ok(MethodKind::NotYet(why));
     }
@@ -200,6 +204,8 @@ pub fn resolve_method(algo: &str) -> Result<MethodKind, StudyError> {
         "ippo-eoi",
         "ippo-hcopo",
         "mappo",
+        "random",
+        "shortest-path",
     ]
     .into_iter()
     .chain(NOT_IMPLEMENTED.iter().map(|(n, _)| *n))
@@ -227,8 +233,33 @@ pub struct Job {
     pub sweep_value: Option<f64>,
     /// Run directory, relative to the study directory.
     pub run_dir: String,
-    /// The full training configuration.
-    pub config: TrainConfig,
+    /// A baseline job: what it evaluates (absent for learners).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub baseline: Option<BaselineJob>,
+    /// The full training configuration (absent for baselines, which do not train).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<TrainConfig>,
+}
+
+/// What a baseline job evaluates.
+///
+/// # Seeds
+/// A study seed `s` with `E` test episodes (`[eval] episodes`) owns the block of `E + 1`
+/// episode numbers (Random) or GA seeds (Shortest Path) starting at `first = s·(E + 1)`:
+/// `first` gives the deterministic episode (the one in `actions.csv`), `first + 1 ..= first + E`
+/// the test episodes. Blocks of different seeds never overlap, so seeds give different and
+/// reproducible results, and seed 0 is exactly `agsc eval --algo … --episodes E`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BaselineJob {
+    /// The baseline.
+    pub algo: Baseline,
+    /// First episode number / GA seed of the job's block.
+    pub first: u64,
+    /// Test episodes / GA seeds after the first.
+    pub episodes: usize,
+    /// GA parameters (Shortest Path; the method's `config`, defaults for missing keys).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ga: Option<GaConfig>,
 }
 
 impl Job {
@@ -375,6 +406,72 @@ fn run_config(
     Ok(cfg)
 }
 
+/// The baseline job of one run (see [`BaselineJob`] for the seed blocks). The study's
+/// `[config]` is training configuration and does not apply; the method's `config` holds the GA
+/// parameters of `shortest-path` and must be empty for `random`.
+fn baseline_job(
+    study: &StudyFile,
+    method: &MethodSpec,
+    campus: &str,
+    seed: u64,
+    overrides: &ScenarioOverrides,
+) -> Result<BaselineJob, StudyError> {
+    let MethodKind::Baseline(algo) = resolve_method(&method.algo)? else {
+        return Err(StudyError::Invalid(format!(
+            "method \"{}\" is not a baseline",
+            method.name
+        )));
+    };
+    let ga = match algo {
+        Baseline::Random => {
+            if let Some(k) = method.config.keys().next() {
+                return Err(StudyError::Invalid(format!(
+                    "method \"{}\" config: `{k}`: random has no parameters",
+                    method.name
+                )));
+            }
+            None
+        }
+        Baseline::ShortestPath => {
+            let ga: GaConfig = toml::Value::Table(method.config.clone())
+                .try_into()
+                .map_err(|e| {
+                    StudyError::Invalid(format!(
+                        "method \"{}\" config: not a GA configuration for shortest-path: {e}",
+                        method.name
+                    ))
+                })?;
+            ga.validate().map_err(|e| {
+                StudyError::Invalid(format!("method \"{}\" config: {e}", method.name))
+            })?;
+            Some(ga)
+        }
+    };
+    // The scenario must load (the same checks as a training configuration's).
+    let mut sc =
+        agsc_core::Scenario::reference(agsc_core::Campus::from_name(campus).ok_or_else(|| {
+            StudyError::Invalid(format!("campus \"{campus}\" (expected purdue or ncsu)"))
+        })?);
+    overrides.apply(&mut sc).map_err(|e| {
+        StudyError::Invalid(format!(
+            "method \"{}\" on {campus}: [scenario] {e}",
+            method.name
+        ))
+    })?;
+    let block = study.eval.episodes as u64 + 1;
+    let first = seed.checked_mul(block).ok_or_else(|| {
+        StudyError::Invalid(format!(
+            "seed {seed}: its episode block starts at seed × {block}, beyond 2^64"
+        ))
+    })?;
+    Ok(BaselineJob {
+        algo,
+        first,
+        episodes: study.eval.episodes,
+        ga,
+    })
+}
+
 /// Expands a study file into its job list.
 ///
 /// # Errors
@@ -430,7 +527,8 @@ pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
     let mut skipped = Vec::new();
     for m in &study.methods {
         let algo = match resolve_method(&m.algo)? {
-            MethodKind::Train(a) => a,
+            MethodKind::Train(a) => Some(a),
+            MethodKind::Baseline(_) => None,
             MethodKind::NotYet(why) => {
                 skipped.push(Skipped {
                     method: m.name.clone(),
@@ -445,7 +543,16 @@ pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
             let campus = campus.to_ascii_lowercase();
             for (value, overrides) in &points {
                 for &seed in &study.seeds {
-                    let config = run_config(&study, m, algo, &campus, seed, overrides)?;
+                    let (config, baseline) = match algo {
+                        Some(a) => (
+                            Some(run_config(&study, m, a, &campus, seed, overrides)?),
+                            None,
+                        ),
+                        None => (
+                            None,
+                            Some(baseline_job(&study, m, &campus, seed, overrides)?),
+                        ),
+                    };
                     let tag = overrides.tag();
                     let tag = if tag.is_empty() {
                         "default".into()
@@ -460,6 +567,7 @@ pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
                         overrides: overrides.clone(),
                         sweep_value: *value,
                         run_dir: format!("runs/{}/{campus}/{tag}/s{seed}", m.name),
+                        baseline,
                         config,
                     });
                 }
@@ -569,7 +677,12 @@ pub fn project(jobs: &[Job], tps: &BTreeMap<String, f64>) -> Projection {
     let mut total = 0.0;
     let mut transitions = 0;
     for j in jobs {
-        let c = &j.config;
+        let Some(c) = &j.config else {
+            let min = baseline_minutes(j);
+            total += min;
+            *per_method.entry(j.method.clone()).or_insert(0.0) += min;
+            continue;
+        };
         let base = tps
             .get(c.algo.name())
             .copied()
@@ -587,6 +700,25 @@ pub fn project(jobs: &[Job], tps: &BTreeMap<String, f64>) -> Projection {
         minutes: total,
         per_method,
     }
+}
+
+/// Projected minutes of a baseline job: Random's episodes take well under a millisecond of
+/// planning each (counted as 0.01 s per episode with its simulation); a Shortest Path plan
+/// took 0.85-0.92 s per GA seed with the default GA on the 2-core development machine
+/// (docs/baselines.md), scaled by vehicles / 4 and the GA's population × generations.
+fn baseline_minutes(j: &Job) -> f64 {
+    let Some(b) = &j.baseline else { return 0.0 };
+    let agents = (j.overrides.num_uav.unwrap_or(2) + j.overrides.num_ugv.unwrap_or(2)) as f64;
+    let per = match (&b.algo, &b.ga) {
+        (Baseline::Random, _) => 0.01,
+        (Baseline::ShortestPath, ga) => {
+            let d = GaConfig::default();
+            let g = ga.unwrap_or(d);
+            0.9 * (agents / 4.0) * (g.population * g.max_generations) as f64
+                / (d.population * d.max_generations) as f64
+        }
+    };
+    per * (b.episodes + 1) as f64 / 60.0
 }
 
 /// The evaluation metrics of one episode.
@@ -620,7 +752,8 @@ impl MetricSet {
         })
     }
 
-    fn of(m: &agsc_core::metrics::Metrics) -> Self {
+    /// The five metrics of an episode.
+    pub fn of(m: &agsc_core::metrics::Metrics) -> Self {
         MetricSet {
             psi: m.psi,
             sigma: m.sigma,
@@ -686,6 +819,70 @@ pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, Stud
     Ok(out)
 }
 
+/// File with a baseline job's full report (GA parameters, plan times, tours), beside
+/// `eval.json` in its run directory.
+pub const BASELINE_REPORT_FILE: &str = "baseline.json";
+
+/// Evaluates a baseline job ([`BaselineJob`]: its block of episodes / GA seeds) in the job's
+/// scenario and writes the same files as [`evaluate_run`] does for a learner: `eval.json`
+/// (deterministic = the block's first episode, stochastic = the other `E`) and `actions.csv`
+/// (the first episode, replayable with `agsc replay` and the job's scenario flags), plus
+/// [`BASELINE_REPORT_FILE`].
+///
+/// # Errors
+/// Not a baseline job, a scenario that does not load, or an unwritable file.
+pub fn evaluate_baseline_job(run: &Path, job: &Job) -> Result<JobEval, StudyError> {
+    let b = job.baseline.as_ref().ok_or_else(|| StudyError::Job {
+        index: job.index,
+        message: "not a baseline job".into(),
+    })?;
+    let fail = |message: String| StudyError::Job {
+        index: job.index,
+        message,
+    };
+    let campus = agsc_core::Campus::from_name(&job.campus)
+        .ok_or_else(|| fail(format!("campus \"{}\"", job.campus)))?;
+    let env =
+        crate::scenario::load_env_with(campus, agsc_core::Profile::Reference, None, &job.overrides)
+            .map_err(|e| fail(e.to_string()))?;
+    let (mut report, file) = match b.algo {
+        Baseline::Random => crate::baselines::evaluate_random_from(&env, b.first, b.episodes)
+            .map_err(|e| fail(e.to_string()))?,
+        Baseline::ShortestPath => crate::baselines::evaluate_shortest_path_from(
+            &env,
+            &b.ga.unwrap_or_default(),
+            b.first,
+            b.episodes,
+        )
+        .map_err(|e| fail(e.to_string()))?,
+    };
+    report.scenario = job.overrides.clone();
+    let out = JobEval {
+        policy: b.algo.name().to_string(),
+        deterministic: MetricSet {
+            psi: report.eval.psi,
+            sigma: report.eval.sigma,
+            xi: report.eval.xi,
+            kappa: report.eval.kappa,
+            lambda: report.eval.lambda,
+        },
+        stochastic: report.episode_metrics.iter().map(MetricSet::of).collect(),
+    };
+    std::fs::create_dir_all(run).map_err(io_err(run))?;
+    write_atomic(
+        &run.join(ACTIONS_FILE),
+        crate::sim::replay::format_action_file(&file).as_bytes(),
+    )?;
+    let full = serde_json::to_string_pretty(&report)
+        .map_err(|e| StudyError::Invalid(format!("{BASELINE_REPORT_FILE}: {e}")))?;
+    write_atomic(&run.join(BASELINE_REPORT_FILE), full.as_bytes())?;
+    // eval.json last: it marks the job done.
+    let json = serde_json::to_string_pretty(&out)
+        .map_err(|e| StudyError::Invalid(format!("eval.json: {e}")))?;
+    write_atomic(&run.join(EVAL_FILE), json.as_bytes())?;
+    Ok(out)
+}
+
 /// Reads a job's `eval.json` if it exists.
 ///
 /// # Errors
@@ -723,10 +920,14 @@ pub fn job_state(dir: &Path, job: &Job) -> JobState {
     if run.join(EVAL_FILE).exists() {
         return JobState::Done;
     }
+    let Some(config) = &job.config else {
+        // A baseline has nothing to train: it is done once evaluated.
+        return JobState::Fresh;
+    };
     // The job's budget decides, not the checkpoint's: a run started with a smaller budget
     // (or by hand with `agsc train`) is continued up to the study's.
     match checkpoint::read(&run.join(CHECKPOINT_FILE)) {
-        Ok((_, st)) if st.updates >= job.config.total_updates() => JobState::Trained,
+        Ok((_, st)) if st.updates >= config.total_updates() => JobState::Trained,
         Ok((_, st)) => JobState::Partial(st.updates),
         Err(_) if run.join(FINAL_POLICY_FILE).exists() => JobState::Trained,
         Err(_) => JobState::Fresh,
@@ -803,6 +1004,8 @@ pub enum JobOutcome {
     Resumed(u64),
     /// Training was finished; evaluated.
     Evaluated,
+    /// A baseline: planned / played and evaluated.
+    Baseline,
 }
 
 /// Runs job `index` of the study in `dir`: trains (or resumes from the checkpoint), then
@@ -831,12 +1034,26 @@ pub fn run_job(
         return Ok(JobOutcome::AlreadyDone);
     }
     let _lock = JobLock::acquire(&run, index)?;
+    let Some(config) = &job.config else {
+        if job_state(dir, job) == JobState::Done {
+            return Ok(JobOutcome::AlreadyDone);
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| StudyError::Job {
+                index,
+                message: format!("thread pool: {e}"),
+            })?;
+        pool.install(|| evaluate_baseline_job(&run, job))?;
+        return Ok(JobOutcome::Baseline);
+    };
     let outcome = match job_state(dir, job) {
         JobState::Done => return Ok(JobOutcome::AlreadyDone),
         JobState::Trained => JobOutcome::Evaluated,
         JobState::Partial(updates) => {
             let (mut cfg, state) = checkpoint::read(&run.join(CHECKPOINT_FILE))?;
-            if !same_run(&cfg, &job.config) {
+            if !same_run(&cfg, config) {
                 return Err(StudyError::Job {
                     index,
                     message: format!(
@@ -846,20 +1063,20 @@ pub fn run_job(
                 });
             }
             cfg.threads = threads;
-            cfg.steps = job.config.steps;
+            cfg.steps = config.steps;
             let env = train::template_env(&cfg)?;
             let mut t = Trainer::restore(cfg, state, &env)?;
-            train::prepare_run_dir(&run, &job.config)?;
+            train::prepare_run_dir(&run, config)?;
             train::truncate_log(&run.join("log.jsonl"), t.updates())?;
             t.run(Some(&run), progress)?;
             JobOutcome::Resumed(updates)
         }
         JobState::Fresh => {
-            let mut cfg = job.config.clone();
+            let mut cfg = config.clone();
             cfg.threads = threads;
             let env = train::template_env(&cfg)?;
             let mut t = Trainer::new(cfg, &env)?;
-            train::prepare_run_dir(&run, &job.config)?;
+            train::prepare_run_dir(&run, config)?;
             let log = run.join("log.jsonl");
             if log.exists() {
                 std::fs::remove_file(&log).map_err(io_err(&log))?;
@@ -1219,6 +1436,11 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
                 c.evaluated_now += 1;
                 Some(evaluate_run(&run, &study.eval)?)
             }
+            // Baselines need no training: collect evaluates them (seconds each).
+            JobState::Fresh if j.baseline.is_some() => {
+                c.evaluated_now += 1;
+                Some(evaluate_baseline_job(&run, j)?)
+            }
             _ => None,
         };
         match eval {
@@ -1328,27 +1550,27 @@ config = { hcopo_phi_deg = 30.0 }
 [[method]]
 name = "rnd"
 algo = "random"
+[[method]]
+name = "ed"
+algo = "e-divert"
 "#;
 
     #[test]
     fn plan_expands_axes_and_skips_unimplemented() {
         let p = plan(study(BASE)).unwrap();
-        assert_eq!(p.jobs.len(), 2 * 2 * 2);
+        assert_eq!(p.jobs.len(), 3 * 2 * 2);
         assert_eq!(p.skipped.len(), 1);
-        assert_eq!(
-            (p.skipped[0].method.as_str(), p.skipped[0].runs),
-            ("rnd", 4)
-        );
+        assert_eq!((p.skipped[0].method.as_str(), p.skipped[0].runs), ("ed", 4));
         let j = &p.jobs[5];
         assert_eq!(
             (j.index, j.method.as_str(), j.campus.as_str(), j.seed),
             (5, "b", "purdue", 1)
         );
-        assert_eq!(j.config.hcopo_phi_deg, 30.0);
-        assert_eq!(j.config.envs, 4);
-        assert_eq!(j.config.steps, 2048);
+        assert_eq!(j.config.as_ref().unwrap().hcopo_phi_deg, 30.0);
+        assert_eq!(j.config.as_ref().unwrap().envs, 4);
+        assert_eq!(j.config.as_ref().unwrap().steps, 2048);
         assert_eq!(j.run_dir, "runs/b/purdue/default/s1");
-        assert_eq!(p.jobs[0].config.hcopo_phi_deg, 0.0);
+        assert_eq!(p.jobs[0].config.as_ref().unwrap().hcopo_phi_deg, 0.0);
         // The job list round-trips.
         let text = jobs_jsonl(&p.jobs);
         let back: Vec<Job> = text
@@ -1362,11 +1584,11 @@ algo = "random"
     fn sweeps_set_scenarios() {
         let s = format!("{BASE}\n[sweep]\nparameter = \"num_uv\"\nvalues = [1, 3]\n");
         let p = plan(study(&s)).unwrap();
-        assert_eq!(p.jobs.len(), 2 * 2 * 2 * 2);
+        assert_eq!(p.jobs.len(), 3 * 2 * 2 * 2);
         let j = &p.jobs[2];
         assert_eq!(j.sweep_value, Some(3.0));
-        assert_eq!(j.config.scenario.num_uav, Some(3));
-        assert_eq!(j.config.scenario.num_ugv, Some(3));
+        assert_eq!(j.config.as_ref().unwrap().scenario.num_uav, Some(3));
+        assert_eq!(j.config.as_ref().unwrap().scenario.num_ugv, Some(3));
         assert_eq!(j.task(), "purdue/u3-g3");
         assert_eq!(j.run_dir, "runs/a/purdue/u3-g3/s0");
         let bad = format!("{BASE}\n[sweep]\nparameter = \"num_uv\"\nvalues = [1.5]\n");
@@ -1402,8 +1624,10 @@ algo = "random"
         let p = plan(study(BASE)).unwrap();
         let none = BTreeMap::new();
         let pr = project(&p.jobs, &none);
-        assert_eq!(pr.runs, 8);
+        assert_eq!(pr.runs, 12);
         assert_eq!(pr.transitions, 8 * 2048);
+        // Random: 0.01 s per episode, 51 episodes, 4 jobs.
+        assert!((pr.per_method["rnd"] - 4.0 * 51.0 * 0.01 / 60.0).abs() < 1e-12);
         // ippo purdue: 2048 / 3817 s for each of 2 seeds.
         let ippo_purdue = 2.0 * 2048.0 / 3817.0 / 60.0;
         let ippo_ncsu = 2.0 * 2048.0 / (3817.0 * 1391.0 / 1668.0) / 60.0;
@@ -1412,5 +1636,49 @@ algo = "random"
         fast.insert("ippo".to_string(), 2048.0);
         let pr = project(&p.jobs, &fast);
         assert!((pr.per_method["a"] - 4.0 / 60.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn baselines_get_seed_blocks_and_their_parameters() {
+        let text = format!(
+            "{}\n[[method]]\nname = \"sp\"\nalgo = \"shortest-path\"\nconfig = {{ population = 60, elites = 6 }}\n[eval]\nepisodes = 9\n",
+            BASE
+        );
+        let p = plan(study(&text)).unwrap();
+        let of = |m: &str| -> Vec<&Job> { p.jobs.iter().filter(|j| j.method == m).collect() };
+        for j in of("rnd").into_iter().chain(of("sp")) {
+            assert!(j.config.is_none(), "{j:?}");
+            let b = j.baseline.as_ref().unwrap();
+            assert_eq!((b.first, b.episodes), (j.seed * 10, 9), "{j:?}");
+        }
+        let sp = of("sp")[0].baseline.as_ref().unwrap();
+        assert_eq!(sp.algo, Baseline::ShortestPath);
+        let ga = sp.ga.unwrap();
+        assert_eq!((ga.population, ga.elites, ga.mutation_rate), (60, 6, 0.01));
+        assert!(of("a")[0].baseline.is_none());
+        // Learner lines are unchanged by the new fields; baseline lines round-trip.
+        let line = serde_json::to_string(of("a")[0]).unwrap();
+        assert!(!line.contains("baseline"), "{line}");
+        let back: Vec<Job> = jobs_jsonl(&p.jobs)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(back, p.jobs);
+        // Parameters that do not apply are refused, naming the method and key.
+        let bad = BASE.replace(
+            "algo = \"random\"",
+            "algo = \"random\"\nconfig = { population = 3 }",
+        );
+        let e = plan(study(&bad)).unwrap_err().to_string();
+        assert!(e.contains("rnd") && e.contains("population"), "{e}");
+        let bad = text.replace("population = 60", "populaton = 60");
+        let e = plan(study(&bad)).unwrap_err().to_string();
+        assert!(e.contains("sp") && e.contains("populaton"), "{e}");
+        let bad = text.replace("elites = 6", "elites = 60");
+        let e = plan(study(&bad)).unwrap_err().to_string();
+        assert!(e.contains("sp") && e.contains("elites"), "{e}");
+        let bad = BASE.replace("seeds = [0, 1]", "seeds = [0, 1000000000000000000]");
+        let e = plan(study(&bad)).unwrap_err().to_string();
+        assert!(e.contains("1000000000000000000"), "{e}");
     }
 }
