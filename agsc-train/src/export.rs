@@ -327,6 +327,48 @@ pub fn actor_layers(agent: &crate::learn::agent::Agent) -> Vec<LayerExport> {
     layers
 }
 
+/// Folds a constant one-hot input into the first layer: a shared-parameter actor
+/// (`share_params`) reads `[o; e_m]`, the observation followed by the vehicle's one-hot id `m`
+/// among the vehicles of its type, and since `e_m` never changes on a vehicle,
+/// `W·[o; e_m] + b = W_o·o + (b + W_{:,obs_dim+m})`. The returned layers read the observation
+/// alone, which is what the onboard observation builder produces (a blob's first layer must
+/// have `obs_dim` inputs). Layers that already read `obs_dim` inputs are returned unchanged.
+///
+/// # Errors
+/// [`ExportError::Layers`] when the first layer is narrower than the observation or `m` is not
+/// one of its extra inputs.
+pub fn bake_agent_id(
+    mut layers: Vec<LayerExport>,
+    obs_dim: usize,
+    agent: usize,
+    index: usize,
+) -> Result<Vec<LayerExport>, ExportError> {
+    let Some(first) = layers.first_mut() else {
+        return Ok(layers);
+    };
+    if first.inp == obs_dim {
+        return Ok(layers);
+    }
+    if first.inp < obs_dim || index >= first.inp - obs_dim {
+        return Err(ExportError::Layers {
+            agent,
+            what: format!(
+                "first layer reads {} inputs: not the {obs_dim} observation values plus a one-hot id that has position {index}",
+                first.inp
+            ),
+        });
+    }
+    let mut weight = Vec::with_capacity(first.out * obs_dim);
+    for (j, b) in first.bias.iter_mut().enumerate() {
+        let row = &first.weight[j * first.inp..(j + 1) * first.inp];
+        weight.extend_from_slice(&row[..obs_dim]);
+        *b += row[obs_dim + index];
+    }
+    first.weight = weight;
+    first.inp = obs_dim;
+    Ok(layers)
+}
+
 /// One exported blob of a run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExportedBlob {
@@ -365,7 +407,10 @@ pub fn export_run(
     which
         .into_iter()
         .map(|k| {
-            let layers = actor_layers(&run.agents[k]);
+            // Shared-parameter actors get their vehicle's one-hot id folded into the bias.
+            let index = crate::learn::agent::kind_of(&sc, k).1;
+            let layers = bake_agent_id(actor_layers(&run.agents[k]), sc.obs_dim(), k, index)
+                .map_err(|e| TrainError::Mismatch(format!("{}: {e}", path.display())))?;
             let bytes = policy_blob(&sc, env.campus(), k, &layers, precision)
                 .map_err(|e| TrainError::Mismatch(format!("{}: {e}", path.display())))?;
             Ok(ExportedBlob {

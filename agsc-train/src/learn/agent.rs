@@ -28,6 +28,31 @@ pub enum AgentKind {
     Ugv,
 }
 
+/// The vehicle type of agent `k` (agent order `uav1..uavU, ugv1..ugvG`) and its index among
+/// the vehicles of that type.
+pub fn kind_of(sc: &agsc_core::Scenario, k: usize) -> (AgentKind, usize) {
+    if k < sc.num_uav {
+        (AgentKind::Uav, k)
+    } else {
+        (AgentKind::Ugv, k - sc.num_uav)
+    }
+}
+
+/// Width of the one-hot id appended to the network inputs of an agent of `kind`: the number of
+/// vehicles of that type with `share_params`, else 0.
+pub fn id_width(cfg: &TrainConfig, sc: &agsc_core::Scenario, kind: AgentKind) -> usize {
+    match (cfg.share_params, kind) {
+        (false, _) => 0,
+        (true, AgentKind::Uav) => sc.num_uav,
+        (true, AgentKind::Ugv) => sc.num_ugv,
+    }
+}
+
+/// Appends the one-hot id `index` of width `width` to `x` (nothing when `width` is 0).
+pub fn push_one_hot(x: &mut Vec<f32>, index: usize, width: usize) {
+    x.extend((0..width).map(|j| if j == index { 1.0 } else { 0.0 }));
+}
+
 /// MAPPO's value normaliser (`ValueNorm` of Yu et al., "The Surprising Effectiveness of PPO in
 /// Cooperative Multi-Agent Games", 2022): running mean and mean-square of the value targets with
 /// decay β and a debiasing term; the critic regresses normalised targets and its outputs are
@@ -115,8 +140,8 @@ pub fn mix_seed(seed: u64, tag: u64) -> u64 {
 }
 
 impl Agent {
-    /// A fresh agent `k` of `kind` for observations of width `obs_dim` and `n_actions` UGV
-    /// options.
+    /// A fresh agent `k` of `kind` for network inputs of width `obs_dim` (the observation, plus
+    /// the one-hot id of [`id_width`] with `share_params`) and `n_actions` UGV options.
     ///
     /// # Errors
     /// [`LearnError::Domain`] for unsupported initial h-CoPO angles.

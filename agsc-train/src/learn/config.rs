@@ -96,6 +96,21 @@ pub enum EoiReward {
     Envs,
 }
 
+/// How ω_in changes over training (Table IV).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EoiSchedule {
+    /// The reference's: ω_in is multiplied by `eoi_coef_decay` at the start of every update
+    /// (constant with the default decay 1).
+    Exponential,
+    /// ω_in stays `eoi_coef` (refuses an `eoi_coef_decay` other than 1).
+    Constant,
+    /// ω_in falls linearly from `eoi_coef` at the first update to 0 after the last: update
+    /// u = 0, 1, …, U−1 of the budget's U uses `eoi_coef·(1 − u/U)` (refuses an
+    /// `eoi_coef_decay` other than 1).
+    Linear,
+}
+
 /// Every knob of a training run. Defaults are the reference code's (ALGORITHMS.md §0) unless
 /// noted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -152,6 +167,9 @@ pub struct TrainConfig {
     pub eoi_coef: f64,
     /// Multiplicative decay of ω_in per update (`eoi_coef_decay`). Default 1.0.
     pub eoi_coef_decay: f64,
+    /// How ω_in changes over training: `"exponential"` (by `eoi_coef_decay`, the reference's),
+    /// `"constant"` or `"linear"` (to 0 over the budget). Default `"exponential"`.
+    pub eoi_coef_schedule: EoiSchedule,
     /// Which normalisation of the classifier gives r_in: `"agents"` (p(k | o), the intended
     /// one) or `"envs"` (the reference code's). Default `"agents"`.
     pub eoi_reward: EoiReward,
@@ -183,6 +201,16 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Worker threads (0 = all cores). Default 0.
     pub threads: usize,
+    /// Shared parameters (Table III "w/ SP"): the vehicles of one type share one actor and one
+    /// critic bank (and LCF, optimiser states, value normaliser), trained on all their samples
+    /// together; every network input gets the agent's one-hot id among the vehicles of its
+    /// type appended. Default false (one learner per vehicle).
+    pub share_params: bool,
+    /// Centralised critics (Table III "w/ CC"): every critic reads the global state — the
+    /// element-wise maximum of the agents' observations that MAPPO's critic reads — instead of
+    /// the agent's own observation. Default false. Refused with `mappo`, whose critic already
+    /// reads it.
+    pub central_critic: bool,
     /// Scenario overrides (the `[scenario]` table: numbers of UAVs / UGVs, subchannels, UAV
     /// height, SINR threshold, neighbour range). Default: none, the campus's reference scenario.
     /// Kept last: TOML writes tables after plain values.
@@ -213,6 +241,7 @@ impl Default for TrainConfig {
             mask_in_update: true,
             eoi_coef: 0.003 / 32.0,
             eoi_coef_decay: 1.0,
+            eoi_coef_schedule: EoiSchedule::Exponential,
             eoi_reward: EoiReward::Agents,
             eoi_entropy: 0.1,
             eoi_minibatch: 256,
@@ -227,6 +256,8 @@ impl Default for TrainConfig {
             value_norm_beta: 0.99999,
             checkpoint_every: 10,
             threads: 0,
+            share_params: false,
+            central_critic: false,
             scenario: Default::default(),
         }
     }
@@ -316,6 +347,24 @@ impl TrainConfig {
         Ok(sc)
     }
 
+    /// ω_in for the update after `updates` updates, from the one used in the previous update
+    /// (`prev`; `eoi_coef` before the first).
+    pub fn next_eoi_coef(&self, prev: f64, updates: u64) -> f64 {
+        match self.eoi_coef_schedule {
+            EoiSchedule::Exponential => prev * self.eoi_coef_decay,
+            EoiSchedule::Constant => self.eoi_coef,
+            EoiSchedule::Linear => {
+                let total = self.total_updates().max(1);
+                self.eoi_coef * (1.0 - updates.min(total) as f64 / total as f64)
+            }
+        }
+    }
+
+    /// Critics read the union state: MAPPO always, any other preset with `central_critic`.
+    pub fn critics_read_union_state(&self) -> bool {
+        self.algo.centralised() || self.central_critic
+    }
+
     /// Checks ranges and consistency.
     ///
     /// # Errors
@@ -347,6 +396,27 @@ impl TrainConfig {
             && self.gae_lambda <= 1.0)
         {
             return bad("gamma must be in (0, 1] and gae_lambda in [0, 1]".into());
+        }
+        if self.central_critic && self.algo.centralised() {
+            return bad(format!(
+                "central_critic = true does not apply to {}: its critic already reads the global (union) state",
+                self.algo.name()
+            ));
+        }
+        if self.eoi_coef_schedule != EoiSchedule::Exponential {
+            if !self.algo.eoi() {
+                return bad(format!(
+                    "eoi_coef_schedule applies to presets with i-EOI, not to {}",
+                    self.algo.name()
+                ));
+            }
+            if self.eoi_coef_decay != 1.0 {
+                return bad(format!(
+                    "eoi_coef_decay = {} is the exponential schedule's; it does not combine with eoi_coef_schedule = \"{}\"",
+                    self.eoi_coef_decay,
+                    if self.eoi_coef_schedule == EoiSchedule::Linear { "linear" } else { "constant" }
+                ));
+            }
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every must be at least 1".into());
@@ -416,6 +486,53 @@ mod tests {
             ..d
         };
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn eoi_schedules() {
+        let c = TrainConfig {
+            steps: 4 * 2048,
+            eoi_coef: 0.04,
+            ..TrainConfig::default()
+        };
+        assert_eq!(c.eoi_coef_schedule, EoiSchedule::Exponential);
+        let decay = TrainConfig {
+            eoi_coef_decay: 0.5,
+            ..c.clone()
+        };
+        assert_eq!(decay.next_eoi_coef(0.04, 0), 0.02);
+        assert_eq!(decay.next_eoi_coef(0.02, 1), 0.01);
+        let lin = TrainConfig {
+            eoi_coef_schedule: EoiSchedule::Linear,
+            ..c.clone()
+        };
+        lin.validate().unwrap();
+        let got: Vec<f64> = (0..5).map(|u| lin.next_eoi_coef(-1.0, u)).collect();
+        assert_eq!(got, [0.04, 0.03, 0.02, 0.01, 0.0]);
+        let constant = TrainConfig {
+            eoi_coef_schedule: EoiSchedule::Constant,
+            ..c.clone()
+        };
+        assert_eq!(constant.next_eoi_coef(0.5, 3), 0.04);
+        let p: TrainConfig = toml::from_str("eoi_coef_schedule = \"linear\"\n").unwrap();
+        assert_eq!(p.eoi_coef_schedule, EoiSchedule::Linear);
+        assert!(toml::from_str::<TrainConfig>("eoi_coef_schedule = \"cosine\"\n").is_err());
+        let e = TrainConfig {
+            eoi_coef_decay: 0.99,
+            ..lin.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("eoi_coef_decay") && e.contains("linear"), "{e}");
+        let e = TrainConfig {
+            algo: Algo::Ippo,
+            ..lin
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("eoi_coef_schedule") && e.contains("ippo"), "{e}");
     }
 
     #[test]

@@ -189,7 +189,8 @@ pub fn load(dir: &Path, which: Which) -> Result<RunPolicy, TrainError> {
             let sc = env.scenario();
             let mut agents = Vec::with_capacity(snap.actors.len());
             for (k, a) in snap.actors.into_iter().enumerate() {
-                let mut agent = Agent::new(&cfg, k, a.kind, env.obs_dim(), sc.ugv_actions)?;
+                let width = env.obs_dim() + super::agent::id_width(&cfg, sc, a.kind);
+                let mut agent = Agent::new(&cfg, k, a.kind, width, sc.ugv_actions)?;
                 if agent.actor.num_params() != a.actor.num_params() {
                     return Err(TrainError::Mismatch(format!(
                         "{}: actor {k} has {} parameters, the configuration gives {}",
@@ -216,7 +217,9 @@ pub fn load(dir: &Path, which: Which) -> Result<RunPolicy, TrainError> {
     });
     if agents.len() != sc.num_agents()
         || !kinds_fit
-        || agents.iter().any(|a| a.actor.d != env.obs_dim())
+        || agents
+            .iter()
+            .any(|a| a.actor.d != env.obs_dim() + super::agent::id_width(&cfg, sc, a.kind))
     {
         return Err(TrainError::Mismatch(format!(
             "{}: networks do not fit the {} scenario",

@@ -69,16 +69,23 @@ pub struct EnvActions {
     pub logp: Vec<f32>,
 }
 
-/// Runs each agent's actor on its observations in every env: `ys[k]` is `[E][out]`.
+/// Runs each agent's actor on its observations in every env: `ys[k]` is `[E][out]`. An actor
+/// wider than the observation (shared parameters) gets the agent's one-hot id among the
+/// vehicles of its type appended.
 pub fn actor_outputs(agents: &[Agent], envs: &[Env]) -> Vec<Vec<f32>> {
     agents
         .par_iter()
         .enumerate()
         .map(|(k, a)| {
-            let x: Vec<f32> = envs
-                .iter()
-                .flat_map(|e| e.observation(k).iter().copied())
-                .collect();
+            let (obs_d, index) = envs.first().map_or((a.actor.d, 0), |e| {
+                (e.obs_dim(), super::agent::kind_of(e.scenario(), k).1)
+            });
+            let id_w = a.actor.d.saturating_sub(obs_d);
+            let mut x: Vec<f32> = Vec::with_capacity(envs.len() * a.actor.d);
+            for e in envs {
+                x.extend_from_slice(e.observation(k));
+                super::agent::push_one_hot(&mut x, index, id_w);
+            }
             let mut s = BankScratch::default();
             a.actor.forward(&x, envs.len(), &mut s);
             s.y

@@ -5,7 +5,7 @@
 //!     64 vectorised steps (E = 32) of stochastic actions      -> fragment of 2048 transitions
 //!         (at an episode end: bookkeeping, explicit reset of all envs)
 //!     update:
-//!         entropy_coef *= 0.99;  ω_in *= eoi_coef_decay
+//!         entropy_coef *= 0.99;  ω_in by its schedule (× eoi_coef_decay by default)
 //!         [i-EOI]  train p_μ on o′, r̃ = r + ω_in·p_μ(k | o^k)
 //!         [MAPPO]  critic input = union (max-pooled) state
 //!         per agent, in parallel: GAE per stream, A / A_CO, K PPO epochs, W LCF epochs
@@ -28,7 +28,9 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::agent::{mix_seed, Agent, AgentKind, AgentStats, UpdateInputs};
+use super::agent::{
+    id_width, kind_of, mix_seed, push_one_hot, Agent, AgentKind, AgentStats, UpdateInputs,
+};
 use super::checkpoint::{self, CheckpointError, EnvProgress, TrainState, CHECKPOINT_FILE};
 use super::config::{ConfigError, Coop, TrainConfig};
 use super::eoi::{Eoi, EoiStats};
@@ -173,14 +175,18 @@ impl Trainer {
             )));
         }
         let d = template.obs_dim();
-        let mut agents = Vec::new();
+        let mut agents: Vec<Agent> = Vec::new();
         for k in 0..sc.num_agents() {
-            let kind = if k < sc.num_uav {
-                AgentKind::Uav
-            } else {
-                AgentKind::Ugv
-            };
-            agents.push(Agent::new(&cfg, k, kind, d, sc.ugv_actions)?);
+            let (kind, index) = kind_of(&sc, k);
+            if cfg.share_params && index > 0 {
+                // Shared parameters: every vehicle of a type starts as (and stays) a copy of
+                // the type's first learner.
+                let first = agents[k - index].clone();
+                agents.push(first);
+                continue;
+            }
+            let width = d + id_width(&cfg, &sc, kind);
+            agents.push(Agent::new(&cfg, k, kind, width, sc.ugv_actions)?);
         }
         let eoi = cfg.algo.eoi().then(|| {
             Eoi::new(
@@ -400,17 +406,14 @@ impl Trainer {
         let cfg = &self.cfg;
         self.entropy_coef *= cfg.entropy_decay;
         if self.eoi.is_some() {
-            self.eoi_coef *= cfg.eoi_coef_decay;
+            self.eoi_coef = cfg.next_eoi_coef(self.eoi_coef, self.updates);
         }
         let buf = &self.buf;
         let n = buf.samples();
-        let d = buf.obs_dim;
         let k_n = self.agents.len();
-        // Centralised critic input (MAPPO): the max-pooled union of the agents' observations.
-        let central = cfg
-            .algo
-            .centralised()
-            .then(|| (union_states(&buf.obs, d), union_states(&buf.next_obs, d)));
+        // Centralised critic input (MAPPO, or `central_critic`): the max-pooled union of the
+        // agents' observations.
+        let central = critic_union_states(cfg, buf);
         // i-EOI: train the classifier on o′, then the intrinsic reward on o.
         let mut eoi_stats = None;
         let mut intrinsic = None;
@@ -428,6 +431,20 @@ impl Trainer {
             intrinsic = Some(r);
         }
         let streams = reward_streams(cfg, buf, intrinsic.as_deref(), self.eoi_coef);
+        if cfg.share_params {
+            let stats = shared_update(
+                cfg,
+                buf,
+                &mut self.agents,
+                &mut self.update_rng,
+                &self.pool,
+                &streams,
+                central.as_ref(),
+                self.entropy_coef,
+            )?;
+            self.updates += 1;
+            return Ok((eoi_stats, stats));
+        }
         // Permutations shared by all agents (§5.4), drawn in a fixed order.
         let perm = |rng: &mut ChaCha8Rng| {
             let mut p: Vec<u32> = (0..n as u32).collect();
@@ -492,8 +509,9 @@ impl Trainer {
         let pool = self.pool.clone();
         pool.install(|| self.collect())?;
         let t1 = Instant::now();
-        let eoi_coef = self.eoi_coef * self.cfg.eoi_coef_decay;
         let (eoi, agents) = self.update()?;
+        // The ω_in this update used.
+        let eoi_coef = self.eoi_coef;
         let t2 = Instant::now();
         let rollout_s = (t1 - t0).as_secs_f64();
         let update_s = (t2 - t1).as_secs_f64();
@@ -601,6 +619,189 @@ impl Trainer {
         }
         Ok(())
     }
+}
+
+/// The critics' input when they read the global state ([`TrainConfig::critics_read_union_state`]):
+/// the union states at o and o′ of every sample; `None` when critics read local observations.
+///
+/// # Shapes
+/// `[N][obs]` each.
+pub fn critic_union_states(cfg: &TrainConfig, buf: &Rollout) -> Option<(Vec<f32>, Vec<f32>)> {
+    let d = buf.obs_dim;
+    cfg.critics_read_union_state()
+        .then(|| (union_states(&buf.obs, d), union_states(&buf.next_obs, d)))
+}
+
+/// The samples of a group of vehicles that share parameters, laid out as one agent's update
+/// input with `E·n` environment columns: sample `t·(E·n) + m·E + e` is member m's sample
+/// `t·E + e`, so GAE runs along each member's own time axis. Every network input carries the
+/// member's one-hot id (width n).
+struct GroupBatch {
+    members: Vec<usize>,
+    obs: Vec<f32>,
+    cx: Vec<f32>,
+    cxn: Vec<f32>,
+    act_u: Vec<f32>,
+    act_g: Vec<u8>,
+    masks: Vec<bool>,
+    logp: Vec<f32>,
+    rewards: Vec<Vec<f32>>,
+    dones: Vec<bool>,
+    perms: Vec<Vec<u32>>,
+    meta_perms: Vec<Vec<u32>>,
+}
+
+impl GroupBatch {
+    fn new(
+        buf: &Rollout,
+        members: Vec<usize>,
+        kind: AgentKind,
+        n_act: usize,
+        streams: &[Vec<Vec<f32>>],
+        central: Option<&(Vec<f32>, Vec<f32>)>,
+    ) -> Self {
+        let (t_len, e_n, d) = (buf.len, buf.n_envs, buf.obs_dim);
+        let n_g = members.len();
+        let total = t_len * e_n * n_g;
+        let c = streams[members[0]].len();
+        let mut g = GroupBatch {
+            obs: Vec::with_capacity(total * (d + n_g)),
+            cx: Vec::with_capacity(total * (d + n_g)),
+            cxn: Vec::with_capacity(total * (d + n_g)),
+            act_u: Vec::new(),
+            act_g: Vec::new(),
+            masks: Vec::new(),
+            logp: Vec::with_capacity(total),
+            rewards: vec![Vec::with_capacity(total); c],
+            dones: Vec::with_capacity(total),
+            perms: Vec::new(),
+            meta_perms: Vec::new(),
+            members,
+        };
+        for t in 0..t_len {
+            for (m, &k) in g.members.iter().enumerate() {
+                for e in 0..e_n {
+                    let i = t * e_n + e;
+                    let row = i * d..(i + 1) * d;
+                    g.obs.extend_from_slice(&buf.obs[k][row.clone()]);
+                    push_one_hot(&mut g.obs, m, n_g);
+                    let (x, xn) = match central {
+                        Some((u, un)) => (&u[row.clone()], &un[row]),
+                        None => (&buf.obs[k][row.clone()], &buf.next_obs[k][row]),
+                    };
+                    g.cx.extend_from_slice(x);
+                    push_one_hot(&mut g.cx, m, n_g);
+                    g.cxn.extend_from_slice(xn);
+                    push_one_hot(&mut g.cxn, m, n_g);
+                    match kind {
+                        AgentKind::Uav => {
+                            g.act_u.extend_from_slice(&buf.act_u[k][2 * i..2 * i + 2])
+                        }
+                        AgentKind::Ugv => {
+                            g.act_g.push(buf.act_g[k][i]);
+                            g.masks
+                                .extend_from_slice(&buf.masks[k][i * n_act..(i + 1) * n_act]);
+                        }
+                    }
+                    g.logp.push(buf.logp[k][i]);
+                    for (r, src) in g.rewards.iter_mut().zip(&streams[k]) {
+                        r.push(src[i]);
+                    }
+                    g.dones.push(buf.dones[i]);
+                }
+            }
+        }
+        g
+    }
+}
+
+/// One update with shared parameters (`share_params`): per vehicle type, the type's learner is
+/// updated once on the samples of all its vehicles ([`GroupBatch`]; its own permutations, drawn
+/// UAVs first, from the update stream) and copied back to every vehicle of the type. Each
+/// vehicle's log entry is its group's statistics.
+#[allow(clippy::too_many_arguments)]
+fn shared_update(
+    cfg: &TrainConfig,
+    buf: &Rollout,
+    agents: &mut [Agent],
+    rng: &mut ChaCha8Rng,
+    pool: &rayon::ThreadPool,
+    streams: &[Vec<Vec<f32>>],
+    central: Option<&(Vec<f32>, Vec<f32>)>,
+    entropy_coef: f64,
+) -> Result<Vec<AgentStats>, LearnError> {
+    let num_uav = agents
+        .iter()
+        .take_while(|a| a.kind == AgentKind::Uav)
+        .count();
+    let groups: Vec<Vec<usize>> = [
+        (0..num_uav).collect::<Vec<_>>(),
+        (num_uav..agents.len()).collect(),
+    ]
+    .into_iter()
+    .filter(|g| !g.is_empty())
+    .collect();
+    let meta = cfg.algo.coop() != Coop::None && !cfg.lcf_frozen;
+    let mut batches = Vec::with_capacity(groups.len());
+    for members in groups {
+        let lead = &agents[members[0]];
+        let n_act = if lead.kind == AgentKind::Ugv {
+            lead.actor.out
+        } else {
+            0
+        };
+        let mut g = GroupBatch::new(buf, members, lead.kind, n_act, streams, central);
+        let n = g.logp.len() as u32;
+        let mut perm = || {
+            let mut p: Vec<u32> = (0..n).collect();
+            p.shuffle(rng);
+            p
+        };
+        g.perms = (0..cfg.k_epochs).map(|_| perm()).collect();
+        if meta {
+            g.meta_perms = (0..cfg.w_epochs).map(|_| perm()).collect();
+        }
+        batches.push(g);
+    }
+    let leads: Vec<Agent> = batches
+        .iter()
+        .map(|g| agents[g.members[0]].clone())
+        .collect();
+    let results: Vec<Result<(Agent, AgentStats), LearnError>> = pool.install(|| {
+        batches
+            .par_iter()
+            .zip(leads)
+            .map(|(g, mut a)| {
+                let inp = UpdateInputs {
+                    t_len: buf.len,
+                    n_envs: buf.n_envs * g.members.len(),
+                    obs: &g.obs,
+                    critic_x: &g.cx,
+                    critic_x_next: &g.cxn,
+                    act_u: &g.act_u,
+                    act_g: &g.act_g,
+                    masks: &g.masks,
+                    logp_old: &g.logp,
+                    rewards: &g.rewards,
+                    dones: &g.dones,
+                    perms: &g.perms,
+                    meta_perms: &g.meta_perms,
+                    entropy_coef,
+                };
+                let st = a.update(cfg, &inp)?;
+                Ok((a, st))
+            })
+            .collect()
+    });
+    let mut stats = vec![AgentStats::default(); agents.len()];
+    for (g, r) in batches.iter().zip(results) {
+        let (a, st) = r?;
+        for &k in &g.members {
+            agents[k] = a.clone();
+            stats[k] = st.clone();
+        }
+    }
+    Ok(stats)
 }
 
 /// The centralised critic input of MAPPO: per sample, the element-wise maximum of the K
