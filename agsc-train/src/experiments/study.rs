@@ -25,12 +25,16 @@
 //!
 //! [[method]]
 //! name = "hi-madrl"            # label in tables and directory names
-//! algo = "hi-madrl"            # a trainer preset, or a method that is not implemented yet
+//! algo = "hi-madrl"            # a trainer preset, a baseline, or a method not implemented yet
 //! config = { hcopo_phi_deg = 30.0 }   # optional, on top of [config]
 //! ```
-//! Methods whose `algo` names something not built yet (`random`, `shortest-path`, `e-divert`,
-//! the shared-parameter and centralised-critic variants of Table III, the linear ω_in decay of
-//! Table IV) are listed in the plan as skipped, with the reason, and get no jobs.
+//! `algo = "random"` and `"shortest-path"` are the baselines: their jobs evaluate E + 1
+//! episodes / GA seeds (no training; the method's `config` holds the GA parameters, the
+//! study's `[config]` does not apply; see [`BaselineJob`] for how seeds pick the episodes).
+//! Table III's variants and Table IV's linear decay are learner presets with configuration
+//! keys (`share_params`, `central_critic`, `eoi_coef_schedule`). Methods whose `algo` names
+//! something not built yet (`e-divert`) are listed in the plan as skipped, with the reason,
+//! and get no jobs.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -142,7 +146,8 @@ impl EvalProtocol {
 pub struct MethodSpec {
     /// Label in tables, plots and directory names.
     pub name: String,
-    /// Trainer preset (`hi-madrl`, `ippo`, …) or a method that is not implemented yet.
+    /// Trainer preset (`hi-madrl`, `ippo`, …), baseline (`random`, `shortest-path`) or a method
+    /// that is not implemented yet (`e-divert`).
     pub algo: String,
     /// Training-configuration keys on top of the study's `[config]`.
     #[serde(default)]
@@ -150,25 +155,8 @@ pub struct MethodSpec {
 }
 
 /// Methods the studies name that this build cannot run yet, with the reason printed by `plan`.
-pub const NOT_IMPLEMENTED: &[(&str, &str)] = &[
-    ("e-divert", "the e-Divert baseline is not in this build yet"),
-    (
-        "shared-params",
-        "shared actor parameters (Table III, w/ SP) are not implemented",
-    ),
-    (
-        "centralised-critic",
-        "a centralised critic for h/i-MADRL (Table III, w/ CC) is not implemented",
-    ),
-    (
-        "shared-params-centralised-critic",
-        "shared parameters with a centralised critic (Table III) are not implemented",
-    ),
-    (
-        "linear-eoi-decay",
-        "a linearly decayed ω_in (Table IV) is not implemented (only multiplicative eoi_coef_decay)",
-    ),
-];
+pub const NOT_IMPLEMENTED: &[(&str, &str)] =
+    &[("e-divert", "the e-Divert baseline is not in this build yet")];
 
 /// What a method name resolves to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
