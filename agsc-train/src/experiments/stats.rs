@@ -643,9 +643,10 @@ pub fn markdown(
         s.push_str(&format!("{}\n\n", study.description));
     }
     s.push_str(&format!(
-        "{} evaluated runs ({} not finished), {} transitions each. Evaluation: the `{}` policy, \
-         {} stochastic test episodes per run (a seed's score is their mean) plus the \
-         deterministic episode. Cells: mean ± std across seeds; IQM with a {:.0} % \
+        "{} evaluated runs ({} not finished), {} transitions each (baselines do not train). \
+         Evaluation: the `{}` policy, {} stochastic test episodes per run (a seed's score is \
+         their mean) plus the deterministic episode; a baseline's seed picks its block of \
+         episodes / GA seeds. Cells: mean ± std across seeds; IQM with a {:.0} % \
          stratified-bootstrap interval ({} resamples, seed {}).\n\n",
         records.len(),
         missing,
