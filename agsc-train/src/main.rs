@@ -177,12 +177,14 @@ enum BenchWhat {
         /// Algorithm.
         #[arg(long, value_enum, default_value_t = AlgoOpt::HiMadrl)]
         algo: AlgoOpt,
-        /// Updates to time (after one warm-up update).
-        #[arg(long, default_value_t = 3)]
-        updates: u64,
-        /// Parallel environments.
-        #[arg(long, default_value_t = 32)]
-        envs: usize,
+        /// Updates to time, after one warm-up update (default 3). e-divert: iterations
+        /// (one round of the workers plus its updates) after the buffers reach
+        /// learning_starts (default 100).
+        #[arg(long)]
+        updates: Option<u64>,
+        /// Parallel environments (default 32; e-divert: actor workers, default 5).
+        #[arg(long)]
+        envs: Option<usize>,
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -204,6 +206,9 @@ enum AlgoOpt {
     Random,
     /// Baseline: GA tours per vehicle (no training; `agsc eval --algo shortest-path`).
     ShortestPath,
+    /// Baseline: e-Divert (MADDPG + LSTM + PER + Ape-X workers; `agsc train --algo e-divert`).
+    #[value(name = "e-divert")]
+    EDivert,
 }
 
 impl AlgoOpt {
@@ -216,6 +221,9 @@ impl AlgoOpt {
             AlgoOpt::IppoEoi => Algo::IppoEoi,
             AlgoOpt::IppoHcopo => Algo::IppoHcopo,
             AlgoOpt::Mappo => Algo::Mappo,
+            AlgoOpt::EDivert => anyhow::bail!(
+                "--algo e-divert is not a PPO learner (it trains through its own trainer)"
+            ),
             AlgoOpt::Random | AlgoOpt::ShortestPath => {
                 let b = self.baseline().map_or("?", |b| b.name());
                 anyhow::bail!(
@@ -515,9 +523,19 @@ fn run(cli: Cli) -> Result<()> {
             resume,
             quiet,
         } => {
+            let edivert = agsc_train::baselines::edivert::wants_edivert(
+                matches!(algo, Some(AlgoOpt::EDivert)),
+                algo.is_some(),
+                config.as_deref(),
+                resume.as_deref(),
+            )?;
             let req = train::TrainRequest {
                 campus: campus.map(|c| c.name().to_string()),
-                algo: algo.map(AlgoOpt::algo).transpose()?,
+                algo: if edivert {
+                    None
+                } else {
+                    algo.map(AlgoOpt::algo).transpose()?
+                },
                 steps,
                 seed,
                 envs,
@@ -526,7 +544,11 @@ fn run(cli: Cli) -> Result<()> {
                 resume,
                 progress: !quiet,
             };
-            let dir = train::train_command(&req)?;
+            let dir = if edivert {
+                agsc_train::baselines::edivert::trainer::train_command(&req)?
+            } else {
+                train::train_command(&req)?
+            };
             eprintln!("run directory: {}", dir.display());
         }
         Command::Eval {
@@ -542,6 +564,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let run = match (run, algo) {
                 (Some(run), _) => run,
+                (None, Some(AlgoOpt::EDivert)) => anyhow::bail!(
+                    "--algo e-divert trains: evaluate its run directory with `agsc eval --run DIR`"
+                ),
                 (None, Some(algo)) => {
                     let Some(baseline) = algo.baseline() else {
                         anyhow::bail!(
@@ -578,7 +603,21 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 (None, None) => anyhow::bail!("--run DIR or --algo BASELINE is required"),
             };
+            let edivert = agsc_train::baselines::edivert::trainer::is_run_dir(&run)?;
             let r = match runtime {
+                eval::Runtime::Trainer if edivert => {
+                    agsc_train::baselines::edivert::eval::eval_run_dir(
+                        &run,
+                        policy,
+                        episodes,
+                        save_actions.as_deref(),
+                    )?
+                }
+                _ if edivert => anyhow::bail!(
+                    "{}: e-Divert actors have an LSTM, which the onboard runtime and the policy \
+                     blobs do not support; use --runtime trainer",
+                    run.display()
+                ),
                 eval::Runtime::Trainer => {
                     eval::eval_run_dir(&run, policy, episodes, save_actions.as_deref())?
                 }
@@ -611,16 +650,32 @@ fn run(cli: Cli) -> Result<()> {
                     json,
                 },
         } => {
-            let cfg = TrainConfig {
-                campus: campus.name().to_string(),
-                algo: algo.algo()?,
-                envs,
-                threads: threads.unwrap_or(0),
-                ..TrainConfig::default()
+            let b = if let AlgoOpt::EDivert = algo {
+                use agsc_train::baselines::edivert::{config::EDivertConfig, trainer};
+                let d = EDivertConfig::default();
+                let cfg = EDivertConfig {
+                    campus: campus.name().to_string(),
+                    workers: envs.unwrap_or(d.workers),
+                    threads: threads.unwrap_or(0),
+                    ..d
+                };
+                let env = trainer::template_env(&cfg)?;
+                trainer::bench(cfg, &env, updates.unwrap_or(100))?
+            } else {
+                let cfg = TrainConfig {
+                    campus: campus.name().to_string(),
+                    algo: algo.algo()?,
+                    envs: envs.unwrap_or(32),
+                    threads: threads.unwrap_or(0),
+                    ..TrainConfig::default()
+                };
+                let env = train::template_env(&cfg)?;
+                train::bench_train(cfg, &env, updates.unwrap_or(3))?
             };
-            let cfg_name = cfg.algo.name();
-            let env = train::template_env(&cfg)?;
-            let b = train::bench_train(cfg, &env, updates)?;
+            let cfg_name = match algo {
+                AlgoOpt::EDivert => "e-divert",
+                other => other.algo()?.name(),
+            };
             if json {
                 println!("{}", serde_json::to_string(&b)?);
             } else {
@@ -650,7 +705,16 @@ fn run(cli: Cli) -> Result<()> {
             agent,
             format,
             out,
-        } => export(&run, policy, &agent, format, &out)?,
+        } => {
+            if agsc_train::baselines::edivert::trainer::is_run_dir(&run)? {
+                anyhow::bail!(
+                    "{}: an e-Divert run cannot be exported: its actors have an LSTM, which the \
+                     policy blob format does not describe",
+                    run.display()
+                );
+            }
+            export(&run, policy, &agent, format, &out)?
+        }
         Command::Fly {
             policy,
             connect,

@@ -13,8 +13,10 @@
 
 use std::collections::VecDeque;
 
+use serde::{Deserialize, Serialize};
+
 /// How an episode ended at a step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum End {
     /// It goes on.
     No,
@@ -25,7 +27,7 @@ pub enum End {
 }
 
 /// One step as observed.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Step<O, A> {
     /// Observation before the step.
     pub obs: O,
@@ -58,8 +60,9 @@ pub struct NStep<O, A> {
     pub steps: usize,
 }
 
-/// Turns a stream of steps into n-step transitions.
-#[derive(Debug, Clone)]
+/// Turns a stream of steps into n-step transitions (serialisable with its pending window, for
+/// checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NStepBuilder<O, A> {
     n: usize,
     gamma: f64,

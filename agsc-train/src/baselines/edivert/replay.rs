@@ -7,10 +7,11 @@
 //! mass is cut into `n` equal segments and one point is drawn uniformly in each.
 
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 
 /// A binary tree whose leaves hold non-negative weights and whose inner nodes hold the sums
 /// of their children: O(log n) updates and prefix-sum searches.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SumTree {
     /// Leaves in use (capacity).
     cap: usize,
@@ -95,8 +96,8 @@ pub struct Sampled {
     pub probability: f64,
 }
 
-/// A ring buffer of transitions with sum-tree priorities.
-#[derive(Debug, Clone)]
+/// A ring buffer of transitions with sum-tree priorities (serialisable, for checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PrioritizedReplay<T> {
     tree: SumTree,
     data: Vec<T>,
