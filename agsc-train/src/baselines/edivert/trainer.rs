@@ -206,10 +206,12 @@ pub struct EDivertState {
     pub workers: Vec<WorkerData>,
     /// Per agent: update stream.
     pub update_rngs: Vec<RngState>,
+    /// Updates summed into the diagnostics of the next log line, and their sums.
+    pub diagnostics: (u64, Vec<AgentLog>),
 }
 
 /// One agent's diagnostics, averaged over the updates since the previous log line.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct AgentLog {
     /// Importance-weighted critic loss `mean w·(Q − y)²`.
     pub critic_loss: f64,
@@ -393,7 +395,7 @@ pub fn forward_plain(dev: &Cpu, net: &RecNet, frames: Vec<Vec<f32>>, b: usize) -
         .into_iter()
         .map(|f| dev.tensor_from_vec(f, (b, w)))
         .collect();
-    net.forward(xs, Vec::new()).as_vec()
+    super::nets::fast_vec(&net.forward(xs, Vec::new()))
 }
 
 /// Chooses the joint action of one env from the actor outputs `outs[k]` (row `r` of each):
@@ -478,6 +480,9 @@ pub struct EDivert {
     best_return: f64,
     best_lambda: f64,
     acc: Acc,
+    /// Wall-clock seconds acting and learning over the life of this object (not reset by
+    /// log lines; for benchmarks).
+    seconds: (f64, f64),
     pending_log: Option<EDivertLog>,
     new_best: Option<EDivertSnapshot>,
     pool: std::sync::Arc<rayon::ThreadPool>,
@@ -571,6 +576,7 @@ impl EDivert {
             rounds: 0,
             best_return: f64::NEG_INFINITY,
             best_lambda: f64::NEG_INFINITY,
+            seconds: (0.0, 0.0),
             pending_log: None,
             new_best: None,
             pool,
@@ -634,6 +640,11 @@ impl EDivert {
         t.next_episode = state.next_episode;
         t.best_return = state.best_return;
         t.best_lambda = state.best_lambda;
+        if state.diagnostics.1.len() != t.learners.len() {
+            return Err(bad("diagnostics"));
+        }
+        t.acc.n = state.diagnostics.0;
+        t.acc.sums = state.diagnostics.1;
         Ok(t)
     }
 
@@ -662,6 +673,7 @@ impl EDivert {
                 })
                 .collect(),
             update_rngs: self.update_rngs.iter().map(RngState::of).collect(),
+            diagnostics: (self.acc.n, self.acc.sums.clone()),
         }
     }
 
@@ -961,7 +973,7 @@ impl EDivert {
             .zip(&st.layout.widths)
             .map(|(v, &w)| self.dev.tensor_from_vec(v, (b, w)))
             .collect();
-        let q_next = self.learners[k].critic_t.forward(frames, extra).as_vec();
+        let q_next = super::nets::fast_vec(&self.learners[k].critic_t.forward(frames, extra));
         let y: Vec<f32> = (0..b)
             .map(|i| (ret[i] + disc[i] * q_next[i] as f64) as f32)
             .collect();
@@ -1043,6 +1055,8 @@ impl EDivert {
             self.iterations += 1;
             self.acc.rollout_s += (t1 - t0).as_secs_f64();
             self.acc.update_s += (t2 - t1).as_secs_f64();
+            self.seconds.0 += (t1 - t0).as_secs_f64();
+            self.seconds.1 += (t2 - t1).as_secs_f64();
             self.acc.steps += self.cfg.round_transitions();
             Ok(self.pending_log.take())
         })
@@ -1431,16 +1445,13 @@ pub fn bench(
         t.iterate()?;
     }
     t.iterate()?;
-    t.acc = Acc {
-        sums: vec![AgentLog::default(); t.learners.len()],
-        ..Acc::default()
-    };
+    let s0 = t.seconds;
     let cpu0 = process_cpu_seconds();
     for _ in 0..iterations {
         t.iterate()?;
     }
     let transitions = iterations * t.cfg.round_transitions();
-    let (r, u) = (t.acc.rollout_s, t.acc.update_s);
+    let (r, u) = (t.seconds.0 - s0.0, t.seconds.1 - s0.1);
     let tps = transitions as f64 / (r + u);
     Ok(TrainBench {
         updates: iterations * t.cfg.updates_per_round as u64,
