@@ -7,7 +7,7 @@
 //! * [`scenario`] — building environments from a campus and a profile; `agsc info`.
 //! * [`learn`] — learner building blocks on dfdx: networks, Beta / masked categorical
 //!   distributions, GAE, PPO losses, h-CoPO coordination factors.
-//! * [`baselines`] — the non-learning baselines Random and Shortest Path (GA tours).
+//! * [`baselines`] — the baselines: Random, Shortest Path (GA tours) and e-Divert (MADDPG).
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
 //! * [`bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.

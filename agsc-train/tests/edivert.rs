@@ -303,3 +303,54 @@ fn configuration_keys_that_do_not_apply_are_refused() {
     assert!(!o.status.success() && e.contains("per_alpha"), "{e}");
     assert!(!out.join("checkpoint.bin").exists());
 }
+
+/// A 20k-transition run (published settings except the head width, 128 instead of 600, to fit
+/// the time budget: ≈ 26 CPU-seconds in release) beats Random. The trained policy is
+/// MADDPG's stochastic one, so its 10-episode stochastic λ is asserted against the committed
+/// Random mean (results/purdue/random/eval.json, 1.59) with a 30 % margin; measured for seeds
+/// 0 / 1: 2.71 / 2.41 (deterministic episode 1.12 / 2.17, printed, not asserted: this early
+/// the mean action of one seed can still be worse than random).
+#[test]
+fn a_short_run_beats_random() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/purdue/random/eval.json");
+    let random: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let random = random["lambda_mean"].as_f64().unwrap();
+    let template = env();
+    let cfg = EDivertConfig {
+        hidden: 128,
+        steps: 20_000,
+        ..EDivertConfig::default()
+    };
+    let mut t = EDivert::new(cfg.clone(), &template).unwrap();
+    t.run(None, false).unwrap();
+    assert_eq!(t.total_steps(), 20_000);
+    let dir = tmp("short");
+    std::fs::create_dir_all(&dir).unwrap();
+    agsc_train::baselines::edivert::trainer::write_policy(
+        &dir.join("final-policy.bin"),
+        &cfg,
+        &t.snapshot(None, None),
+    )
+    .unwrap();
+    std::fs::write(dir.join("config.toml"), cfg.to_toml()).unwrap();
+    let r = agsc_train::baselines::edivert::eval::eval_run_dir(
+        &dir,
+        agsc_train::learn::policy::Which::Final,
+        10,
+        None,
+    )
+    .unwrap();
+    let stochastic = r.lambda_mean.unwrap();
+    eprintln!(
+        "random λ {random:.3}; e-Divert after 20k transitions: deterministic {:.3}, \
+         stochastic {stochastic:.3} ± {:.3}",
+        r.lambda,
+        r.lambda_std.unwrap()
+    );
+    assert!(
+        stochastic > 1.3 * random,
+        "stochastic λ {stochastic} vs random {random}"
+    );
+}

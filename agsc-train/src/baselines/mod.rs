@@ -1,15 +1,17 @@
-//! The paper's non-learning baselines, evaluated like a trained run (`agsc eval --algo …`).
+//! The paper's baselines: Random and Shortest Path do not learn and are evaluated like a
+//! trained run (`agsc eval --algo …`); e-Divert trains (`agsc train --algo e-divert`).
 //!
 //! * [`random`] — Random: uniform UAV actions, uniform unmasked UGV candidates.
 //! * [`ga`] — the genetic algorithm for closed tours (population, elites, roulette selection
 //!   on 1/length, order crossover, swap mutation, early stop).
 //! * [`shortest_path`] — Shortest Path: one GA tour per vehicle through its strip of PoIs,
 //!   flown slot by slot.
-//! * [`edivert`] — building blocks of e-Divert (not yet a trainer).
+//! * [`edivert`] — e-Divert: MADDPG with LSTM encoders, prioritized n-step replay and Ape-X
+//!   workers (`agsc train --algo e-divert`; evaluated from its run directory like a learner).
 //!
-//! Both write the same report as `agsc eval --run` ([`EvalReport`]: one deterministic episode
-//! plus statistics over N more) and an ordinary action file of the deterministic episode,
-//! which `agsc replay` reproduces. Their deterministic episode is episode / GA seed 0; the
+//! Random and Shortest Path write the same report as `agsc eval --run` ([`EvalReport`]: one
+//! deterministic episode plus statistics over N more) and an ordinary action file of the
+//! deterministic episode, which `agsc replay` reproduces. Their deterministic episode is episode / GA seed 0; the
 //! statistics are over episodes / GA seeds `1..=N`. They run on the reference profile, as
 //! `agsc eval` does for the learners. docs/baselines.md describes the choices.
 
