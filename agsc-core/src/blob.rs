@@ -41,8 +41,9 @@ use serde::{Deserialize, Serialize, Serializer};
 pub const MAGIC: [u8; 4] = *b"AGSC";
 
 /// The format version this module writes. Version 2 added [`PolicyBlob::conditions`] (the
-/// scenario conditions the policy was trained for).
-pub const FORMAT_VERSION: u16 = 2;
+/// scenario conditions the policy was trained for); version 3 added the head
+/// [`Head::BetaCircularMean`] (same layout as version 2 otherwise).
+pub const FORMAT_VERSION: u16 = 3;
 
 /// The oldest version this module still reads: a version-1 blob is version 2 without the
 /// trailing [`PolicyBlob::conditions`]; it decodes with `conditions: None`.
@@ -605,6 +606,49 @@ pub enum Head<'a> {
         #[serde(borrow)]
         logits: Layer<'a>,
     },
+    /// As [`Head::BetaMean`], except that the deterministic heading (component 0, an angle
+    /// `a₀·2π`) is the circular mean of its Beta distribution — the direction of
+    /// `E[exp(i·2π·a₀)]` — instead of the mean `α/(α+β)`, which for a distribution near the
+    /// wrap-around point `a₀ = 0 ≡ 1` points away from where the mass is. The speed (component
+    /// 1) stays the mean. Version 3 and later; what `agsc export` writes.
+    BetaCircularMean {
+        /// Number of action components; must be [`UAV_ACTION_DIM`].
+        action_dim: u8,
+        /// `h → action_dim` layer giving `h_α`, identity activation.
+        #[serde(borrow)]
+        alpha: Layer<'a>,
+        /// `h → action_dim` layer giving `h_β`, identity activation.
+        #[serde(borrow)]
+        beta: Layer<'a>,
+    },
+}
+
+/// How a UAV head turns its Beta distributions into the deterministic action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BetaRule {
+    /// Every component is the Beta mean `α/(α+β)` ([`Head::BetaMean`]).
+    Mean,
+    /// The heading is the circular mean, the speed the Beta mean ([`Head::BetaCircularMean`]).
+    CircularHeading,
+}
+
+impl<'a> Head<'a> {
+    /// A UAV head's `(action_dim, alpha, beta, rule)`; `None` for the UGV head.
+    pub fn beta(&self) -> Option<(u8, &Layer<'a>, &Layer<'a>, BetaRule)> {
+        match self {
+            Head::BetaMean {
+                action_dim,
+                alpha,
+                beta,
+            } => Some((*action_dim, alpha, beta, BetaRule::Mean)),
+            Head::BetaCircularMean {
+                action_dim,
+                alpha,
+                beta,
+            } => Some((*action_dim, alpha, beta, BetaRule::CircularHeading)),
+            Head::MaskedArgmax { .. } => None,
+        }
+    }
 }
 
 /// Fixed-capacity list of an actor's hidden layers.
@@ -625,7 +669,9 @@ impl<'a> Actor<'a> {
     /// All layers in evaluation order: trunk, then α and β (or the logits).
     pub fn layers(&self) -> impl Iterator<Item = &Layer<'a>> + '_ {
         let (first, second) = match &self.head {
-            Head::BetaMean { alpha, beta, .. } => (alpha, Some(beta)),
+            Head::BetaMean { alpha, beta, .. } | Head::BetaCircularMean { alpha, beta, .. } => {
+                (alpha, Some(beta))
+            }
             Head::MaskedArgmax { logits, .. } => (logits, None),
         };
         self.trunk
@@ -906,6 +952,10 @@ impl<'a> PolicyBlob<'a> {
                 }
             }
         }
+        if self.version < 3 && matches!(self.actor.head, Head::BetaCircularMean { .. }) {
+            // Postcard tag 2 of `Head` did not exist before version 3.
+            return Err(BlobError::Malformed);
+        }
         let name = self.scenario.campus.as_bytes();
         if name.is_empty()
             || name.len() > MAX_CAMPUS_NAME_LEN
@@ -978,6 +1028,11 @@ impl<'a> PolicyBlob<'a> {
         match (&self.actor.head, self.agent.kind) {
             (
                 Head::BetaMean {
+                    action_dim,
+                    alpha,
+                    beta,
+                }
+                | Head::BetaCircularMean {
                     action_dim,
                     alpha,
                     beta,
@@ -1322,7 +1377,7 @@ mod tests {
         let n = b.encode_into(&mut buf).unwrap();
         assert_eq!(n, b.encoded_len().unwrap());
         assert_eq!(&buf[..4], b"AGSC");
-        assert_eq!(buf[4], 2, "version 2 is a one-byte varint");
+        assert_eq!(buf[4], 3, "version 3 is a one-byte varint");
         let decoded = PolicyBlob::from_bytes(&buf[..n]).unwrap();
         assert_eq!(decoded, b);
         assert_eq!(decoded.poi(1), Some([3.0, 4.0]));
@@ -1343,7 +1398,7 @@ mod tests {
         assert_eq!(road.nearest_node(5.9, 7.2), Some(3));
         let logits = match decoded.actor.head {
             Head::MaskedArgmax { logits, .. } => logits,
-            Head::BetaMean { .. } => unreachable!(),
+            Head::BetaMean { .. } | Head::BetaCircularMean { .. } => unreachable!(),
         };
         assert_eq!(logits.weight(0, 0), Some(-2.0));
         assert_eq!(decoded.precision(), None);
@@ -1402,19 +1457,23 @@ mod tests {
         let p = parts();
         let bytes = encode(&blob(&p));
         let body = bytes[..bytes.len() - CRC_LEN].to_vec();
-        let mut v3 = body.clone();
-        v3[4] = 3;
+        let mut v4 = body.clone();
+        v4[4] = 4;
         assert_eq!(
-            PolicyBlob::from_bytes(&reseal(v3)),
-            Err(BlobError::UnsupportedVersion { found: 3 })
+            PolicyBlob::from_bytes(&reseal(v4)),
+            Err(BlobError::UnsupportedVersion { found: 4 })
         );
+        // Versions 2 and 3 share the layout: a body relabelled as version 2 still loads.
+        let mut v2 = body.clone();
+        v2[4] = 2;
+        assert_eq!(PolicyBlob::from_bytes(&reseal(v2)).unwrap().version, 2);
         let mut v0 = body.clone();
         v0[4] = 0;
         assert_eq!(
             PolicyBlob::from_bytes(&reseal(v0)),
             Err(BlobError::UnsupportedVersion { found: 0 })
         );
-        // A version-2 body relabelled as version 1 has the conditions left over.
+        // A version-2/3 body relabelled as version 1 has the conditions left over.
         let mut relabelled = body.clone();
         relabelled[4] = 1;
         assert!(matches!(
@@ -1481,7 +1540,7 @@ mod tests {
         assert_eq!(decoded.conditions, None);
         assert_eq!(
             PolicyBlob {
-                version: 2,
+                version: FORMAT_VERSION,
                 conditions: b.conditions,
                 ..decoded.clone()
             },
@@ -1514,7 +1573,7 @@ mod tests {
     fn logits<'a, 'b>(b: &'b mut PolicyBlob<'a>) -> &'b mut Layer<'a> {
         match &mut b.actor.head {
             Head::MaskedArgmax { logits, .. } => logits,
-            Head::BetaMean { alpha, .. } => alpha,
+            Head::BetaMean { alpha, .. } | Head::BetaCircularMean { alpha, .. } => alpha,
         }
     }
 
@@ -1794,6 +1853,35 @@ mod tests {
         let mut with_road = b.clone();
         with_road.road = blob(&p).road;
         assert_invalid(&with_road, Invalid::AgentKind);
+
+        // The circular-heading head round-trips, states its rule, and is refused in a blob
+        // that claims a version from before it existed.
+        let mut circ = b.clone();
+        circ.actor.head = Head::BetaCircularMean {
+            action_dim: 2,
+            alpha: head_layer,
+            beta: head_layer,
+        };
+        let bytes = encode(&circ);
+        assert_eq!(PolicyBlob::from_bytes(&bytes).unwrap(), circ);
+        assert_eq!(
+            circ.actor.head.beta().map(|h| h.3),
+            Some(BetaRule::CircularHeading)
+        );
+        assert_eq!(b.actor.head.beta().map(|h| h.3), Some(BetaRule::Mean));
+        let mut old = bytes[..bytes.len() - CRC_LEN].to_vec();
+        old[4] = 2;
+        assert_eq!(
+            PolicyBlob::from_bytes(&reseal(old)),
+            Err(BlobError::Malformed)
+        );
+        let mut three = circ.clone();
+        three.actor.head = Head::BetaCircularMean {
+            action_dim: 3,
+            alpha: head_layer,
+            beta: head_layer,
+        };
+        assert_invalid(&three, Invalid::HeadDims);
     }
 
     proptest::proptest! {

@@ -87,6 +87,14 @@ pub enum HeadSpec {
         /// `h → 2` layer for β.
         beta: DenseSpec,
     },
+    /// UAV Beta head whose deterministic heading is the circular mean
+    /// ([`Head::BetaCircularMean`]); what `agsc export` writes.
+    BetaCircularMean {
+        /// `h → 2` layer for α.
+        alpha: DenseSpec,
+        /// `h → 2` layer for β.
+        beta: DenseSpec,
+    },
     /// UGV categorical head: logits, identity activation.
     MaskedArgmax {
         /// `h → n` logits layer.
@@ -135,7 +143,9 @@ impl ActorSpec {
     pub fn layers(&self) -> Vec<&DenseSpec> {
         let mut v: Vec<&DenseSpec> = self.trunk.iter().collect();
         match &self.head {
-            HeadSpec::BetaMean { alpha, beta } => v.extend([alpha, beta]),
+            HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
+                v.extend([alpha, beta])
+            }
             HeadSpec::MaskedArgmax { logits } => v.push(logits),
         }
         v
@@ -261,10 +271,12 @@ impl BlobSpec {
             .map(|l| LayerBytes::new(l, precision))
             .collect::<Result<Vec<_>, _>>()?;
         let head_bytes = match &self.actor.head {
-            HeadSpec::BetaMean { alpha, beta } => vec![
-                LayerBytes::new(alpha, precision)?,
-                LayerBytes::new(beta, precision)?,
-            ],
+            HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
+                vec![
+                    LayerBytes::new(alpha, precision)?,
+                    LayerBytes::new(beta, precision)?,
+                ]
+            }
             HeadSpec::MaskedArgmax { logits } => vec![LayerBytes::new(logits, precision)?],
         };
         let mut trunk = Trunk::new();
@@ -274,6 +286,11 @@ impl BlobSpec {
         let small = |v: usize| u8::try_from(v).map_err(|_| BlobError::Malformed);
         let head = match (&self.actor.head, head_bytes.as_slice()) {
             (HeadSpec::BetaMean { alpha, .. }, [a, b]) => Head::BetaMean {
+                action_dim: small(alpha.out_dim)?,
+                alpha: a.layer(),
+                beta: b.layer(),
+            },
+            (HeadSpec::BetaCircularMean { alpha, .. }, [a, b]) => Head::BetaCircularMean {
                 action_dim: small(alpha.out_dim)?,
                 alpha: a.layer(),
                 beta: b.layer(),

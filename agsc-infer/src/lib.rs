@@ -209,7 +209,7 @@ impl<'a> Policy<'a> {
         for layer in blob.actor.layers() {
             width = width.max(layer.in_len()).max(layer.out_len());
         }
-        if let Head::BetaMean { action_dim, .. } = blob.actor.head {
+        if let Some((action_dim, ..)) = blob.actor.head.beta() {
             width = width.max(2 * usize::from(action_dim));
         }
         Ok(Policy { blob, width })
@@ -233,7 +233,7 @@ impl<'a> Policy<'a> {
     /// Required mask length: the number of UGV actions, 0 for a UAV.
     pub fn mask_len(&self) -> usize {
         match self.blob.actor.head {
-            Head::BetaMean { .. } => 0,
+            Head::BetaMean { .. } | Head::BetaCircularMean { .. } => 0,
             Head::MaskedArgmax { n, .. } => usize::from(n),
         }
     }
@@ -241,7 +241,9 @@ impl<'a> Policy<'a> {
     /// Number of raw head outputs ([`Policy::head_outputs`]).
     pub fn head_len(&self) -> usize {
         match self.blob.actor.head {
-            Head::BetaMean { action_dim, .. } => 2 * usize::from(action_dim),
+            Head::BetaMean { action_dim, .. } | Head::BetaCircularMean { action_dim, .. } => {
+                2 * usize::from(action_dim)
+            }
             Head::MaskedArgmax { n, .. } => usize::from(n),
         }
     }
@@ -302,6 +304,11 @@ impl<'a> Policy<'a> {
                 action_dim,
                 alpha,
                 beta,
+            }
+            | Head::BetaCircularMean {
+                action_dim,
+                alpha,
+                beta,
             } => {
                 let d = usize::from(*action_dim);
                 let (ya, rest) = next.split_at_mut(d);
@@ -348,7 +355,10 @@ impl<'a> Policy<'a> {
     /// * `mask`: UGV: `n` entries, `true` = candidate reachable (see
     ///   [`agsc_core::blob::RoadGrid::fill_mask`]); UAV: empty.
     ///
-    /// UAV: `heading`/`speed` are the Beta means `α/(α+β)` of the two action components.
+    /// UAV: `speed` is the Beta mean `α/(α+β)` of action component 1; `heading` (component 0)
+    /// is its Beta mean too for a [`Head::BetaMean`] blob and its circular mean
+    /// ([`mlp::beta_circular_mean`]) for a [`Head::BetaCircularMean`] blob (what `agsc export`
+    /// writes since blob version 3).
     /// UGV: the argmax of the logits over unmasked candidates, ties to the lowest index, and
     /// `choice = 0` (stay) when every candidate is masked.
     pub fn act<const W: usize>(
@@ -365,11 +375,15 @@ impl<'a> Policy<'a> {
         }
         let out = self.head_outputs(obs, scratch)?;
         match self.blob.actor.head {
-            Head::BetaMean { action_dim, .. } => {
+            Head::BetaMean { action_dim, .. } | Head::BetaCircularMean { action_dim, .. } => {
                 let d = usize::from(action_dim);
                 let (ha, hb) = out.split_at(d);
                 let mean = |k: usize| mlp::beta_mean(ha[k], hb[k]);
-                let (heading, speed) = (mean(0), mean(1));
+                let heading = match self.blob.actor.head {
+                    Head::BetaCircularMean { .. } => mlp::beta_circular_mean(ha[0], hb[0]),
+                    _ => mean(0),
+                };
+                let speed = mean(1);
                 if !heading.is_finite() || !speed.is_finite() {
                     return Err(InferError::NonFiniteOutput);
                 }

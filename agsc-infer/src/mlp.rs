@@ -1259,6 +1259,58 @@ pub fn beta_mean(h_alpha: f32, h_beta: f32) -> f32 {
     (alpha / (alpha + beta)).clamp(0.0, 1.0)
 }
 
+/// Terms of the series summed by [`circular_mean_of_beta`]. The `n`-th term is at most
+/// `(2π)ⁿ/n!` in modulus: below `2e-9` from `n = 32` on, so 40 terms leave a truncation error far
+/// below the f32 rounding of the sum (≈ 1e-5 after the cancellation of terms up to ≈ 85).
+pub const CIRCULAR_TERMS: usize = 40;
+
+/// Below this resultant length `|E[exp(i·2π·a)]|` a heading distribution has no preferred
+/// direction (the uniform Beta(1, 1) has 0), its circular mean is ill-conditioned, and
+/// [`circular_mean_of_beta`] returns the Beta mean instead.
+pub const CIRCULAR_MIN_RESULTANT: f32 = 1e-3;
+
+/// Circular mean of a heading `a ~ Beta(α, β)` that means the angle `a·2π`: the direction of
+/// `E[exp(i·2π·a)]`, as a fraction of a turn in `[0, 1]`.
+///
+/// `E[exp(i·t·a)]` of a Beta variable is Kummer's function `M(α; α+β; i·t)`, summed here as its
+/// power series `Σₙ (α)ₙ/(α+β)ₙ · (i·t)ⁿ/n!` with a fixed number of terms
+/// ([`CIRCULAR_TERMS`]), so the cost is bounded and the result depends on nothing but `α` and
+/// `β`. The Beta mean `α/(α+β)` treats the interval as a line: a distribution with its mass
+/// near `0 ≡ 1` (east) has a mean near `½` (west). When the resultant length is below
+/// [`CIRCULAR_MIN_RESULTANT`] the Beta mean is returned. Non-finite inputs give a non-finite
+/// result.
+pub fn circular_mean_of_beta(alpha: f32, beta: f32) -> f32 {
+    let t = core::f32::consts::TAU;
+    let (mut re, mut im) = (1.0f32, 0.0f32);
+    let (mut tr, mut ti) = (1.0f32, 0.0f32);
+    for n in 0..CIRCULAR_TERMS {
+        let n = n as f32;
+        let f = (alpha + n) / (alpha + beta + n) * (t / (n + 1.0));
+        // term ← term · i·f
+        let next_re = -ti * f;
+        ti = tr * f;
+        tr = next_re;
+        re += tr;
+        im += ti;
+    }
+    let mean = (alpha / (alpha + beta)).clamp(0.0, 1.0);
+    let resultant = libm::sqrtf(re * re + im * im);
+    if !resultant.is_finite() || !mean.is_finite() {
+        return f32::NAN;
+    }
+    if resultant < CIRCULAR_MIN_RESULTANT {
+        return mean;
+    }
+    let turn = libm::atan2f(im, re) / t;
+    let turn = if turn < 0.0 { turn + 1.0 } else { turn };
+    turn.clamp(0.0, 1.0)
+}
+
+/// [`circular_mean_of_beta`] with `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1`.
+pub fn beta_circular_mean(h_alpha: f32, h_beta: f32) -> f32 {
+    circular_mean_of_beta(softplus(h_alpha) + 1.0, softplus(h_beta) + 1.0)
+}
+
 /// Index of the largest `logits[j]` with `mask[j]`; ties go to the lowest index; `0` if every
 /// entry is masked. Returns `None` if an unmasked logit is not finite.
 pub fn masked_argmax(logits: &[f32], mask: &[bool]) -> Option<usize> {

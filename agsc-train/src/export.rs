@@ -122,7 +122,7 @@ pub fn blob_spec(
     }
     let (trunk, head) = layers.split_at(layers.len() - heads);
     let head = match kind {
-        AgentKind::Uav => HeadSpec::BetaMean {
+        AgentKind::Uav => HeadSpec::BetaCircularMean {
             alpha: dense(&head[0]),
             beta: dense(&head[1]),
         },

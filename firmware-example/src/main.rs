@@ -188,7 +188,10 @@ fn layer_check(next: &mut impl FnMut() -> u32) -> usize {
         };
         let b = policy.blob();
         let heads = match b.actor.head {
-            agsc_core::blob::Head::BetaMean { alpha, beta, .. } => [Some(alpha), Some(beta)],
+            agsc_core::blob::Head::BetaMean { alpha, beta, .. }
+            | agsc_core::blob::Head::BetaCircularMean { alpha, beta, .. } => {
+                [Some(alpha), Some(beta)]
+            }
             agsc_core::blob::Head::MaskedArgmax { logits, .. } => [Some(logits), None],
         };
         for layer in b

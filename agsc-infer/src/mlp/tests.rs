@@ -431,3 +431,72 @@ fn heads() {
     assert_eq!(masked_argmax(&[f32::NAN, 3.0], &[false, true]), Some(1));
     assert_eq!(masked_argmax(&[f32::NAN, 3.0], &[true, true]), None);
 }
+
+/// Direction of `E[exp(i·2π·a)]`, `a ~ Beta(α, β)`, in turns, by midpoint quadrature in f64 of
+/// the unnormalised density (the normalisation does not change the direction); also the
+/// resultant length.
+fn quadrature_circular_mean(alpha: f64, beta: f64) -> (f64, f64) {
+    let n = 200_000;
+    let log_density = |x: f64| (alpha - 1.0) * x.ln() + (beta - 1.0) * (1.0 - x).ln();
+    // Scaled by the density at the mode so that narrow distributions do not underflow.
+    let mode = if alpha + beta > 2.0 {
+        ((alpha - 1.0) / (alpha + beta - 2.0)).clamp(1e-12, 1.0 - 1e-12)
+    } else {
+        0.5
+    };
+    let peak = log_density(mode);
+    let (mut re, mut im, mut mass) = (0.0f64, 0.0f64, 0.0f64);
+    for i in 0..n {
+        let x = (i as f64 + 0.5) / n as f64;
+        let w = (log_density(x) - peak).exp();
+        let t = std::f64::consts::TAU * x;
+        re += w * t.cos();
+        im += w * t.sin();
+        mass += w;
+    }
+    let turn = im.atan2(re) / std::f64::consts::TAU;
+    (turn.rem_euclid(1.0), (re * re + im * im).sqrt() / mass)
+}
+
+#[test]
+fn circular_mean_matches_closed_forms() {
+    // Beta(1, 2): density 2(1 − x), E[e^{2πix}] = i/π → a quarter turn (its mean is 1/3).
+    assert!((circular_mean_of_beta(1.0, 2.0) - 0.25).abs() < 2e-6);
+    assert!((circular_mean_of_beta(2.0, 1.0) - 0.75).abs() < 2e-6);
+    // Symmetric distributions point at the middle.
+    for a in [1.5f32, 3.0, 40.0, 5000.0] {
+        assert!((circular_mean_of_beta(a, a) - 0.5).abs() < 2e-6, "{a}");
+    }
+    // Uniform: no direction, the Beta mean is used.
+    assert_eq!(circular_mean_of_beta(1.0, 1.0), 0.5);
+    assert!(circular_mean_of_beta(f32::NAN, 2.0).is_nan());
+    // An infinite β is a point mass at 0.
+    assert_eq!(circular_mean_of_beta(2.0, f32::INFINITY), 0.0);
+    // Through the softplus parameterisation.
+    assert_eq!(
+        beta_circular_mean(0.3, -1.2),
+        circular_mean_of_beta(softplus(0.3) + 1.0, softplus(-1.2) + 1.0)
+    );
+}
+
+#[test]
+fn circular_mean_matches_quadrature() {
+    let grid = [1.0f32, 1.05, 1.3, 2.0, 3.7, 9.0, 30.0, 150.0, 2000.0];
+    let mut worst = 0.0f64;
+    for &a in &grid {
+        for &b in &grid {
+            let (turn, resultant) = quadrature_circular_mean(a as f64, b as f64);
+            let got = circular_mean_of_beta(a, b) as f64;
+            assert!((0.0..=1.0).contains(&got), "{a} {b}: {got}");
+            if resultant < 0.01 {
+                continue;
+            }
+            // Distance on the circle, in turns.
+            let d = (got - turn).rem_euclid(1.0);
+            let d = d.min(1.0 - d);
+            worst = worst.max(d);
+            assert!(d < 2e-5, "Beta({a}, {b}): {got} against {turn}");
+        }
+    }
+    assert!(worst > 0.0, "the comparison ran");
+}

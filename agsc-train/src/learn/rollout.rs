@@ -95,7 +95,9 @@ pub fn actor_outputs(agents: &[Agent], envs: &[Env]) -> Vec<Vec<f32>> {
 
 /// Chooses env `e`'s actions from the actor outputs: stochastic (Beta samples clamped to
 /// `[1e-6, 1 − 1e-6]`, masked categorical samples) when `rng` is given, else deterministic
-/// (Beta mean, masked argmax; log-probs are then those of the chosen actions too).
+/// (heading: circular mean of its Beta, speed: Beta mean — `agsc_infer::mlp::
+/// circular_mean_of_beta`, what the exported blobs fly; UGV: masked argmax; log-probs are then
+/// those of the chosen actions too).
 pub fn choose(
     agents: &[Agent],
     ys: &[Vec<f32>],
@@ -126,6 +128,11 @@ pub fn choose(
                                 .expect("α, β ≥ 1 are valid Beta parameters");
                             let v: f32 = d.sample(r);
                             v.clamp(BETA_SAMPLE_EPS, 1.0 - BETA_SAMPLE_EPS)
+                        }
+                        // The rule the exported blobs fly (`Head::BetaCircularMean`): the
+                        // heading's circular mean, the speed's Beta mean; one implementation.
+                        None if j == 0 => {
+                            agsc_infer::mlp::circular_mean_of_beta(al as f32, be as f32)
                         }
                         None => ((al / (al + be)) as f32).clamp(0.0, 1.0),
                     };
