@@ -111,6 +111,17 @@ pub enum EoiSchedule {
     Linear,
 }
 
+/// How the actor and critic learning rates change over training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LrSchedule {
+    /// `actor_lr` and `critic_lr` throughout (the reference's).
+    Constant,
+    /// Linear annealing to 0 over the budget: update u = 0, 1, …, U−1 of the budget's U uses
+    /// `lr·(1 − u/U)` (as CleanRL's `anneal_lr`).
+    Linear,
+}
+
 /// Every knob of a training run. Defaults are the reference code's (ALGORITHMS.md §0) unless
 /// noted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -146,6 +157,10 @@ pub struct TrainConfig {
     pub actor_lr: f32,
     /// Critic Adam learning rate (`c_lr`). Default 2e-4.
     pub critic_lr: f32,
+    /// Schedule of `actor_lr` and `critic_lr`: `"constant"` (the reference's) or `"linear"`
+    /// (annealed to 0 over the budget). The EOI and LCF rates stay constant. Default
+    /// `"constant"`.
+    pub lr_schedule: LrSchedule,
     /// L2 coefficient on critic weight matrices (the reference's `l2_reg` = 1e-3). Default 0:
     /// on this environment's reward scale (≈ 1e-3 per agent and step) the reference's penalty
     /// outweighs the value MSE and collapses every critic to a constant (explained variance 0);
@@ -248,6 +263,7 @@ impl Default for TrainConfig {
             width: 150,
             actor_lr: 2e-4,
             critic_lr: 2e-4,
+            lr_schedule: LrSchedule::Constant,
             critic_l2: 0.0,
             entropy_coef: 1e-3,
             entropy_decay: 0.99,
@@ -371,6 +387,17 @@ impl TrainConfig {
             EoiSchedule::Linear => {
                 let total = self.total_updates().max(1);
                 self.eoi_coef * (1.0 - updates.min(total) as f64 / total as f64)
+            }
+        }
+    }
+
+    /// Factor on `actor_lr` and `critic_lr` for the update after `updates` updates.
+    pub fn lr_factor(&self, updates: u64) -> f32 {
+        match self.lr_schedule {
+            LrSchedule::Constant => 1.0,
+            LrSchedule::Linear => {
+                let total = self.total_updates().max(1);
+                (1.0 - updates.min(total) as f64 / total as f64) as f32
             }
         }
     }
@@ -523,6 +550,27 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lr_schedules() {
+        let mut c = TrainConfig {
+            steps: 10 * 2048,
+            ..TrainConfig::default()
+        };
+        assert_eq!(c.total_updates(), 10);
+        assert_eq!(c.lr_schedule, LrSchedule::Constant);
+        assert_eq!(c.lr_factor(0), 1.0);
+        assert_eq!(c.lr_factor(9), 1.0);
+        c.lr_schedule = LrSchedule::Linear;
+        assert_eq!(c.lr_factor(0), 1.0);
+        assert!((c.lr_factor(5) - 0.5).abs() < 1e-7);
+        assert!((c.lr_factor(9) - 0.1).abs() < 1e-7);
+        assert_eq!(c.lr_factor(10), 0.0);
+        assert_eq!(c.lr_factor(99), 0.0);
+        let p: TrainConfig = toml::from_str("lr_schedule = \"linear\"\n").unwrap();
+        assert_eq!(p.lr_schedule, LrSchedule::Linear);
+        assert!(toml::from_str::<TrainConfig>("lr_schedule = \"cosine\"\n").is_err());
+    }
 
     #[test]
     fn defaults_round_trip_and_partial_files() {

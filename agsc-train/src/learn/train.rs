@@ -435,6 +435,13 @@ impl Trainer {
         super::bank::flush_denormals();
         let cfg = &self.cfg;
         self.entropy_coef *= cfg.entropy_decay;
+        if cfg.lr_schedule != super::config::LrSchedule::Constant {
+            let f = cfg.lr_factor(self.updates);
+            for a in &mut self.agents {
+                a.actor_opt.lr = cfg.actor_lr * f;
+                a.critic_opt.lr = cfg.critic_lr * f;
+            }
+        }
         if self.eoi.is_some() {
             self.eoi_coef = cfg.next_eoi_coef(self.eoi_coef, self.updates);
         }
