@@ -1,4 +1,4 @@
-//! The action codec (ENV.md §2.4, §2.5).
+//! The action codec (docs/environment.md §2.4, §2.5).
 //!
 //! **UAV**: the policy emits `a ∈ [0,1]²` (an `f32` policy output widens exactly to the `f64` taken
 //! here; replay files carry full `f64` actions). `a` is clipped to `[0,1]` (a non-finite component
@@ -8,7 +8,7 @@
 //! `[0, max_x] × [0, max_y]` (inclusive) the whole move is **cancelled** (hover); it is not clipped.
 //!
 //! **Stored heading** (what observations report) is `(−atan2(dy, dx)) mod 2π`, the *negated*
-//! action angle, with Python's floating-point `%`; a cancelled or zero move gives 0 (ENV.md §11.7).
+//! action angle, with Python's floating-point `%`; a cancelled or zero move gives 0 (docs/environment.md §11.7).
 //!
 //! **UGV**: an index into the current node's candidate list; index 0 is "stay"; a candidate is
 //! valid iff its road length is finite.

@@ -326,7 +326,7 @@ impl core::error::Error for Invalid {}
 // Schema
 // ---------------------------------------------------------------------------------------------
 
-/// Environment profile the policy was trained in (see `spec/ENV.md`, "Profiles").
+/// Environment profile the policy was trained in (see `docs/environment.md`, "Profiles").
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Profile {
     /// Reproduces the authors' released code.
@@ -450,7 +450,7 @@ pub struct LonLat {
     pub lat: f64,
 }
 
-/// The campus metre frame: a linear scaling of the bounding box (`spec/ENV.md` §2.1).
+/// The campus metre frame: a linear scaling of the bounding box (`docs/environment.md` §2.1).
 ///
 /// `x = −max_dis_x·(lat − ur.lat)/(ur.lat − ll.lat)`, `y = max_dis_y·(lon − ll.lon)/(ur.lon − ll.lon)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,4 +1,4 @@
-//! The AG-NOMA channel model (ENV.md §5) as pure `f64` functions.
+//! The AG-NOMA channel model (docs/environment.md §5) as pure `f64` functions.
 //!
 //! Keep these in `f64`: some decision SINRs lie within 2.5e-8 (relative) of the threshold 1.0, so
 //! `f32` arithmetic would flip loss decisions.
@@ -28,7 +28,7 @@ pub fn elevation_deg(ch: &ChannelParams, d: f64) -> f64 {
     libm::asin(s) * (180.0 / core::f64::consts::PI)
 }
 
-/// Line-of-sight probability at 3-D distance `d` (ENV.md Profiles table, first row).
+/// Line-of-sight probability at 3-D distance `d` (docs/environment.md Profiles table, first row).
 #[inline]
 pub fn los_probability(ch: &ChannelParams, d: f64) -> f64 {
     let theta = elevation_deg(ch, d);
@@ -175,7 +175,7 @@ mod tests {
         }
     }
 
-    /// TEST_VECTORS.md §2 (P_LoS printed to 9 decimals, gains to 10 significant digits).
+    /// docs/test-vectors.md §2 (P_LoS printed to 9 decimals, gains to 10 significant digits).
     #[test]
     fn gain_and_los_table() {
         let ch = Scenario::reference(Campus::Purdue).channel;
@@ -203,7 +203,7 @@ mod tests {
         assert_eq!(g2g_gain(&ch, 0.25, 1.0), 1.0);
     }
 
-    /// TEST_VECTORS.md §1, the full channel table (values printed to 7 significant digits).
+    /// docs/test-vectors.md §1, the full channel table (values printed to 7 significant digits).
     #[test]
     fn channel_table() {
         let ch = Scenario::reference(Campus::Purdue).channel;

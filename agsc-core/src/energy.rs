@@ -1,4 +1,4 @@
-//! The rotary-wing propulsion energy model (ENV.md §4.2), used by the reference for UAVs **and**
+//! The rotary-wing propulsion energy model (docs/environment.md §4.2), used by the reference for UAVs **and**
 //! UGVs (the paper's eqn (1) says UGV energy is "∝ τ·v"; the code uses this formula for both).
 
 use crate::params::EnergyModel;
@@ -37,7 +37,7 @@ pub fn slot_energy(m: &EnergyModel, tau: f64, v: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// TEST_VECTORS.md §3.
+    /// docs/test-vectors.md §3.
     #[test]
     fn energy_table() {
         let m = EnergyModel::REFERENCE;

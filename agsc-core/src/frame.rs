@@ -4,7 +4,7 @@
 //! map projection: x grows **southward** from the north edge, y grows **eastward** from the west edge,
 //! z is height. The scaling uses the *unrounded* geodesic extents `max_dis_x`, `max_dis_y`; the area
 //! used for bounds checks and normalisation is `[0, round(max_dis_x)] × [0, round(max_dis_y)]`
-//! (ENV.md §2.1, §11.12).
+//! (docs/environment.md §2.1, §11.12).
 //!
 //! The **local NED frame** is what an autopilot reports (`LOCAL_POSITION_NED`): north, east, down
 //! from an origin. With the origin at campus point `(x0, y0, 0)`: `n = −(x − x0)`, `e = y − y0`,
@@ -81,7 +81,7 @@ pub const EARTH_RADIUS_M: f64 = 6_371_009.0;
 
 /// Great-circle (haversine) distance between two (lon, lat) points in degrees, in metres.
 ///
-/// Only the ordering matters for the start-node search (ENV.md §2.4), which osmnx does with the
+/// Only the ordering matters for the start-node search (docs/environment.md §2.4), which osmnx does with the
 /// haversine metric on an unprojected graph.
 pub fn haversine_m(lon1: f64, lat1: f64, lon2: f64, lat2: f64) -> f64 {
     let to_rad = core::f64::consts::PI / 180.0;

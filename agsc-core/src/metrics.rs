@@ -1,4 +1,4 @@
-//! The five metrics ψ, σ, ξ, κ, λ (ENV.md §9) as coded and as in the paper (eqns 12–16).
+//! The five metrics ψ, σ, ξ, κ, λ (docs/environment.md §9) as coded and as in the paper (eqns 12–16).
 //!
 //! | metric | [`MetricDefinition::Coded`] (reference; the paper's reported numbers) | [`MetricDefinition::Paper`] |
 //! |---|---|---|
@@ -128,7 +128,7 @@ mod tests {
         num_subchannel: 3,
     };
 
-    /// The purdue policy-A final info of TEST_VECTORS.md §6 (loss counts = ratio·600).
+    /// The purdue policy-A final info of docs/test-vectors.md §6 (loss counts = ratio·600).
     fn purdue_a() -> [AgentTotals; 4] {
         let t = |loss, c, e| AgentTotals {
             loss_count: loss,

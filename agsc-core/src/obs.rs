@@ -1,4 +1,4 @@
-//! The observation layout and builder (ENV.md §6), shared by the simulator and the vehicles.
+//! The observation layout and builder (docs/environment.md §6), shared by the simulator and the vehicles.
 //!
 //! Every agent observes a vector of the same layout:
 //!

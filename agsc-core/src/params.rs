@@ -71,7 +71,7 @@ pub enum MetricDefinition {
     Paper,
 }
 
-/// The individual model differences between the two profiles (ENV.md, "Profiles").
+/// The individual model differences between the two profiles (docs/environment.md, "Profiles").
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Switches {
     /// LoS probability formula.
@@ -125,7 +125,7 @@ impl Campus {
         }
     }
 
-    /// The campus bounding box and metre frame (ENV.md §2.1).
+    /// The campus bounding box and metre frame (docs/environment.md §2.1).
     pub const fn frame(self) -> CampusFrame {
         match self {
             Campus::Purdue => CampusFrame::PURDUE,
@@ -134,7 +134,7 @@ impl Campus {
     }
 }
 
-/// Constants of the rotary-wing power model used for UAVs **and** UGVs (ENV.md §4.2).
+/// Constants of the rotary-wing power model used for UAVs **and** UGVs (docs/environment.md §4.2).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EnergyModel {
     /// Blade profile power P0, W.
@@ -169,7 +169,7 @@ impl EnergyModel {
     };
 }
 
-/// Constants of the AG-NOMA channel (ENV.md §5). Identical in both profiles except the LoS form and
+/// Constants of the AG-NOMA channel (docs/environment.md §5). Identical in both profiles except the LoS form and
 /// the UAV height.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ChannelParams {

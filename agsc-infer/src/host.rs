@@ -105,7 +105,7 @@ pub struct ActorSpec {
 
 impl ActorSpec {
     /// `obs_dim → hidden[0] → … (tanh)`, then `BetaMean` (UAV, two `h → 2` heads) or
-    /// `MaskedArgmax` (UGV, `h → ugv_actions`), PyTorch-initialised (ALGORITHMS.md §3.1).
+    /// `MaskedArgmax` (UGV, `h → ugv_actions`), PyTorch-initialised (docs/algorithms.md §3.1).
     pub fn random(
         kind: AgentKind,
         obs_dim: usize,
@@ -338,7 +338,7 @@ impl BlobSpec {
         Ok(buf)
     }
 
-    /// A synthetic purdue-like scenario (frame and normalisers of `spec/ENV.md` §2.1, reference
+    /// A synthetic purdue-like scenario (frame and normalisers of `docs/environment.md` §2.1, reference
     /// profile, 2 UAVs + 2 UGVs, 100 pseudo-random PoIs, 10 UGV actions) with a random
     /// `316 → 150 → 150` actor for agent 0 (UAV) or agent 2 (UGV). UGV blobs get a synthetic
     /// 60-node road grid whose candidates are the nearest nodes by 1.3 × Euclidean distance; on

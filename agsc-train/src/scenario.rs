@@ -122,7 +122,7 @@ impl ScenarioOverrides {
         }
         if let Some(h) = self.uav_height {
             // The paper sweeps H up to 150 m; the 100 m region cap appears only in the reference's
-            // always-true z bounds check (ENV.md §1), so it is raised with the height.
+            // always-true z bounds check (docs/environment.md §1), so it is raised with the height.
             sc.max_z = sc.max_z.max(h);
             sc.set_uav_height(h);
         }

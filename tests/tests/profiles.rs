@@ -1,4 +1,4 @@
-//! The `paper` profile differs from `reference` in exactly the items of ENV.md's Profiles table:
+//! The `paper` profile differs from `reference` in exactly the items of docs/environment.md's Profiles table:
 //! one test per item, each flipping only that item on top of the reference profile.
 
 use std::sync::Arc;
@@ -17,7 +17,7 @@ fn reference() -> Scenario {
     Scenario::reference(Campus::Purdue)
 }
 
-/// The first step of TEST_VECTORS.md §4 with tracing on.
+/// The first step of docs/test-vectors.md §4 with tracing on.
 fn first_step(sc: Scenario) -> Env {
     let mut e = Env::new(sc, data(sc.campus)).unwrap();
     e.set_trace(true);
@@ -357,7 +357,7 @@ fn scenario_sweeps_keep_bookkeeping_consistent() {
     }
 }
 
-/// Sink nodes trap a UGV: only "stay" is selectable there (ENV.md §2.3).
+/// Sink nodes trap a UGV: only "stay" is selectable there (docs/environment.md §2.3).
 #[test]
 fn sink_nodes_only_allow_staying() {
     for (campus, sinks) in [

@@ -1,4 +1,4 @@
-//! The simulator against spec/TEST_VECTORS.md (reset states, first steps, scripted episodes) and
+//! The simulator against `docs/test-vectors.md` (reset states, first steps, scripted episodes) and
 //! the reference episodes of data/episodes.
 
 use std::path::{Path, PathBuf};
@@ -152,7 +152,7 @@ fn reset_states() {
         }
         // uav1 and car1 share the same first 16 entries; same-type agents see identically.
         // The vectors were printed from a NumPy-2 run of the reference, whose float32 scalar
-        // promotion moves some entries by an f32 ulp or so (ENV.md: "observations within
+        // promotion moves some entries by an f32 ulp or so (docs/environment.md: "observations within
         // 2e-6"); we compute in f64 and round once, as the authors' NumPy-1.x setup does.
         for k in [0, 2] {
             for (a, b) in e.observation(k)[..16].iter().zip(&v.obs16) {
@@ -459,7 +459,7 @@ fn first_steps() -> Vec<FirstStep> {
     ]
 }
 
-/// TEST_VECTORS.md §4/§5: step 1 with uav1 = (0, 1), uav2 = (0.25, 0.5), car1 = 0, car2 = 1.
+/// docs/test-vectors.md §4/§5: step 1 with uav1 = (0, 1), uav2 = (0.25, 0.5), car1 = 0, car2 = 1.
 #[test]
 fn first_step_event_tables() {
     for v in first_steps() {
@@ -502,7 +502,7 @@ fn first_step_event_tables() {
     }
 }
 
-/// The scripted policies of TEST_VECTORS.md §6, generated from their definitions.
+/// The scripted policies of docs/test-vectors.md §6, generated from their definitions.
 fn scripted_actions(e: &Env, policy: char, t: usize) -> ([[f64; 2]; 2], [usize; 2]) {
     let valid = |g: usize| -> Vec<usize> { (0..10).filter(|&a| e.mask(g)[a]).collect() };
     match policy {
@@ -735,7 +735,7 @@ fn scripted_vectors() -> Vec<ScriptedVector> {
     ]
 }
 
-/// TEST_VECTORS.md §6: the scripted policies, generated here from their definitions, give the
+/// docs/test-vectors.md §6: the scripted policies, generated here from their definitions, give the
 /// listed first-step rewards and car nodes, the final info, and the exact action files.
 #[test]
 fn scripted_episodes_from_their_definitions() {

@@ -1,5 +1,5 @@
 //! One agent's learner: actor, fused critics, optimisers, LCF and (MAPPO) value normaliser,
-//! and its part of an update (ALGORITHMS.md §5.1 steps 5–12): GAE per reward stream, advantage
+//! and its part of an update (docs/algorithms.md §5.1 steps 5–12): GAE per reward stream, advantage
 //! combination and normalisation, K PPO epochs (actor, then the critic bank, per minibatch),
 //! and W LCF meta-gradient epochs.
 //!

@@ -3,7 +3,7 @@
 //! second layers (`h → h`) and `C` heads (`h → out`).
 //!
 //! The dfdx networks of [`nets`](super::nets) record a tape and allocate per op; at the sizes of
-//! ALGORITHMS.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
+//! docs/algorithms.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
 //! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the
 //! CPU-independent kernels of [`kernels`](super::kernels) into reusable scratch buffers, and
 //! computes the backward pass by hand. It is used for all learner networks:
@@ -600,7 +600,7 @@ impl FlatAdam {
 }
 
 /// Adds `2·l2·W` to the weight-matrix entries of `grad` (gradient of `l2·Σ_W ‖W‖²`, biases
-/// excluded, ALGORITHMS.md §5.4).
+/// excluded, docs/algorithms.md §5.4).
 pub fn add_l2(bank: &MlpBank, grad: &mut [f32], l2: f32) {
     for r in bank.weight_ranges() {
         for (g, &w) in grad[r.clone()].iter_mut().zip(&bank.params[r]) {

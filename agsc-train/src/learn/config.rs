@@ -1,4 +1,4 @@
-//! The one training configuration ([`TrainConfig`]), its defaults (ALGORITHMS.md §0) and the
+//! The one training configuration ([`TrainConfig`]), its defaults (docs/algorithms.md §0) and the
 //! algorithm presets of `agsc train --algo`.
 //!
 //! A TOML file may set any subset of the fields (missing ones keep their defaults; unknown
@@ -84,7 +84,7 @@ impl Algo {
     }
 }
 
-/// How the i-EOI classifier's logits become the intrinsic reward `r_in^k` (ALGORITHMS.md §6,
+/// How the i-EOI classifier's logits become the intrinsic reward `r_in^k` (docs/algorithms.md §6,
 /// §11.A.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -111,7 +111,7 @@ pub enum EoiSchedule {
     Linear,
 }
 
-/// Every knob of a training run. Defaults are the reference code's (ALGORITHMS.md §0) unless
+/// Every knob of a training run. Defaults are the reference code's (docs/algorithms.md §0) unless
 /// noted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

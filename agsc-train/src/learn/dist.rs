@@ -1,11 +1,11 @@
-//! Action distributions of the actors (ALGORITHMS.md §3.1, §4): the Beta policy of the UAVs and
+//! Action distributions of the actors (docs/algorithms.md §3.1, §4): the Beta policy of the UAVs and
 //! the masked categorical policy of the UGVs.
 //!
 //! # Beta
 //! Parameters `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1` ([`beta_params`]), so α, β ≥ 1 and
 //! the lnΓ / ψ tensor ops of [`special`](super::special) are inside their tested domain.
 //! Samples are drawn outside the graph ([`sample_beta`]) and clamped to
-//! `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (decision on ALGORITHMS.md §11.A.8: the reference
+//! `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (decision on docs/algorithms.md §11.A.8: the reference
 //! clamps to [0, 1], where a sample at exactly 0 or 1 scores −∞).
 //!
 //! # Masked categorical
@@ -17,7 +17,7 @@
 //! finite). Scoring a masked action through [`CategoricalMask::log_prob_of`] is an error
 //! ([`LearnError::MaskedAction`]), as is a mask row without any valid action.
 //!
-//! Decision on ALGORITHMS.md §11.A.6: the mask is meant to be used consistently (rollout and
+//! Decision on docs/algorithms.md §11.A.6: the mask is meant to be used consistently (rollout and
 //! update). The reference behaviour (unmasked ratio and entropy in the update) is available by
 //! scoring with [`CategoricalMask::all_valid`].
 

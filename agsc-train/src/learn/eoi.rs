@@ -1,4 +1,4 @@
-//! i-EOI (ALGORITHMS.md §6): the identity classifier p_μ(k | o) shared by all agents, its
+//! i-EOI (docs/algorithms.md §6): the identity classifier p_μ(k | o) shared by all agents, its
 //! per-update training on next observations, and the intrinsic reward.
 //!
 //! * Training: the next observations `o′^k` of every agent k in the fragment (N·K samples)

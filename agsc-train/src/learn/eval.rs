@@ -1,4 +1,4 @@
-//! Evaluation of a trained run (ALGORITHMS.md §9): one deterministic episode (Beta mean,
+//! Evaluation of a trained run (docs/algorithms.md §9): one deterministic episode (Beta mean,
 //! masked argmax; §4 eval mode) whose actions can be saved as an action file that
 //! `agsc replay` reproduces exactly, plus N stochastic episodes (§4 run mode) on a separate
 //! RNG stream (decision on §11.A.7: evaluation never touches the training streams).

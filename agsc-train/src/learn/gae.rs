@@ -1,4 +1,4 @@
-//! Generalised advantage estimation over a rollout fragment (ALGORITHMS.md §5.2) and advantage
+//! Generalised advantage estimation over a rollout fragment (docs/algorithms.md §5.2) and advantage
 //! normalisation (§5.3).
 //!
 //! # Layout
@@ -15,7 +15,7 @@
 //!   only through `V(o'_t)` in δ. Fragments straddle episode boundaries (§2).
 //! * `R_t = A_t + V(o_t)` (λ-return, the critic target).
 //!
-//! # Decisions on ALGORITHMS.md §11.A that touch this module
+//! # Decisions on docs/algorithms.md §11.A that touch this module
 //! * §11.A.4 (shared-layer targets broadcast to `[T, E, E]`): not reproduced. Values and
 //!   advantages are always `[T, E]`, so `R = A + V` is elementwise.
 //! * §11.A.3 (LCF-phase index misalignment): not reproduced. All streams use the layout above;

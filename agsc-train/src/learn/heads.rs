@@ -6,7 +6,7 @@
 //! | UAV actor | `[h_α1, …, h_αA, h_β1, …, h_βA]` | `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1`, independent Beta per dim |
 //! | UGV actor | `n` logits | categorical, masked by `−∞` logits (decision on §11.A.6: the mask is used in the update too) |
 //! | critic | `1` value | `mean_b (V − R)²` |
-//! | EOI classifier | `K` logits | `(CE(one-hot, p) + ε·H(p)) / K` (ALGORITHMS.md §6) |
+//! | EOI classifier | `K` logits | `(CE(one-hot, p) + ε·H(p)) / K` (docs/algorithms.md §6) |
 //!
 //! Gradients of the Beta terms (α, β ≥ 1):
 //! `∂ln p/∂α = ln x − ψ(α) + ψ(α+β)`, `∂ln p/∂β = ln(1−x) − ψ(β) + ψ(α+β)`,
@@ -16,7 +16,7 @@
 //! implementations ([`dist`](super::dist), [`ppo`](super::ppo)) in the tests.
 //!
 //! The PPO loss of a minibatch is `mean_b[−min(ρÂ, clip(ρ, 1−ε, 1+ε)Â)] − c_ent·mean_b H`
-//! (ALGORITHMS.md §5.4); [`ppo_coefficients`] turns it into one coefficient per sample on
+//! (docs/algorithms.md §5.4); [`ppo_coefficients`] turns it into one coefficient per sample on
 //! `ln π(a_b)`, and the `*_backprop` functions take those coefficients.
 
 use super::dist::{beta_entropy_f64, beta_log_prob_f64};
@@ -252,7 +252,7 @@ pub fn mse(v: &[f32], targets: &[f32], dy: &mut [f32]) -> f64 {
     loss
 }
 
-/// EOI classifier loss `(1/(B·K)) Σ_b [−ln p_b(y_b) + ε·H(p_b)]` (ALGORITHMS.md §6) and its
+/// EOI classifier loss `(1/(B·K)) Σ_b [−ln p_b(y_b) + ε·H(p_b)]` (docs/algorithms.md §6) and its
 /// gradient w.r.t. the logits; returns `(loss, accuracy)`.
 ///
 /// # Shapes

@@ -1,5 +1,5 @@
 //! Local coordination factors (LCFs) of CoPO (copo_kind 1) and h-CoPO (copo_kind 2),
-//! ALGORITHMS.md §7.2–7.4: parameterisation, the cooperation-aware advantage A_CO (eqn 27), the
+//! docs/algorithms.md §7.2–7.4: parameterisation, the cooperation-aware advantage A_CO (eqn 27), the
 //! analytic gradient of the LCF objective `L3` w.r.t. the unconstrained parameters, and the
 //! hand-written scalar Adam that steps them (lr `svo_lr` = 1e-4).
 //!
@@ -16,7 +16,7 @@
 //! # A_CO (§7.3)
 //! kind 1: `A_CO = cos φ·A + sin φ·A_nei`; kind 2:
 //! `A_CO = cos φ·A + sin φ·(κ·cos θ·A_uav + sin θ·A_car)` with κ = √2 when `hcopo_sqrt2_scale`
-//! (default on). The streams are whatever the caller passes; ALGORITHMS.md §7.3 (the code)
+//! (default on). The streams are whatever the caller passes; docs/algorithms.md §7.3 (the code)
 //! combines the **raw** GAE advantages and then normalises A_CO for the actor
 //! ([`normalize`](super::gae::normalize)); passing per-stream-normalised advantages instead is
 //! a caller choice.

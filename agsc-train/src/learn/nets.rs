@@ -1,4 +1,4 @@
-//! The networks of ALGORITHMS.md §3: UAV Beta actor, UGV categorical actor, critic and the
+//! The networks of docs/algorithms.md §3: UAV Beta actor, UGV categorical actor, critic and the
 //! i-EOI identity classifier, with runtime input size, width and output size.
 //!
 //! All layers are [`Dense`] (fully connected, weight stored row-major `[out][in]` as in PyTorch,
@@ -410,7 +410,7 @@ pub fn critic(dev: &Cpu, obs_dim: usize, width: usize, seed: u64) -> HeadNet {
 }
 
 /// EOI classifier p_μ: `obs → h ReLU → h ReLU → K` logits (softmax over the K agents;
-/// ALGORITHMS.md §3.3 uses h = 128).
+/// docs/algorithms.md §3.3 uses h = 128).
 pub fn eoi_classifier(
     dev: &Cpu,
     obs_dim: usize,

@@ -3,7 +3,7 @@
 
 use super::nets::{NetGrads, Network};
 
-/// Adam hyper-parameters (ALGORITHMS.md §0: lr 2e-4 for actors and critics, betas 0.9 / 0.999,
+/// Adam hyper-parameters (docs/algorithms.md §0: lr 2e-4 for actors and critics, betas 0.9 / 0.999,
 /// eps 1e-8).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdamSettings {

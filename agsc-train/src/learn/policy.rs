@@ -6,7 +6,7 @@
 //!
 //! | file | written | what |
 //! |---|---|---|
-//! | `best-policy.bin` | whenever a round's best training episode beats every earlier one | the reference's `model/train/best_model` (ALGORITHMS.md §9): actors at the end of the round whose best stochastic episode had the highest extrinsic return |
+//! | `best-policy.bin` | whenever a round's best training episode beats every earlier one | the reference's `model/train/best_model` (docs/algorithms.md §9): actors at the end of the round whose best stochastic episode had the highest extrinsic return |
 //! | `final-policy.bin` | at the end of training | the actors after the last update |
 //! | `checkpoint.bin` | every `checkpoint_every` updates | everything, for `--resume` |
 //!

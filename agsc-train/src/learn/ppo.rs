@@ -1,4 +1,4 @@
-//! PPO pieces (ALGORITHMS.md §5.4): clipped surrogate with entropy bonus, critic loss with L2 on
+//! PPO pieces (docs/algorithms.md §5.4): clipped surrogate with entropy bonus, critic loss with L2 on
 //! the weight matrices, global-norm gradient clipping, and the logged diagnostics (approx-KL,
 //! clip fraction, explained variance). Also the batched policy evaluation of both actor kinds.
 

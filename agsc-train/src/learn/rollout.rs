@@ -1,4 +1,4 @@
-//! Vectorised rollouts (ALGORITHMS.md §2, §4): E environments in lock-step, batched actor
+//! Vectorised rollouts (docs/algorithms.md §2, §4): E environments in lock-step, batched actor
 //! forward passes per agent, per-env seeded action sampling, and the fragment buffer the
 //! update reads.
 //!

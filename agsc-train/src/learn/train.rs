@@ -1,4 +1,4 @@
-//! The training loop (ALGORITHMS.md §2) and one update (§5.1), readable top to bottom:
+//! The training loop (docs/algorithms.md §2) and one update (§5.1), readable top to bottom:
 //!
 //! ```text
 //! repeat until the update budget is spent:

@@ -283,7 +283,7 @@ impl CampusData {
 }
 
 /// OSM id of the road node nearest (great-circle distance, over **all** graph nodes) to campus
-/// point (x, y). This is osmnx `nearest_nodes` on an unprojected graph (ENV.md §2.4, §11.13).
+/// point (x, y). This is osmnx `nearest_nodes` on an unprojected graph (docs/environment.md §2.4, §11.13).
 /// Ties go to the first node in file order.
 pub fn nearest_node(graph: &RoadGraph, frame: &CampusFrame, x: f64, y: f64) -> u64 {
     let (lon, lat) = frame.xy_to_lonlat(x, y);

@@ -1,10 +1,10 @@
 //! The multi-agent environment, exact to the authors' code in the `reference` profile.
 //!
-//! One [`Env`] is one episode of `T` slots. The step order is ENV.md §4 exactly:
+//! One [`Env`] is one episode of `T` slots. The step order is docs/environment.md §4 exactly:
 //! actions → moves and energy (UAVs, then UGVs) → AG-NOMA collection on the post-move positions →
 //! done → observations and masks → neighbour reward streams.
 //!
-//! Quirk decisions (reference profile, ENV.md §11), all reproduced as the code runs:
+//! Quirk decisions (reference profile, docs/environment.md §11), all reproduced as the code runs:
 //! * UGV range is not enforced: any of the K nearest grid nodes, teleport (§11.1); UGV energy uses
 //!   the rotor formula at `v = L/τ` with L the road length.
 //! * Only UGVs picked as a relay collect; a UGV picked by two UAVs processes its Z PoIs twice (§11.2).
@@ -121,7 +121,7 @@ pub struct CollectEvent {
     pub tj: f64,
 }
 
-/// End-of-episode information per agent (ENV.md §8).
+/// End-of-episode information per agent (docs/environment.md §8).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FinalInfo {
     /// `loss_count/(T·Z·2)` per agent.
@@ -138,7 +138,7 @@ pub struct FinalInfo {
     pub have_nei_freq: Vec<f64>,
 }
 
-/// The auxiliary reward streams of the CoPO wrapper (ENV.md §8), per agent, for the last step.
+/// The auxiliary reward streams of the CoPO wrapper (docs/environment.md §8), per agent, for the last step.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct AuxRewards {
     /// Mean reward of all neighbours (own reward if none).

@@ -1,6 +1,6 @@
 //! Road-following UGV trips for the `paper` profile's speed limit (`Switches::ugv_range_limit`).
 //!
-//! **Decision** (ENV.md "Profiles" leaves it open): with the grid-200 candidate set a 100 m cap on
+//! **Decision** (docs/environment.md "Profiles" leaves it open): with the grid-200 candidate set a 100 m cap on
 //! the candidate list would freeze the UGVs almost everywhere, so instead a chosen candidate starts
 //! a *trip* along the shortest road path (Dijkstra on the graphml edges, weight `length`, parallel
 //! edges → the shortest). Each slot the UGV advances at most `τ_move·v_max^UGV` metres of road;
