@@ -1,6 +1,7 @@
 //! A minimal stand-in for `agsc sitl` on one TCP link, to test an onboard agent (the
-//! `firmware-example` `fly` binary in QEMU, `-serial tcp:127.0.0.1:PORT`) before the real SITL
-//! server exists.
+//! `firmware-example` `fly` binary in QEMU, `-serial tcp:127.0.0.1:PORT`). The full SITL server
+//! is `agsc sitl` (`agsc-train/src/sitl/`); this stand-in needs only `agsc-infer`, serves a single
+//! link and checks every setpoint bit for bit, which is what `scripts/firmware` uses it for.
 //!
 //! It listens on `127.0.0.1:PORT`, waits for the agent's heartbeat, then runs `SLOTS` lockstep
 //! slots: send slot t's burst in docs/mavlink.md order (PoI chunks, each vehicle's ATTITUDE /

@@ -43,8 +43,17 @@
 //!
 //! # Features
 //!
-//! * `std` (off by default): the `host` module, helpers for building blobs from plain `f32`
-//!   weights and quantising them. Vehicle builds leave it off; the crate is then `no_std` and alloc-free.
+//! None is on by default; a vehicle build needs at most `embedded`, and the crate is then
+//! `no_std` and alloc-free.
+//!
+//! * `host`: the `host` module — helpers that build blobs from plain `f32` weights, int8
+//!   quantisation, synthetic scenarios for tests and benchmarks. Pulls in std (not MAVLink);
+//!   for build scripts and host tools that only make blobs.
+//! * `std`: `host` plus the onboard agent on std (mavlink's std reader / writer, the UDP and TCP
+//!   companion mode).
+//! * `embedded`: the onboard agent on `no_std`, over mavlink's allocation-free `embedded` reader
+//!   and `embedded-io`. It cannot be combined with `std` (mavlink's readers exclude each other;
+//!   the build refuses the combination).
 
 #![cfg_attr(not(any(test, feature = "std", feature = "host")), no_std)]
 #![deny(unsafe_code)]

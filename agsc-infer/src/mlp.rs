@@ -22,7 +22,9 @@
 //! Every target uses the same layouts and the sums are exact, so every kernel — x86 SIMD
 //! ([`dot_i8`], `I8_LANES`-wide, `pmaddwd`), the Arm `smlad` assembly, the portable loops —
 //! computes the same integers. Tanh after an int8 layer is [`tanh_fast`] (≤ 1.2e-7 from
-//! `libm::tanhf`); f32 layers keep `libm::tanhf` so they match the trainer.
+//! `libm::tanhf`); f32 layers use `libm::tanhf` itself. (The trainer's hidden tanh is a rational
+//! approximation within 4e-7 of tanh, so f32 blob outputs agree with the trainer to about 1e-5,
+//! not bit for bit.)
 //!
 //! # Cost
 //!
@@ -1176,7 +1178,7 @@ fn dense_i8_on(
     }
 }
 
-/// Applies `activation` in place (`libm::tanhf`: the f32 layers, which match the trainer).
+/// Applies `activation` in place (`libm::tanhf`: the f32 layers).
 pub fn activate(activation: Activation, y: &mut [f32]) {
     match activation {
         Activation::Identity => {}

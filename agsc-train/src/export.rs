@@ -96,7 +96,7 @@ fn fit_u16(what: &'static str, value: usize) -> Result<u16, ExportError> {
 
 /// The plain-data description of agent `agent`'s blob.
 ///
-/// `layers` is the actor's export (`Network::export`): for a UAV the trunk layers then the `alpha`
+/// `layers` is the actor's export ([`actor_layers`]): for a UAV the trunk layers then the `alpha`
 /// and `beta` heads; for a UGV the trunk layers then the logits head.
 pub fn blob_spec(
     sc: &Scenario,

@@ -5,8 +5,9 @@
 //! * [`data`] — parsers for the campus datasets (PoIs CSV, road graphml, road-distance JSON).
 //! * [`sim`] — the environment, exact to the authors' code in the `reference` profile.
 //! * [`scenario`] — building environments from a campus and a profile; `agsc info`.
-//! * [`learn`] — learner building blocks on dfdx: networks, Beta / masked categorical
-//!   distributions, GAE, PPO losses, h-CoPO coordination factors.
+//! * [`learn`] — the learners (IPPO, MAPPO, i-EOI, CoPO / h-CoPO) on fused, hand-differentiated
+//!   MLPs, the training loop, checkpoints and evaluation; dfdx autodiff versions of the networks
+//!   serve as the gradient oracle of its tests (`docs/algorithms.md`).
 //! * [`baselines`] — the baselines: Random, Shortest Path (GA tours) and e-Divert (MADDPG).
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
 //! * [`experiments`] — studies (plan, local / Slurm runs, collect), statistics across seeds,
