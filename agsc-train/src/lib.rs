@@ -12,7 +12,7 @@
 //! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
 //! * [`experiments`] — studies (plan, local / Slurm runs, collect), statistics across seeds,
 //!   plots.
-//! * [`bench`] — throughput measurements.
+//! * [`mod@bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.

@@ -314,7 +314,7 @@ struct ScenarioOpts {
     /// Rule set: `reference` (the authors' code, default) or `paper` (the paper's equations).
     #[arg(long, value_enum, default_value_t = ProfileOpt::Reference)]
     profile: ProfileOpt,
-    /// Read the campus files from this directory instead of the built-in copy of data/<campus>.
+    /// Read the campus files from this directory instead of the built-in copy of `data/<campus>`.
     #[arg(long)]
     data_dir: Option<PathBuf>,
     #[command(flatten)]

@@ -5,7 +5,7 @@
 //! The dfdx networks of [`nets`](super::nets) record a tape and allocate per op; at the sizes of
 //! docs/algorithms.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
 //! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the
-//! CPU-independent kernels of [`kernels`](super::kernels) into reusable scratch buffers, and
+//! CPU-independent kernels of [`kernels`] into reusable scratch buffers, and
 //! computes the backward pass by hand. It is used for all learner networks:
 //!
 //! * the critics of one agent (`C` = 1, 3 or 4, `out = 1`): one forward and one backward for

@@ -75,7 +75,7 @@ pub const MAX_EVAL_EPISODES: usize = 100_000;
 /// The deterministic episode plus `n` stochastic ones (seeded from `seed`).
 ///
 /// # Errors
-/// [`TrainError::Config`] for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
+/// [`TrainError::Config`](super::train::TrainError::Config) for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
 /// allocated), or a refused step as in [`episode`].
 pub fn evaluate(
     agents: &[Agent],

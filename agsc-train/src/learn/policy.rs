@@ -15,7 +15,7 @@
 //! runs the final actors evaluate as well or better; `RESULTS.md`).
 //!
 //! # File format
-//! The checkpoint envelope (module [`checkpoint`](super::checkpoint)) with magic `b"AGSCPLCY"`:
+//! The checkpoint envelope (module [`checkpoint`]) with magic `b"AGSCPLCY"`:
 //! header, FNV-1a-64 checksum, then a postcard [`Snapshot`] whose configuration is TOML.
 
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! The simulator: the authors' environment, exact in the `reference` profile.
 //!
 //! * [`campus`] — a campus prepared for simulation (PoIs, road grid, candidates, start node).
-//! * [`env`] — one episode: reset, step, masks, rewards, neighbour streams, final info, metrics.
+//! * [`mod@env`] — one episode: reset, step, masks, rewards, neighbour streams, final info, metrics.
 //! * [`road`] — road-following UGV trips for the `paper` profile's speed limit.
 //! * [`replay`] — action files (`t,uav1_heading,…`) and their replay.
 
