@@ -6,7 +6,9 @@ mod common;
 use agsc_core::blob::{Activation, AgentKind, Precision};
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, SplitMix64};
 use agsc_infer::{Action, InferError, Policy, Scratch};
-use common::{random_obs, reference_beta_mean, reference_head_outputs, small_spec};
+use common::{
+    random_obs, reference_beta_mean, reference_circular_mean, reference_head_outputs, small_spec,
+};
 
 const OBS: usize = 316;
 
@@ -168,6 +170,44 @@ fn uav_actions_are_beta_means_in_unit_interval() {
             assert!(heading > 0.0 && heading < 1.0 && speed > 0.0 && speed < 1.0);
         }
     }
+}
+
+#[test]
+fn circular_head_flies_the_circular_mean_of_the_heading() {
+    let mut rng = SplitMix64(15);
+    let mut checked = 0;
+    for seed in 0..3 {
+        let mut spec = BlobSpec::example(AgentKind::Uav, seed);
+        let HeadSpec::BetaMean { alpha, beta } = spec.actor.head.clone() else {
+            panic!("example UAV blob without a Beta head");
+        };
+        spec.actor.head = HeadSpec::BetaCircularMean { alpha, beta };
+        let bytes = spec.encode(Precision::F32).unwrap();
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        assert!(matches!(
+            policy.blob().actor.head,
+            agsc_core::blob::Head::BetaCircularMean { .. }
+        ));
+        let mut scratch = Scratch::<OBS>::for_policy(&policy).unwrap();
+        for _ in 0..20 {
+            // Wide inputs give skewed and narrow Betas as well as broad ones.
+            let obs: Vec<f32> = (0..OBS).map(|_| rng.uniform(-3.0, 3.0)).collect();
+            let e = reference_head_outputs(&spec.actor, &obs);
+            let Action::Uav { heading, speed } = policy.act(&obs, &[], &mut scratch).unwrap()
+            else {
+                panic!("UAV policy gave a UGV action");
+            };
+            assert!((f64::from(speed) - reference_beta_mean(e[1], e[3])).abs() <= 1e-5);
+            let (turn, resultant) = reference_circular_mean(e[0], e[2]);
+            assert!((0.0..=1.0).contains(&heading));
+            if resultant > 0.01 {
+                let d = (f64::from(heading) - turn).rem_euclid(1.0);
+                assert!(d.min(1.0 - d) <= 1e-4, "{heading} against {turn}");
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 30, "only {checked} directions compared");
 }
 
 /// A UGV actor whose logits are exactly its biases (zero weights), to pin the argmax rules.

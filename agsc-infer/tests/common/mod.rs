@@ -72,7 +72,7 @@ pub fn reference_head_outputs(actor: &ActorSpec, obs: &[f32]) -> Vec<f64> {
         h = reference_dense(layer, &h);
     }
     match &actor.head {
-        HeadSpec::BetaMean { alpha, beta } => {
+        HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
             let mut out = reference_dense(alpha, &h);
             out.extend(reference_dense(beta, &h));
             out
@@ -87,6 +87,32 @@ pub fn reference_beta_mean(h_alpha: f64, h_beta: f64) -> f64 {
     let a = softplus(h_alpha) + 1.0;
     let b = softplus(h_beta) + 1.0;
     a / (a + b)
+}
+
+/// Independent reference: circular mean (in turns, `[0, 1)`) of a heading `a ~ Beta(α, β)`
+/// meaning the angle `a·2π`, from pre-softplus α/β outputs, by midpoint quadrature of
+/// `E[exp(i·2π·a)]`; also the resultant length.
+pub fn reference_circular_mean(h_alpha: f64, h_beta: f64) -> (f64, f64) {
+    let softplus = |x: f64| if x > 30.0 { x } else { x.exp().ln_1p() };
+    let a = softplus(h_alpha) + 1.0;
+    let b = softplus(h_beta) + 1.0;
+    let log_density = |x: f64| (a - 1.0) * x.ln() + (b - 1.0) * (1.0 - x).ln();
+    let mode = ((a - 1.0) / (a + b - 2.0).max(1e-12)).clamp(1e-12, 1.0 - 1e-12);
+    let peak = log_density(mode);
+    let n = 100_000;
+    let (mut re, mut im, mut mass) = (0.0, 0.0, 0.0);
+    for i in 0..n {
+        let x = (i as f64 + 0.5) / n as f64;
+        let w = (log_density(x) - peak).exp();
+        let t = std::f64::consts::TAU * x;
+        re += w * t.cos();
+        im += w * t.sin();
+        mass += w;
+    }
+    (
+        (im.atan2(re) / std::f64::consts::TAU).rem_euclid(1.0),
+        (re * re + im * im).sqrt() / mass,
+    )
 }
 
 /// A random observation shaped like the real one: values in `[0, 1)`, about a third of the
