@@ -1282,6 +1282,14 @@ pub const CIRCULAR_MIN_RESULTANT: f32 = 1e-3;
 /// [`CIRCULAR_MIN_RESULTANT`] the Beta mean is returned. Non-finite inputs give a non-finite
 /// result.
 pub fn circular_mean_of_beta(alpha: f32, beta: f32) -> f32 {
+    circular_mean_and_resultant(alpha, beta).0
+}
+
+/// [`circular_mean_of_beta`] and the resultant length `R = |E[exp(i·2π·a)]|` ∈ [0, 1] it was
+/// taken from (1 for a point mass, 0 for the uniform distribution). An error `ε` in the
+/// distribution's parameters moves the direction by about `ε/R`: the heading of a broad
+/// distribution is as uncertain as the policy's preference for it.
+pub fn circular_mean_and_resultant(alpha: f32, beta: f32) -> (f32, f32) {
     let t = core::f32::consts::TAU;
     let (mut re, mut im) = (1.0f32, 0.0f32);
     let (mut tr, mut ti) = (1.0f32, 0.0f32);
@@ -1298,14 +1306,14 @@ pub fn circular_mean_of_beta(alpha: f32, beta: f32) -> f32 {
     let mean = (alpha / (alpha + beta)).clamp(0.0, 1.0);
     let resultant = libm::sqrtf(re * re + im * im);
     if !resultant.is_finite() || !mean.is_finite() {
-        return f32::NAN;
+        return (f32::NAN, f32::NAN);
     }
     if resultant < CIRCULAR_MIN_RESULTANT {
-        return mean;
+        return (mean, resultant);
     }
     let turn = libm::atan2f(im, re) / t;
     let turn = if turn < 0.0 { turn + 1.0 } else { turn };
-    turn.clamp(0.0, 1.0)
+    (turn.clamp(0.0, 1.0), resultant.min(1.0))
 }
 
 /// [`circular_mean_of_beta`] with `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1`.

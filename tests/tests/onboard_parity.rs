@@ -69,7 +69,8 @@ fn blobs(s: &Setup, precision: Precision) -> Vec<Vec<u8>> {
         .collect()
 }
 
-/// The trainer's deterministic outputs for a batch: UAV Beta means, UGV logits.
+/// The trainer's deterministic outputs for a batch: UAV heading (circular mean of its Beta,
+/// the rule of the exported `BetaCircularMean` head) and speed (Beta mean), UGV logits.
 fn trainer_outputs(s: &Setup, rows: &[Vec<f32>], uav: bool) -> Vec<Vec<f32>> {
     let dev = Cpu::default();
     let dim = s.sc.obs_dim();
@@ -80,7 +81,12 @@ fn trainer_outputs(s: &Setup, rows: &[Vec<f32>], uav: bool) -> Vec<Vec<f32>> {
         let (a, b) = (a.as_vec(), b.as_vec());
         a.chunks(2)
             .zip(b.chunks(2))
-            .map(|(a, b)| vec![a[0] / (a[0] + b[0]), a[1] / (a[1] + b[1])])
+            .map(|(a, b)| {
+                vec![
+                    agsc_infer::mlp::circular_mean_of_beta(a[0], b[0]),
+                    a[1] / (a[1] + b[1]),
+                ]
+            })
             .collect()
     } else {
         let n = s.sc.ugv_actions;
@@ -128,7 +134,7 @@ fn f32_runtime_matches_dfdx_and_int8_stays_close() {
                 ugv_rows.push((*k, o.clone(), m.clone()));
             }
         }
-        // UAVs: Beta means.
+        // UAVs: circular-mean heading, Beta-mean speed.
         let obs: Vec<Vec<f32>> = uav_rows.iter().map(|r| r.1.clone()).collect();
         let want = trainer_outputs(&s, &obs, true);
         let (mut worst_f32, mut worst_i8) = (0.0f32, 0.0f32);
@@ -137,7 +143,9 @@ fn f32_runtime_matches_dfdx_and_int8_stays_close() {
                 let Action::Uav { heading, speed } = p.act(o, &[], &mut scratch).unwrap() else {
                     panic!("UAV blob gave a UGV action");
                 };
-                *worst = worst.max((heading - w[0]).abs()).max((speed - w[1]).abs());
+                // The heading is an angle: compare on the circle (1 ≡ 0).
+                let dh = (heading - w[0]).abs();
+                *worst = worst.max(dh.min(1.0 - dh)).max((speed - w[1]).abs());
             }
         }
         assert!(

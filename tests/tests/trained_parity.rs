@@ -74,13 +74,23 @@ fn trained_policies_run_the_same_onboard() {
                     if k < sc.num_uav {
                         uav_rows += 1;
                         let want = det.uav[k];
+                        // The heading is the direction of a vector of length R (the
+                        // resultant of its Beta): parameter errors ε move it by ≈ ε/R, so the
+                        // heading error is compared as R·Δ (on the circle, 1 ≡ 0) — for a
+                        // broad distribution the policy has no preference to preserve.
+                        let row = &ys[k][..4];
+                        let sp = agsc_infer::mlp::softplus;
+                        let (_, r) = agsc_infer::mlp::circular_mean_and_resultant(
+                            sp(row[0]) + 1.0,
+                            sp(row[2]) + 1.0,
+                        );
                         let diff = |p: &Policy, scratch: &mut Scratch<1024>| {
                             let Action::Uav { heading, speed } = p.act(obs, &[], scratch).unwrap()
                             else {
                                 panic!("{campus:?}: UAV blob {k} gave a UGV action");
                             };
-                            (f64::from(heading) - want[0])
-                                .abs()
+                            let dh = (f64::from(heading) - want[0]).abs();
+                            (f64::from(r) * dh.min(1.0 - dh))
                                 .max((f64::from(speed) - want[1]).abs())
                         };
                         worst_f32 = worst_f32.max(diff(&pf[k], &mut scratch));
@@ -117,7 +127,7 @@ fn trained_policies_run_the_same_onboard() {
             })
             .fold(0.0f64, f64::max);
         eprintln!(
-            "{campus:?}: {uav_rows} UAV rows, worst |Δa| f32 {worst_f32:.2e}, int8 {worst_i8:.2e}; \
+            "{campus:?}: {uav_rows} UAV rows, worst |Δa| (heading weighted by R) f32 {worst_f32:.2e}, int8 {worst_i8:.2e}; \
              {ugv_rows} UGV rows, same action f32 {same_f32}, int8 {same_i8}; deterministic λ \
              f32 {lam_f32:.6}, int8 {lam_i8:.6} ({:.2} %); f32 λ spread under ±{delta:.1e} UAV \
              nudges {:.2} %",

@@ -96,7 +96,7 @@ pub fn actor_outputs(agents: &[Agent], envs: &[Env]) -> Vec<Vec<f32>> {
 /// Chooses env `e`'s actions from the actor outputs: stochastic (Beta samples clamped to
 /// `[1e-6, 1 − 1e-6]`, masked categorical samples) when `rng` is given, else deterministic
 /// (heading: circular mean of its Beta, speed: Beta mean — `agsc_infer::mlp::
-/// circular_mean_of_beta`, what the exported blobs fly; UGV: masked argmax; log-probs are then
+/// beta_circular_mean` on the raw outputs, what the exported blobs fly; UGV: masked argmax; log-probs are then
 /// those of the chosen actions too).
 pub fn choose(
     agents: &[Agent],
@@ -132,7 +132,8 @@ pub fn choose(
                         // The rule the exported blobs fly (`Head::BetaCircularMean`): the
                         // heading's circular mean, the speed's Beta mean; one implementation.
                         None if j == 0 => {
-                            agsc_infer::mlp::circular_mean_of_beta(al as f32, be as f32)
+                            let a = row.len() / 2;
+                            agsc_infer::mlp::beta_circular_mean(row[0], row[a])
                         }
                         None => ((al / (al + be)) as f32).clamp(0.0, 1.0),
                     };
