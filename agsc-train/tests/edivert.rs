@@ -226,6 +226,39 @@ fn train_eval_replay_and_resume_on_the_command_line() {
         "{}",
         stderr(&o)
     );
+    let o = agsc(&["train", "--resume", dir.to_str().unwrap(), "--num-uav", "3"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("scenario"),
+        "{}",
+        stderr(&o)
+    );
+    // Scenario flags reach the configuration (and so the environment) of a fresh run.
+    let three = tmp("three-uavs");
+    let _ = std::fs::remove_dir_all(&three);
+    let o = agsc(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--steps",
+        "100",
+        "--num-uav",
+        "3",
+        "--out",
+        three.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let written = std::fs::read_to_string(three.join("config.toml")).unwrap();
+    assert!(written.contains("[scenario]\nnum_uav = 3"), "{written}");
+    let r = json(&agsc(&[
+        "eval",
+        "--run",
+        three.to_str().unwrap(),
+        "--episodes",
+        "0",
+        "--json",
+    ]));
+    assert_eq!(r["returns"].as_array().unwrap().len(), 5, "3 UAVs + 2 UGVs");
     // Refusals: onboard runtime and export (the LSTM has no blob form), eval --algo e-divert.
     let o = agsc(&["eval", "--run", dir.to_str().unwrap(), "--runtime", "int8"]);
     assert!(

@@ -65,9 +65,6 @@ algo = "hi-madrl"
 [[method]]
 name = "random"
 algo = "random"
-[[method]]
-name = "e-divert"
-algo = "e-divert"
 "#;
 
 fn s(p: &Path) -> String {
@@ -99,7 +96,6 @@ fn plan_local_resume_collect_slurm() {
     let a = d.join("a");
     let out = ok(agsc(&["study", "plan", &s(&file), "--out", &s(&a)]));
     assert!(out.contains("6 runs"), "{out}");
-    assert!(out.contains("notice: method e-divert"), "{out}");
     // Planning the same study again is a no-op; another study is refused.
     ok(agsc(&["study", "plan", &s(&file), "--out", &s(&a)]));
     let other = d.join("other.toml");
@@ -122,7 +118,6 @@ fn plan_local_resume_collect_slurm() {
         "{table}"
     );
     assert!(table.contains("| random | 2 |"), "{table}");
-    assert!(table.contains("e-divert (`e-divert`, 2 runs)"), "{table}");
     let png = std::fs::read(a.join("results/plots/curve-purdue.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
     let svg = std::fs::read_to_string(a.join("results/plots/curve-purdue.svg")).unwrap();
@@ -403,4 +398,136 @@ config = { population = 30, elites = 4, max_generations = 40 }
             std::fs::read(b.join(&j.run_dir).join("eval.json")).unwrap()
         );
     }
+}
+
+/// e-Divert jobs train with their own configuration (the method's keys; the learners'
+/// `[config]` does not apply), under the study's `[scenario]`, evaluate with the learners'
+/// protocol, resume after an interruption to the uninterrupted result, and aggregate beside the
+/// learners; a PPO key in an e-Divert method is refused at planning time.
+#[test]
+fn edivert_runs_inside_studies() {
+    let d = tmp("edivert");
+    let file = d.join("e.toml");
+    let study = r#"
+name = "e"
+campuses = ["ncsu"]
+seeds = [0, 1]
+steps = 400
+[config]
+envs = 4
+t_horizon = 160
+width = 16
+k_epochs = 1
+minibatch = 32
+[scenario]
+sinr_threshold = 0.6
+[eval]
+episodes = 2
+[[method]]
+name = "ippo"
+algo = "ippo"
+[[method]]
+name = "ed"
+algo = "e-divert"
+config = { workers = 2, worker_steps = 10, batch = 8, buffer = 500, learning_starts = 100, encoder_width = 16, lstm_units = 8, hidden = 32, checkpoint_every = 5 }
+"#;
+    std::fs::write(&file, study).unwrap();
+    let a = d.join("a");
+    let out = ok(agsc(&["study", "plan", &s(&file), "--out", &s(&a)]));
+    assert!(out.contains("4 runs"), "{out}");
+    let js = jobs(&a);
+    let ed: Vec<&Job> = js.iter().filter(|j| j.method == "ed").collect();
+    assert_eq!(ed.len(), 2);
+    let cfg = ed[1].edivert.as_ref().unwrap();
+    assert_eq!((cfg.seed, cfg.steps, cfg.workers), (1, 400, 2));
+    assert_eq!(cfg.scenario.sinr_threshold, Some(0.6));
+    ok(agsc(&["study", "local", &s(&a), "--jobs", "2"]));
+    let status = ok(agsc(&["study", "status", &s(&a)]));
+    assert!(status.contains("4 done"), "{status}");
+    let read = |dir: &Path, j: &Job, f: &str| std::fs::read(dir.join(&j.run_dir).join(f)).unwrap();
+    for j in &ed {
+        let e: serde_json::Value = serde_json::from_slice(&read(&a, j, "eval.json")).unwrap();
+        assert_eq!(e["stochastic"].as_array().unwrap().len(), 2);
+        // The saved deterministic episode replays under the job's scenario.
+        let r = json_stdout(agsc(&[
+            "replay",
+            "--campus",
+            "ncsu",
+            "--sinr-threshold",
+            "0.6",
+            "--json",
+            "--actions",
+            &s(&a.join(&j.run_dir).join("actions.csv")),
+        ]));
+        assert_eq!(r["lambda"], e["deterministic"]["lambda"]);
+        // It is the command-line evaluation of the run.
+        let cli = json_stdout(agsc(&[
+            "eval",
+            "--run",
+            &s(&a.join(&j.run_dir)),
+            "--episodes",
+            "2",
+            "--json",
+        ]));
+        assert_eq!(cli["lambda"], e["deterministic"]["lambda"]);
+    }
+    // An interrupted job (a checkpoint in the middle of the budget, nothing after it) resumes
+    // to the uninterrupted result.
+    let b = d.join("b");
+    ok(agsc(&["study", "plan", &s(&file), "--out", &s(&b)]));
+    let j = ed[0];
+    let half = b.join(&j.run_dir);
+    let mut c = j.edivert.clone().unwrap();
+    c.steps = 200;
+    let cfg_file = d.join("half.toml");
+    std::fs::write(&cfg_file, c.to_toml()).unwrap();
+    ok(agsc(&[
+        "train",
+        "--config",
+        &s(&cfg_file),
+        "--out",
+        &s(&half),
+        "--quiet",
+    ]));
+    std::fs::remove_file(half.join("final-policy.bin")).unwrap();
+    let status = ok(agsc(&["study", "status", &s(&b)]));
+    assert!(status.contains("Partial(10)"), "{status}");
+    let run = ok(agsc(&[
+        "study",
+        "run",
+        &s(&b),
+        "--index",
+        &j.index.to_string(),
+    ]));
+    assert!(run.contains("Resumed(10)"), "{run}");
+    for f in ["eval.json", "actions.csv"] {
+        assert!(
+            read(&a, j, f) == read(&b, j, f),
+            "{f} differs after resuming"
+        );
+    }
+    // The same actors (the embedded configurations differ only in the worker threads).
+    let actors = |dir: &Path| {
+        agsc_train::baselines::edivert::trainer::read_policy(
+            &dir.join(&j.run_dir).join("final-policy.bin"),
+        )
+        .unwrap()
+        .1
+    };
+    assert!(
+        actors(&a) == actors(&b),
+        "final actors differ after resuming"
+    );
+    ok(agsc(&["study", "collect", &s(&a), "--bootstrap", "200"]));
+    let table = std::fs::read_to_string(a.join("results/table.md")).unwrap();
+    for row in ["| ippo | 2 |", "| ed | 2 |"] {
+        assert!(table.contains(row), "{row} missing in\n{table}");
+    }
+    // A learner's key in an e-Divert method is refused, naming it.
+    let bad = d.join("bad.toml");
+    std::fs::write(&bad, study.replace("checkpoint_every = 5", "k_epochs = 4")).unwrap();
+    let o = agsc(&["study", "plan", &s(&bad), "--out", &s(&d.join("c"))]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("k_epochs") && err.contains("PPO"), "{err}");
 }

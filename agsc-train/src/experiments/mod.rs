@@ -57,6 +57,9 @@ pub enum StudyError {
     /// A checkpoint could not be read.
     #[error(transparent)]
     Checkpoint(#[from] crate::learn::checkpoint::CheckpointError),
+    /// e-Divert training or evaluation failed.
+    #[error(transparent)]
+    EDivert(#[from] crate::baselines::edivert::trainer::EDivertError),
     /// A job failed.
     #[error("job {index}: {message}")]
     Job {
@@ -265,12 +268,6 @@ pub mod cli {
                 let tps = parse_tps(&tps)?;
                 let p = study::plan(study::read_study(&file)?)?;
                 study::write_plan(&p, &out)?;
-                for s in &p.skipped {
-                    eprintln!(
-                        "notice: method {} (`{}`) skipped, {} runs not planned: {}",
-                        s.method, s.algo, s.runs, s.reason
-                    );
-                }
                 let pr = study::project(&p.jobs, &tps);
                 println!(
                     "study {}: {} runs, {} transitions in all, written to {}",

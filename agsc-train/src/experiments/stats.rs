@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 
-use super::study::{MetricSet, RunRecord, Skipped, StudyFile};
+use super::study::{MetricSet, RunRecord, StudyFile};
 
 /// Arithmetic mean (NaN for an empty slice).
 pub fn mean(xs: &[f64]) -> f64 {
@@ -629,12 +629,11 @@ fn pm(c: Option<&CellStat>) -> String {
 /// The Markdown report: per task a table like the paper's (ψ σ ξ κ λ, mean ± std across
 /// seeds of the per-seed stochastic means; λ IQM with its interval; deterministic λ), the
 /// probability of improvement of the first method over each other, a sweep table if the study
-/// sweeps, and the skipped methods.
+/// sweeps.
 pub fn markdown(
     study: &StudyFile,
     report: &Report,
     records: &[RunRecord],
-    skipped: &[Skipped],
     missing: usize,
     opt: &StatsOptions,
 ) -> String {
@@ -746,16 +745,6 @@ pub fn markdown(
             }
             s.push('\n');
         }
-    }
-    if !skipped.is_empty() {
-        s.push_str("## Not run\n\n");
-        for k in skipped {
-            s.push_str(&format!(
-                "* {} (`{}`, {} runs): {}\n",
-                k.method, k.algo, k.runs, k.reason
-            ));
-        }
-        s.push('\n');
     }
     s
 }

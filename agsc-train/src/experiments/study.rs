@@ -47,6 +47,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{io_err, write_atomic, StudyError};
+use crate::baselines::edivert::config::{EDivertConfig, ALGO_NAME as EDIVERT_ALGO};
+use crate::baselines::edivert::{self};
 use crate::baselines::ga::GaConfig;
 use crate::baselines::Baseline;
 use crate::learn::agent::mix_seed;
@@ -146,17 +148,13 @@ impl EvalProtocol {
 pub struct MethodSpec {
     /// Label in tables, plots and directory names.
     pub name: String,
-    /// Trainer preset (`hi-madrl`, `ippo`, …), baseline (`random`, `shortest-path`) or a method
-    /// that is not implemented yet (`e-divert`).
+    /// Trainer preset (`hi-madrl`, `ippo`, …), baseline that does not train (`random`,
+    /// `shortest-path`) or the e-Divert baseline (`e-divert`, which trains).
     pub algo: String,
     /// Training-configuration keys on top of the study's `[config]`.
     #[serde(default)]
     pub config: toml::Table,
 }
-
-/// Methods the studies name that this build cannot run yet, with the reason printed by `plan`.
-pub const NOT_IMPLEMENTED: &[(&str, &str)] =
-    &[("e-divert", "the e-Divert baseline is not in this build yet")];
 
 /// What a method name resolves to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -165,14 +163,14 @@ pub enum MethodKind {
     Train(Algo),
     /// A baseline that does not train (`random`, `shortest-path`): its job is an evaluation.
     Baseline(Baseline),
-    /// Named but not implemented; the reason.
-    NotYet(&'static str),
+    /// The e-Divert baseline (MADDPG with LSTM encoders): trained by its own trainer.
+    EDivert,
 }
 
 /// Resolves a method's `algo`.
 ///
 /// # Errors
-/// [`StudyError::Invalid`] for a name that is neither a preset nor a known future method.
+/// [`StudyError::Invalid`] for a name that is neither a preset nor a baseline.
 pub fn resolve_method(algo: &str) -> Result<MethodKind, StudyError> {
     if let Ok(a) = toml::Value::String(algo.to_string()).try_into::<Algo>() {
         return Ok(MethodKind::Train(a));
@@ -180,10 +178,8 @@ pub fn resolve_method(algo: &str) -> Result<MethodKind, StudyError> {
     match algo {
         "random" => return Ok(MethodKind::Baseline(Baseline::Random)),
         "shortest-path" => return Ok(MethodKind::Baseline(Baseline::ShortestPath)),
+        EDIVERT_ALGO => return Ok(MethodKind::EDivert),
         _ => {}
-    }
-    if let Some((_, why)) = NOT_IMPLEMENTED.iter().find(|(n, _)| *n == algo) {
-        return Ok(MethodKind::NotYet(why));
     }
     let known: Vec<&str> = [
         "hi-madrl",
@@ -194,9 +190,9 @@ pub fn resolve_method(algo: &str) -> Result<MethodKind, StudyError> {
         "mappo",
         "random",
         "shortest-path",
+        EDIVERT_ALGO,
     ]
     .into_iter()
-    .chain(NOT_IMPLEMENTED.iter().map(|(n, _)| *n))
     .collect();
     Err(StudyError::Invalid(format!(
         "unknown method algo \"{algo}\" (known: {})",
@@ -224,9 +220,12 @@ pub struct Job {
     /// A baseline job: what it evaluates (absent for learners).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub baseline: Option<BaselineJob>,
-    /// The full training configuration (absent for baselines, which do not train).
+    /// The full training configuration of a learner (absent for the baselines).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config: Option<TrainConfig>,
+    /// The full configuration of an e-Divert job (absent for every other method).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub edivert: Option<EDivertConfig>,
 }
 
 /// What a baseline job evaluates.
@@ -263,19 +262,6 @@ impl Job {
     }
 }
 
-/// A method the plan skips.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Skipped {
-    /// Method label.
-    pub method: String,
-    /// Its `algo`.
-    pub algo: String,
-    /// Why.
-    pub reason: String,
-    /// Runs it would have had.
-    pub runs: usize,
-}
-
 /// A planned study.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
@@ -283,8 +269,6 @@ pub struct Plan {
     pub study: StudyFile,
     /// Runs, in index order.
     pub jobs: Vec<Job>,
-    /// Methods without jobs.
-    pub skipped: Vec<Skipped>,
 }
 
 fn safe_name(what: &str, s: &str) -> Result<(), StudyError> {
@@ -392,6 +376,41 @@ fn run_config(
     cfg.validate()
         .map_err(|e| StudyError::Invalid(format!("method \"{}\" on {campus}: {e}", method.name)))?;
     Ok(cfg)
+}
+
+/// The e-Divert configuration of one run: its defaults, then the method's `config` (e-Divert's
+/// own keys; the study's `[config]` is the PPO learners' and does not apply), then the run's
+/// campus, seed, budget and scenario.
+fn edivert_config(
+    study: &StudyFile,
+    method: &MethodSpec,
+    campus: &str,
+    seed: u64,
+    overrides: &ScenarioOverrides,
+) -> Result<EDivertConfig, StudyError> {
+    let origin = format!("method \"{}\" config", method.name);
+    let mut table = method.config.clone();
+    for k in table.keys() {
+        if matches!(
+            k.as_str(),
+            "campus" | "algo" | "seed" | "steps" | "scenario"
+        ) {
+            return Err(StudyError::Invalid(format!(
+                "{origin}: `{k}` comes from the study itself (campuses, method algo, seeds, steps, [scenario] / [sweep])"
+            )));
+        }
+    }
+    table.insert("campus".into(), toml::Value::String(campus.into()));
+    table.insert("algo".into(), toml::Value::String(EDIVERT_ALGO.into()));
+    table.insert("seed".into(), toml::Value::Integer(seed as i64));
+    table.insert("steps".into(), toml::Value::Integer(study.steps as i64));
+    let sc = toml::Value::try_from(overrides)
+        .map_err(|e| StudyError::Invalid(format!("scenario overrides: {e}")))?;
+    table.insert("scenario".into(), sc);
+    let text =
+        toml::to_string(&table).map_err(|e| StudyError::Invalid(format!("{origin}: {e}")))?;
+    EDivertConfig::from_toml_str(&text, Path::new(&origin))
+        .map_err(|e| StudyError::Invalid(format!("{e} (on {campus})")))
 }
 
 /// The baseline job of one run (see [`BaselineJob`] for the seed blocks). The study's
@@ -511,36 +530,25 @@ pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
         }
     };
     let per_method = study.campuses.len() * points.len() * study.seeds.len();
-    let mut jobs = Vec::new();
-    let mut skipped = Vec::new();
+    let mut jobs = Vec::with_capacity(per_method * study.methods.len());
     for m in &study.methods {
-        let algo = match resolve_method(&m.algo)? {
-            MethodKind::Train(a) => Some(a),
-            MethodKind::Baseline(_) => None,
-            MethodKind::NotYet(why) => {
-                skipped.push(Skipped {
-                    method: m.name.clone(),
-                    algo: m.algo.clone(),
-                    reason: why.to_string(),
-                    runs: per_method,
-                });
-                continue;
-            }
-        };
+        let kind = resolve_method(&m.algo)?;
         for campus in &study.campuses {
             let campus = campus.to_ascii_lowercase();
             for (value, overrides) in &points {
                 for &seed in &study.seeds {
-                    let (config, baseline) = match algo {
-                        Some(a) => (
-                            Some(run_config(&study, m, a, &campus, seed, overrides)?),
-                            None,
-                        ),
-                        None => (
-                            None,
-                            Some(baseline_job(&study, m, &campus, seed, overrides)?),
-                        ),
-                    };
+                    let (mut config, mut baseline, mut edivert) = (None, None, None);
+                    match kind {
+                        MethodKind::Train(a) => {
+                            config = Some(run_config(&study, m, a, &campus, seed, overrides)?);
+                        }
+                        MethodKind::Baseline(_) => {
+                            baseline = Some(baseline_job(&study, m, &campus, seed, overrides)?);
+                        }
+                        MethodKind::EDivert => {
+                            edivert = Some(edivert_config(&study, m, &campus, seed, overrides)?);
+                        }
+                    }
                     let tag = overrides.tag();
                     let tag = if tag.is_empty() {
                         "default".into()
@@ -557,16 +565,13 @@ pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
                         run_dir: format!("runs/{}/{campus}/{tag}/s{seed}", m.name),
                         baseline,
                         config,
+                        edivert,
                     });
                 }
             }
         }
     }
-    Ok(Plan {
-        study,
-        jobs,
-        skipped,
-    })
+    Ok(Plan { study, jobs })
 }
 
 /// The job list as JSON lines.
@@ -644,6 +649,11 @@ pub fn default_tps(algo: Algo, campus: &str) -> f64 {
     }
 }
 
+/// e-Divert's `agsc bench train --algo e-divert` throughput (transitions/s, 5 workers, 2
+/// threads) on the idle 2-core AMD EPYC development machine (docs/baselines.md).
+/// `plan --tps e-divert=X` replaces it.
+pub const EDIVERT_TPS: f64 = 654.0;
+
 /// Projected compute of a plan.
 #[derive(Debug, Clone, Serialize)]
 pub struct Projection {
@@ -665,6 +675,15 @@ pub fn project(jobs: &[Job], tps: &BTreeMap<String, f64>) -> Projection {
     let mut total = 0.0;
     let mut transitions = 0;
     for j in jobs {
+        if let Some(e) = &j.edivert {
+            let base = tps.get(EDIVERT_ALGO).copied().unwrap_or(EDIVERT_TPS);
+            let agents = j.overrides.num_uav.unwrap_or(2) + j.overrides.num_ugv.unwrap_or(2);
+            let min = e.steps as f64 / base * (agents as f64 / 4.0) / 60.0;
+            total += min;
+            transitions += e.steps;
+            *per_method.entry(j.method.clone()).or_insert(0.0) += min;
+            continue;
+        }
         let Some(c) = &j.config else {
             let min = baseline_minutes(j);
             total += min;
@@ -908,6 +927,14 @@ pub fn job_state(dir: &Path, job: &Job) -> JobState {
     if run.join(EVAL_FILE).exists() {
         return JobState::Done;
     }
+    if let Some(e) = &job.edivert {
+        return match edivert::trainer::read_checkpoint(&run.join(CHECKPOINT_FILE)) {
+            Ok((_, st)) if st.iterations >= e.total_rounds() => JobState::Trained,
+            Ok((_, st)) => JobState::Partial(st.iterations),
+            Err(_) if run.join(FINAL_POLICY_FILE).exists() => JobState::Trained,
+            Err(_) => JobState::Fresh,
+        };
+    }
     let Some(config) = &job.config else {
         // A baseline has nothing to train: it is done once evaluated.
         return JobState::Fresh;
@@ -1022,6 +1049,11 @@ pub fn run_job(
         return Ok(JobOutcome::AlreadyDone);
     }
     let _lock = JobLock::acquire(&run, index)?;
+    if let Some(cfg) = &job.edivert {
+        let outcome = train_edivert_job(dir, job, cfg, threads, progress)?;
+        evaluate_edivert_run(&run, &study.eval)?;
+        return Ok(outcome);
+    }
     let Some(config) = &job.config else {
         if job_state(dir, job) == JobState::Done {
             return Ok(JobOutcome::AlreadyDone);
@@ -1075,6 +1107,93 @@ pub fn run_job(
     };
     evaluate_run(&run, &study.eval)?;
     Ok(outcome)
+}
+
+/// Trains (or resumes, or leaves alone when finished) the e-Divert job `job`.
+fn train_edivert_job(
+    dir: &Path,
+    job: &Job,
+    config: &EDivertConfig,
+    threads: usize,
+    progress: bool,
+) -> Result<JobOutcome, StudyError> {
+    use edivert::trainer::{self as et, EDivert};
+    let run = dir.join(&job.run_dir);
+    Ok(match job_state(dir, job) {
+        JobState::Done => JobOutcome::AlreadyDone,
+        JobState::Trained => JobOutcome::Evaluated,
+        JobState::Partial(iterations) => {
+            let (mut cfg, state) = et::read_checkpoint(&run.join(CHECKPOINT_FILE))?;
+            let norm = |c: &EDivertConfig| EDivertConfig {
+                threads: 0,
+                steps: 0,
+                checkpoint_every: 0,
+                ..c.clone()
+            };
+            if norm(&cfg) != norm(config) {
+                return Err(StudyError::Job {
+                    index: job.index,
+                    message: format!(
+                        "{} holds a checkpoint of another configuration; move it away",
+                        run.display()
+                    ),
+                });
+            }
+            cfg.threads = threads;
+            cfg.steps = config.steps;
+            let env = et::template_env(&cfg)?;
+            let mut t = EDivert::restore(cfg, state, &env)?;
+            et::prepare_run_dir(&run, config)?;
+            et::truncate_log(&run.join("log.jsonl"), t.iterations())?;
+            t.run(Some(&run), progress)?;
+            JobOutcome::Resumed(iterations)
+        }
+        JobState::Fresh => {
+            let mut cfg = config.clone();
+            cfg.threads = threads;
+            let env = et::template_env(&cfg)?;
+            let mut t = EDivert::new(cfg, &env)?;
+            et::prepare_run_dir(&run, config)?;
+            let log = run.join("log.jsonl");
+            if log.exists() {
+                std::fs::remove_file(&log).map_err(io_err(&log))?;
+            }
+            t.run(Some(&run), progress)?;
+            JobOutcome::Trained
+        }
+    })
+}
+
+/// [`evaluate_run`] for an e-Divert run: the same episodes, seeds and files.
+///
+/// # Errors
+/// A missing or corrupt policy, or an unwritable file.
+pub fn evaluate_edivert_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, StudyError> {
+    let mut which = protocol.which()?;
+    if which == Which::Final && !run.join(FINAL_POLICY_FILE).exists() {
+        let (cfg, state) = edivert::trainer::read_checkpoint(&run.join(CHECKPOINT_FILE))?;
+        if state.iterations >= cfg.total_rounds() {
+            which = Which::Checkpoint;
+        }
+    }
+    let actors = edivert::eval::load(run, which)?;
+    let env = edivert::trainer::template_env(&actors.cfg)?;
+    let ep = actors
+        .episodes(&env, protocol.episodes)
+        .map_err(edivert::trainer::EDivertError::from)?;
+    let out = JobEval {
+        policy: protocol.policy.clone(),
+        deterministic: MetricSet::of(&ep.deterministic),
+        stochastic: ep.stochastic.iter().map(MetricSet::of).collect(),
+    };
+    write_atomic(
+        &run.join(ACTIONS_FILE),
+        crate::sim::replay::format_action_file(&ep.actions).as_bytes(),
+    )?;
+    let json = serde_json::to_string_pretty(&out)
+        .map_err(|e| StudyError::Invalid(format!("eval.json: {e}")))?;
+    write_atomic(&run.join(EVAL_FILE), json.as_bytes())?;
+    Ok(out)
 }
 
 /// Two configurations describe the same run up to what a resume may change (the budget, the
@@ -1420,6 +1539,10 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
         let run = dir.join(&j.run_dir);
         let eval = match job_state(dir, j) {
             JobState::Done => read_eval(&run)?,
+            JobState::Trained if j.edivert.is_some() => {
+                c.evaluated_now += 1;
+                Some(evaluate_edivert_run(&run, &study.eval)?)
+            }
             JobState::Trained => {
                 c.evaluated_now += 1;
                 Some(evaluate_run(&run, &study.eval)?)
@@ -1470,7 +1593,6 @@ pub struct CollectSummary {
 pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSummary, StudyError> {
     use super::stats;
     let (study, c) = gather(dir)?;
-    let skipped = plan(study.clone())?.skipped;
     let out = dir.join("results");
     let report = stats::aggregate(&c.records, opt);
     let mut files = Vec::new();
@@ -1493,7 +1615,7 @@ pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSu
     )?;
     put(
         "table.md",
-        stats::markdown(&study, &report, &c.records, &skipped, c.missing.len(), opt),
+        stats::markdown(&study, &report, &c.records, c.missing.len(), opt),
     )?;
     let plots = out.join("plots");
     files.extend(super::plots::learning_curves(&report.curves, &plots)?);
@@ -1544,11 +1666,21 @@ algo = "e-divert"
 "#;
 
     #[test]
-    fn plan_expands_axes_and_skips_unimplemented() {
+    fn plan_expands_axes() {
         let p = plan(study(BASE)).unwrap();
-        assert_eq!(p.jobs.len(), 3 * 2 * 2);
-        assert_eq!(p.skipped.len(), 1);
-        assert_eq!((p.skipped[0].method.as_str(), p.skipped[0].runs), ("ed", 4));
+        assert_eq!(p.jobs.len(), 4 * 2 * 2);
+        // e-Divert jobs carry their own configuration, not the learners' `[config]`.
+        let ed = &p.jobs[13];
+        assert_eq!(
+            (ed.method.as_str(), ed.campus.as_str(), ed.seed),
+            ("ed", "purdue", 1)
+        );
+        assert!(ed.config.is_none() && ed.baseline.is_none());
+        let e = ed.edivert.as_ref().unwrap();
+        assert_eq!(
+            (e.campus.as_str(), e.seed, e.steps, e.workers),
+            ("purdue", 1, 2048, 5)
+        );
         let j = &p.jobs[5];
         assert_eq!(
             (j.index, j.method.as_str(), j.campus.as_str(), j.seed),
@@ -1572,7 +1704,12 @@ algo = "e-divert"
     fn sweeps_set_scenarios() {
         let s = format!("{BASE}\n[sweep]\nparameter = \"num_uv\"\nvalues = [1, 3]\n");
         let p = plan(study(&s)).unwrap();
-        assert_eq!(p.jobs.len(), 3 * 2 * 2 * 2);
+        assert_eq!(p.jobs.len(), 4 * 2 * 2 * 2);
+        // e-Divert trains in the sweep's scenarios too.
+        assert_eq!(
+            p.jobs[26].edivert.as_ref().unwrap().scenario.num_uav,
+            Some(3)
+        );
         let j = &p.jobs[2];
         assert_eq!(j.sweep_value, Some(3.0));
         assert_eq!(j.config.as_ref().unwrap().scenario.num_uav, Some(3));
@@ -1612,8 +1749,10 @@ algo = "e-divert"
         let p = plan(study(BASE)).unwrap();
         let none = BTreeMap::new();
         let pr = project(&p.jobs, &none);
-        assert_eq!(pr.runs, 12);
-        assert_eq!(pr.transitions, 8 * 2048);
+        assert_eq!(pr.runs, 16);
+        assert_eq!(pr.transitions, 12 * 2048);
+        // e-Divert: 2048 / 654 s for each of 4 jobs.
+        assert!((pr.per_method["ed"] - 4.0 * 2048.0 / EDIVERT_TPS / 60.0).abs() < 1e-12);
         // Random: 0.01 s per episode, 51 episodes, 4 jobs.
         assert!((pr.per_method["rnd"] - 4.0 * 51.0 * 0.01 / 60.0).abs() < 1e-12);
         // ippo purdue: 2048 / 3817 s for each of 2 seeds.

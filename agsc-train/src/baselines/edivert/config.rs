@@ -70,6 +70,10 @@ pub struct EDivertConfig {
     pub checkpoint_every: u64,
     /// Worker threads (0 = all cores). Default 0.
     pub threads: usize,
+    /// Scenario overrides (the `[scenario]` table, as the learners': numbers of UAVs / UGVs,
+    /// subchannels, UAV height, SINR threshold, neighbour range). Default: none. Kept last: TOML
+    /// writes tables after plain values.
+    pub scenario: crate::scenario::ScenarioOverrides,
 }
 
 impl Default for EDivertConfig {
@@ -100,6 +104,7 @@ impl Default for EDivertConfig {
             actor_reg: 1e-3,
             checkpoint_every: 1000,
             threads: 0,
+            scenario: Default::default(),
         }
     }
 }
@@ -204,7 +209,8 @@ impl EDivertConfig {
 
     /// The configuration as TOML (a run directory's `config.toml`).
     pub fn to_toml(&self) -> String {
-        // Every field is a plain scalar or string: serialisation cannot fail.
+        // Plain scalars and strings, then the `[scenario]` table of optional numbers:
+        // serialisation cannot fail.
         toml::to_string(self).unwrap_or_default()
     }
 
@@ -241,6 +247,10 @@ impl EDivertConfig {
             return bad(format!("algo = \"{}\", expected \"e-divert\"", self.algo));
         }
         self.campus()?;
+        let mut sc = agsc_core::Scenario::reference(self.campus()?);
+        self.scenario
+            .apply(&mut sc)
+            .map_err(|e| EDivertConfigError::Invalid(format!("[scenario] {e}")))?;
         for (k, v) in [
             ("workers", self.workers),
             ("worker_steps", self.worker_steps),

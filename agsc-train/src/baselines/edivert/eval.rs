@@ -21,6 +21,20 @@ use crate::learn::eval::EvalReport;
 use crate::learn::policy::Which;
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::{Env, StepError};
+use agsc_core::metrics::Metrics;
+
+/// The episodes of one evaluation ([`Actors::episodes`]).
+#[derive(Debug, Clone)]
+pub struct EpisodeSet {
+    /// The deterministic episode's actions.
+    pub actions: ActionFile,
+    /// Its metrics.
+    pub deterministic: Metrics,
+    /// Its per-agent extrinsic returns.
+    pub returns: Vec<f64>,
+    /// Metrics of every stochastic episode, in order.
+    pub stochastic: Vec<Metrics>,
+}
 
 /// A run's actors, ready to act.
 pub struct Actors {
@@ -144,7 +158,33 @@ impl Actors {
         })
     }
 
-    /// The deterministic episode plus `n` stochastic ones (module docs).
+    /// The deterministic episode (reset seed 0) and `n` stochastic ones (episode `i` from reset
+    /// seed `i + 1` on stream `i` of the evaluation RNG, as the learners' `agsc eval`).
+    ///
+    /// # Errors
+    /// As [`Self::episode`].
+    pub fn episodes(&self, template: &Env, n: usize) -> Result<EpisodeSet, StepError> {
+        let mut env = template.clone();
+        let actions = self.episode(&mut env, 0, None)?;
+        let deterministic = env.metrics();
+        let returns = env.returns().to_vec();
+        let mut stochastic = Vec::with_capacity(n);
+        for ep in 0..n {
+            let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.cfg.seed, 2022));
+            rng.set_stream(ep as u64);
+            self.episode(&mut env, ep as u64 + 1, Some(&mut rng))?;
+            stochastic.push(env.metrics());
+        }
+        Ok(EpisodeSet {
+            actions,
+            deterministic,
+            returns,
+            stochastic,
+        })
+    }
+
+    /// The deterministic episode plus `n` stochastic ones ([`Self::episodes`]) as the report
+    /// `agsc eval` prints.
     ///
     /// # Errors
     /// As [`Self::episode`].
@@ -153,17 +193,11 @@ impl Actors {
         template: &Env,
         n: usize,
     ) -> Result<(EvalReport, ActionFile), StepError> {
-        let mut env = template.clone();
-        let file = self.episode(&mut env, 0, None)?;
-        let m = env.metrics();
-        let returns = env.returns().to_vec();
-        let mut lambdas = Vec::with_capacity(n);
-        for ep in 0..n {
-            let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.cfg.seed, 2022));
-            rng.set_stream(ep as u64);
-            self.episode(&mut env, ep as u64 + 1, Some(&mut rng))?;
-            lambdas.push(env.metrics().lambda);
-        }
+        let set = self.episodes(template, n)?;
+        let m = set.deterministic;
+        let returns = set.returns;
+        let lambdas: Vec<f64> = set.stochastic.iter().map(|s| s.lambda).collect();
+        let file = set.actions;
         let mean = lambdas.iter().sum::<f64>() / n.max(1) as f64;
         let var = lambdas.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
         Ok((

@@ -1304,7 +1304,7 @@ pub fn prepare_run_dir(dir: &Path, cfg: &EDivertConfig) -> Result<(), EDivertErr
 
 /// Drops the log lines written after the checkpoint a run resumes from (iteration greater
 /// than `iterations`); atomic; a missing log is fine.
-fn truncate_log(path: &Path, iterations: u64) -> Result<(), EDivertError> {
+pub(crate) fn truncate_log(path: &Path, iterations: u64) -> Result<(), EDivertError> {
     let io = |source| EDivertError::Io {
         path: path.to_path_buf(),
         source,
@@ -1340,11 +1340,19 @@ fn truncate_log(path: &Path, iterations: u64) -> Result<(), EDivertError> {
 /// # Errors
 /// An unknown campus or unloadable data.
 pub fn template_env(cfg: &EDivertConfig) -> Result<Env, EDivertError> {
-    Ok(crate::scenario::load_env(
+    use crate::scenario::LoadError;
+    crate::scenario::load_env_with(
         cfg.campus()?,
         agsc_core::Profile::Reference,
         None,
-    )?)
+        &cfg.scenario,
+    )
+    .map_err(|e| match e {
+        LoadError::Override(o) => {
+            EDivertError::Config(EDivertConfigError::Invalid(format!("[scenario] {o}")))
+        }
+        LoadError::Sim(s) => EDivertError::Sim(s),
+    })
 }
 
 /// Whether `dir` holds an e-Divert run (its `config.toml` says `algo = "e-divert"`).
@@ -1383,6 +1391,9 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, EDivertError> {
         if req.envs.is_some_and(|e| e != cfg.workers) {
             return Err(clash("envs", dir));
         }
+        if cfg.scenario.merged(&req.scenario) != cfg.scenario {
+            return Err(clash("num-uav / --num-ugv / … (scenario)", dir));
+        }
         if let Some(s) = req.steps {
             cfg.steps = s;
         }
@@ -1409,6 +1420,7 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, EDivertError> {
     if let Some(e) = req.envs {
         cfg.workers = e;
     }
+    cfg.scenario = cfg.scenario.merged(&req.scenario);
     cfg.validate()?;
     let dir = req
         .out
