@@ -17,6 +17,8 @@
 //!
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
+#![deny(unsafe_code)]
+
 pub mod baselines;
 pub mod bench;
 pub mod data;

@@ -128,33 +128,7 @@ fn mm(
     kernels::matmul(m, n, k, dst, dst_rs, accumulate, lhs, rhs);
 }
 
-/// Puts the calling thread's SSE unit into flush-to-zero / denormals-are-zero mode (x86-64;
-/// a no-op elsewhere).
-///
-/// Once a policy becomes nearly deterministic its gradients, and with them Adam's moments,
-/// drift into the subnormal range (below 1.2e-38), where every multiply costs ~100 cycles: a
-/// 100k-transition IPPO run slowed from 0.8 s to 3.5 s per update, 40 % of it in Adam. Values
-/// that small are numerically irrelevant here, so every learner entry point (rollout forward
-/// passes, agent updates, EOI training) calls this first; it is idempotent and cheap, and being
-/// set on every thread that computes keeps results independent of the schedule.
-pub fn flush_denormals() {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // FTZ (bit 15) and DAZ (bit 6).
-        const FTZ_DAZ: u32 = 0x8040;
-        let mut csr: u32 = 0;
-        // SAFETY: `stmxcsr` / `ldmxcsr` read / write the 4-byte MXCSR through a valid pointer to
-        // a local; only the denormal-handling bits change.
-        #[allow(unsafe_code)]
-        unsafe {
-            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack, preserves_flags));
-            if csr & FTZ_DAZ != FTZ_DAZ {
-                let new = csr | FTZ_DAZ;
-                std::arch::asm!("ldmxcsr [{}]", in(reg) &new, options(nostack, readonly, preserves_flags));
-            }
-        }
-    }
-}
+pub use agsc_kernels::flush_denormals;
 
 /// Inputs whose fraction of nonzeros is below this go through the row-sparse first layer
 /// (observations zero every entity outside the observation range: ≈ 7 % nonzero on Purdue,
