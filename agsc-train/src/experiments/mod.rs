@@ -145,6 +145,11 @@ pub mod cli {
             /// Jobs at once (each gets cores / N trainer threads).
             #[arg(long, default_value_t = 1)]
             jobs: usize,
+            /// Order of the jobs: `index` (the plan's), or `seed` (the first seed of every
+            /// method, campus and scenario, then the second, …: every comparison gets its first
+            /// runs early).
+            #[arg(long, value_enum, default_value_t = study::JobOrder::Index)]
+            order: study::JobOrder,
         },
         /// Write a Slurm array script for the unfinished jobs (and submit it).
         Slurm {
@@ -296,8 +301,8 @@ pub mod cli {
                 let o = study::run_job(&dir, i, threads, progress)?;
                 eprintln!("job {i}: {o:?}");
             }
-            StudyCmd::Local { dir, jobs } => {
-                let c = study::run_local(&dir, &exe()?, jobs, true)?;
+            StudyCmd::Local { dir, jobs, order } => {
+                let c = study::run_local(&dir, &exe()?, jobs, order, true)?;
                 eprintln!(
                     "{} jobs done; run `agsc study collect {}`",
                     c.done,

@@ -1235,6 +1235,33 @@ pub fn counts(dir: &Path, jobs: &[Job]) -> StateCounts {
     c
 }
 
+/// The order in which [`run_local`] starts a study's jobs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum JobOrder {
+    /// The plan's order (method, campus, scenario, seed).
+    Index,
+    /// Seed-major: the study's first seed of every method, campus and scenario, then its
+    /// second, …, so every comparison has runs early.
+    Seed,
+}
+
+/// Job indices in `order`.
+pub fn job_order(study: &StudyFile, jobs: &[Job], order: JobOrder) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..jobs.len()).collect();
+    if order == JobOrder::Seed {
+        let rank = |s: u64| {
+            study
+                .seeds
+                .iter()
+                .position(|&x| x == s)
+                .unwrap_or(usize::MAX)
+        };
+        // Stable: within a seed, the plan's order.
+        idx.sort_by_key(|&i| rank(jobs[i].seed));
+    }
+    idx
+}
+
 /// Runs every unfinished job of the study on this machine, `parallel` at a time, each as a
 /// child process `agsc study run DIR --index I` (`exe`) with its output in `DIR/logs/job-I.log`,
 /// under a progress bar. Interrupted jobs resume from their checkpoints; rerunning after a crash
@@ -1246,18 +1273,18 @@ pub fn run_local(
     dir: &Path,
     exe: &Path,
     parallel: usize,
+    order: JobOrder,
     progress: bool,
 ) -> Result<StateCounts, StudyError> {
-    let (_, jobs) = load(dir)?;
+    let (study, jobs) = load(dir)?;
     let parallel = parallel.max(1);
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
     let threads = (cores / parallel).max(1);
-    let pending: Vec<usize> = jobs
-        .iter()
-        .filter(|j| job_state(dir, j) != JobState::Done)
-        .map(|j| j.index)
+    let pending: Vec<usize> = job_order(&study, &jobs, order)
+        .into_iter()
+        .filter(|&i| job_state(dir, &jobs[i]) != JobState::Done)
         .collect();
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
@@ -1740,6 +1767,19 @@ algo = "e-divert"
         let e = plan(study(&BASE.replace("\"ncsu\"", "\"mit\""))).unwrap_err();
         assert!(e.to_string().contains("mit"), "{e}");
         assert!(toml::from_str::<StudyFile>(&format!("{BASE}\nbogus = 1\n")).is_err());
+    }
+
+    #[test]
+    fn seed_major_order() {
+        let p = plan(study(BASE)).unwrap();
+        assert_eq!(
+            job_order(&p.study, &p.jobs, JobOrder::Index),
+            (0..16).collect::<Vec<_>>()
+        );
+        let o = job_order(&p.study, &p.jobs, JobOrder::Seed);
+        // Seed 0 of every method and campus first, in the plan's order, then seed 1.
+        assert_eq!(o, [0, 2, 4, 6, 8, 10, 12, 14, 1, 3, 5, 7, 9, 11, 13, 15]);
+        assert!(o[..8].iter().all(|&i| p.jobs[i].seed == 0));
     }
 
     #[test]
