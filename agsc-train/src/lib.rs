@@ -18,6 +18,7 @@
 //! The `agsc` binary (`src/main.rs`) is the command line over these.
 
 #![deny(unsafe_code)]
+#![warn(missing_docs)]
 
 pub mod baselines;
 pub mod bench;

@@ -14,16 +14,22 @@ pub const GRAPHML_NS: &str = "http://graphml.graphdrawing.org/xmlns";
 /// One graphml node: OSM id and (lon, lat) in degrees.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RoadNode {
+    /// OSM node id (the `<node>`'s `id` attribute).
     pub osm_id: u64,
+    /// Longitude in degrees (the node's `x` data), within ±180.
     pub lon: f64,
+    /// Latitude in degrees (the node's `y` data), within ±90.
     pub lat: f64,
 }
 
 /// One directed edge (indices into [`RoadGraph::nodes`]) with its `length` in metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RoadEdge {
+    /// Index into [`RoadGraph::nodes`] of the edge's `source` node.
     pub from: usize,
+    /// Index into [`RoadGraph::nodes`] of the edge's `target` node.
     pub to: usize,
+    /// Road length in metres (the edge's `length` data), finite and ≥ 0.
     pub length: f64,
 }
 

@@ -17,16 +17,21 @@ pub use graphml::{parse_graphml, RoadEdge, RoadGraph, RoadNode, GRAPHML_NS};
 pub use grid::{parse_grid_table, GridTable};
 pub use poi::{parse_pois, PoiRecord, POI_HEADER};
 
-/// File names inside a campus directory.
+/// File name of the PoI table inside a campus directory.
 pub const POI_FILE: &str = "human.csv";
+/// File name of the road graph inside a campus directory.
 pub const GRAPH_FILE: &str = "map.graphml";
+/// File name of the grid road-distance table inside a campus directory.
 pub const GRID_FILE: &str = "pair_dis_dict_grid200.json";
 
 /// Everything for one campus directory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CampusFiles {
+    /// The PoIs of [`POI_FILE`], in id order.
     pub pois: Vec<PoiRecord>,
+    /// The road graph of [`GRAPH_FILE`].
     pub graph: RoadGraph,
+    /// The grid distance table of [`GRID_FILE`]; each of its ids is a node of `graph`.
     pub grid: GridTable,
 }
 

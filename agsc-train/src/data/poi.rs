@@ -8,8 +8,11 @@ use super::error::{DataError, ValueIssue};
 /// A PoI position in campus metres (x southward, y eastward), from `human.csv`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoiRecord {
+    /// PoI id (the `id` column); the ids of a parsed file are exactly `0..n`.
     pub id: usize,
+    /// x in metres: the `px` cell of the id's `t = 0` row.
     pub x: f64,
+    /// y in metres: the `py` cell of the id's `t = 0` row.
     pub y: f64,
 }
 

@@ -208,6 +208,8 @@ pub mod cli {
             /// Title (default: the action file's name and the episode's λ).
             #[arg(long)]
             title: Option<String>,
+            /// Scenario flags of the episode, applied on top of the `reference` profile (the
+            /// vehicle counts and slots must match the action file).
             #[command(flatten)]
             scenario: ScenarioOverrides,
         },
