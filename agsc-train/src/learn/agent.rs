@@ -261,6 +261,16 @@ pub struct AgentStats {
     pub meta_c: Option<f64>,
 }
 
+/// The actor's advantage of one update ([`Agent::actor_advantage`]).
+struct ActorAdvantage {
+    /// Normalised advantage the actor's surrogate uses.
+    adv: Vec<f32>,
+    /// Normalised global advantage (empty without an LCF).
+    global: Vec<f32>,
+    /// Scale of the LCF combination before normalisation (1 without an LCF).
+    lcf_scale: f64,
+}
+
 /// Reusable minibatch buffers.
 #[derive(Default)]
 struct Mb {
@@ -353,7 +363,9 @@ impl Agent {
         bank.backward(&mb.obs, &mb.dy, s, grad);
     }
 
-    /// This agent's part of one update (§5.1 steps 5–12).
+    /// This agent's part of one update (§5.1 steps 5–12), top to bottom: value targets and
+    /// advantages of every reward stream, the actor's advantage, the PPO epochs, then the LCF
+    /// meta-gradient.
     ///
     /// # Errors
     /// [`LearnError::Shape`] on inconsistent inputs.
@@ -364,24 +376,51 @@ impl Agent {
     ) -> Result<AgentStats, LearnError> {
         super::bank::flush_denormals();
         let n = inp.t_len * inp.n_envs;
-        let d = self.actor.d;
-        let dc = self.critics.d;
         let c = self.critics.c;
         super::check_len("reward streams", c, inp.rewards.len())?;
-        super::check_len("obs", n * d, inp.obs.len())?;
-        super::check_len("critic input", n * dc, inp.critic_x.len())?;
-        let masked = cfg.mask_in_update;
-        let n_act = self.actor.out;
+        super::check_len("obs", n * self.actor.d, inp.obs.len())?;
+        super::check_len("critic input", n * self.critics.d, inp.critic_x.len())?;
         let mut s = BankScratch::default();
+        let (adv, mut ret, mut stats) = self.stream_advantages(cfg, inp, &mut s)?;
+        let actor = self.actor_advantage(cfg, &adv)?;
+        if let Some(vn) = &mut self.value_norm {
+            vn.update(&ret[0]);
+            vn.normalize(&mut ret[0]);
+        }
+        let theta_old = (self.lcf.is_some() && !cfg.lcf_frozen).then(|| self.actor.clone());
+        let mut mb = Mb::default();
+        self.ppo_epochs(cfg, inp, &actor.adv, &ret, &mut mb, &mut s, &mut stats);
+        if let Some(old) = theta_old {
+            stats.meta_c = self.lcf_meta_gradient(cfg, inp, &adv, &actor, &old, &mut mb, &mut s)?;
+        }
+        if let Some(l) = &self.lcf {
+            stats.phi_deg = Some(l.phi_deg());
+            if matches!(l.kind, LcfKind::Hcopo { .. }) {
+                stats.theta_deg = Some(l.theta_deg());
+            }
+        }
+        Ok(stats)
+    }
 
-        // Values before the update (§5.2), de-normalised for MAPPO.
+    /// Values of o and o′ before the update (de-normalised for MAPPO) and GAE of every reward
+    /// stream (§5.2): the raw advantages and returns per critic, and the statistics that need
+    /// them (explained variance and mean advantage of the first critic).
+    #[allow(clippy::type_complexity)]
+    fn stream_advantages(
+        &self,
+        cfg: &TrainConfig,
+        inp: &UpdateInputs,
+        s: &mut BankScratch,
+    ) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>, AgentStats), LearnError> {
+        let n = inp.t_len * inp.n_envs;
+        let c = self.critics.c;
         let mut values = vec![vec![0.0f32; n]; c];
         let mut next_values = vec![vec![0.0f32; n]; c];
         for (x, out) in [
             (inp.critic_x, &mut values),
             (inp.critic_x_next, &mut next_values),
         ] {
-            self.critics.forward(x, n, &mut s);
+            self.critics.forward(x, n, s);
             for (k, v) in out.iter_mut().enumerate() {
                 v.copy_from_slice(&s.y[k * n..(k + 1) * n]);
             }
@@ -408,28 +447,38 @@ impl Agent {
                 &mut ret[k],
             )?;
         }
-        let mut stats = AgentStats {
+        let stats = AgentStats {
             explained_variance: explained_variance(&values[0], &ret[0])?,
             adv_mean: moments(&adv[0]).mean,
             ..AgentStats::default()
         };
+        Ok((adv, ret, stats))
+    }
 
-        // Actor advantage (§5.3, §7.3): combine RAW stream advantages, then normalise.
-        let mut actor_adv = vec![0.0f32; n];
-        let mut global_adv = Vec::new();
-        let mut lcf_s = 1.0;
-        match (&self.lcf, cfg.algo.coop()) {
+    /// The actor's advantage (§5.3, §7.3): the RAW stream advantages combined by the LCF
+    /// (CoPO / h-CoPO) or the agent's own, then normalised; with an LCF also the normalised
+    /// global advantage and the scale of the combination (for the meta-gradient).
+    fn actor_advantage(
+        &self,
+        cfg: &TrainConfig,
+        adv: &[Vec<f32>],
+    ) -> Result<ActorAdvantage, LearnError> {
+        let n = adv[0].len();
+        let mut out = ActorAdvantage {
+            adv: vec![0.0f32; n],
+            global: Vec::new(),
+            lcf_scale: 1.0,
+        };
+        let global_stream = match (&self.lcf, cfg.algo.coop()) {
             (Some(lcf), Coop::Copo) => {
                 lcf.co_advantage(
                     &CoStreams::Copo {
                         own: &adv[0],
                         nei: &adv[1],
                     },
-                    &mut actor_adv,
+                    &mut out.adv,
                 )?;
-                lcf_s = lcf_scale(normalize(&mut actor_adv));
-                global_adv = adv[2].clone();
-                normalize(&mut global_adv);
+                Some(2)
             }
             (Some(lcf), Coop::Hcopo) => {
                 lcf.co_advantage(
@@ -438,26 +487,40 @@ impl Agent {
                         uav: &adv[1],
                         car: &adv[2],
                     },
-                    &mut actor_adv,
+                    &mut out.adv,
                 )?;
-                lcf_s = lcf_scale(normalize(&mut actor_adv));
-                global_adv = adv[3].clone();
-                normalize(&mut global_adv);
+                Some(3)
             }
             _ => {
-                actor_adv.copy_from_slice(&adv[0]);
-                normalize(&mut actor_adv);
+                out.adv.copy_from_slice(&adv[0]);
+                None
             }
+        };
+        let m = normalize(&mut out.adv);
+        if let Some(g) = global_stream {
+            out.lcf_scale = lcf_scale(m);
+            out.global = adv[g].clone();
+            normalize(&mut out.global);
         }
-        if let Some(vn) = &mut self.value_norm {
-            vn.update(&ret[0]);
-            vn.normalize(&mut ret[0]);
-        }
-        let theta_old = self.lcf.is_some() && !cfg.lcf_frozen;
-        let old_actor = theta_old.then(|| self.actor.clone());
+        Ok(out)
+    }
 
-        // PPO epochs (§5.4).
-        let mut mb = Mb::default();
+    /// K epochs of minibatches (§5.4): per minibatch one actor step (clipped surrogate plus
+    /// entropy bonus, grad-norm clip, Adam), then one step of the whole critic bank (MSE on the
+    /// returns, optional L2). Fills the actor and critic statistics.
+    #[allow(clippy::too_many_arguments)]
+    fn ppo_epochs(
+        &mut self,
+        cfg: &TrainConfig,
+        inp: &UpdateInputs,
+        actor_adv: &[f32],
+        ret: &[Vec<f32>],
+        mb: &mut Mb,
+        s: &mut BankScratch,
+        stats: &mut AgentStats,
+    ) {
+        let (d, dc, c) = (self.actor.d, self.critics.d, self.critics.c);
+        let (masked, n_act) = (cfg.mask_in_update, self.actor.out);
         let mut agrad = vec![0.0f32; self.actor.num_params()];
         let mut cgrad = vec![0.0f32; self.critics.num_params()];
         let mut closs = vec![0.0f64; c];
@@ -468,14 +531,14 @@ impl Agent {
         for perm in inp.perms {
             for idx in perm.chunks(cfg.minibatch) {
                 let b = idx.len();
-                self.gather_policy_batch(inp, d, n_act, idx, &mut mb);
-                gather(&actor_adv, 1, idx, &mut mb.adv);
+                self.gather_policy_batch(inp, d, n_act, idx, mb);
+                gather(actor_adv, 1, idx, &mut mb.adv);
                 // Actor step.
-                self.policy_eval(&self.actor, &mut mb, masked, &mut s);
+                self.policy_eval(&self.actor, mb, masked, s);
                 mb.coef.resize(b, 0.0);
                 let st = ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv, cfg.clip, &mut mb.coef);
                 let c_ent = -inp.entropy_coef / b as f64;
-                self.policy_backprop(&self.actor, &mut mb, masked, c_ent, &mut s, &mut agrad);
+                self.policy_backprop(&self.actor, mb, masked, c_ent, s, &mut agrad);
                 gnorm += clip_norm(&mut agrad, cfg.actor_grad_clip);
                 self.actor_opt.step(&mut self.actor.params, &agrad);
                 acc.surrogate += st.surrogate;
@@ -484,7 +547,7 @@ impl Agent {
                 acc.entropy += mb.ent.iter().sum::<f64>() / b as f64;
                 // Critic bank step: all critics of the agent at once.
                 gather(inp.critic_x, dc, idx, &mut mb.cx);
-                self.critics.forward(&mb.cx, b, &mut s);
+                self.critics.forward(&mb.cx, b, s);
                 cdy.resize(c * b, 0.0);
                 for k in 0..c {
                     gather(&ret[k], 1, idx, &mut mb.targets);
@@ -494,7 +557,7 @@ impl Agent {
                         &mut cdy[k * b..(k + 1) * b],
                     );
                 }
-                self.critics.backward(&mb.cx, &cdy, &mut s, &mut cgrad);
+                self.critics.backward(&mb.cx, &cdy, s, &mut cgrad);
                 self.critic_opt
                     .step_with_l2(&mut self.critics, &cgrad, cfg.critic_l2);
                 steps += 1;
@@ -507,61 +570,72 @@ impl Agent {
         stats.clip_frac = acc.clip_frac * inv;
         stats.actor_grad_norm = gnorm * inv;
         stats.critic_loss = closs.iter().map(|l| l * inv).collect();
+    }
 
-        // LCF meta-gradient (§7.4).
-        if let (Some(old), Some(mut lcf)) = (old_actor, self.lcf.clone()) {
-            let mut g2 = vec![0.0f32; self.actor.num_params()];
-            let streams = match lcf.kind {
-                LcfKind::Copo => CoStreams::Copo {
-                    own: &adv[0],
-                    nei: &adv[1],
-                },
-                LcfKind::Hcopo { .. } => CoStreams::Hcopo {
-                    own: &adv[0],
-                    uav: &adv[1],
-                    car: &adv[2],
-                },
-            };
-            let (mut c_sum, mut count) = (0.0, 0usize);
-            let mut idx_us = Vec::new();
-            for perm in inp.meta_perms {
-                for idx in perm.chunks(cfg.minibatch) {
-                    let b = idx.len();
-                    self.gather_policy_batch(inp, d, n_act, idx, &mut mb);
-                    gather(&global_adv, 1, idx, &mut mb.adv_g);
-                    // g1: gradient of the global surrogate objective at θ_new. The loss
-                    // gradient of ppo_coefficients is −g1.
-                    self.policy_eval(&self.actor, &mut mb, masked, &mut s);
-                    mb.coef.resize(b, 0.0);
-                    ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv_g, cfg.clip, &mut mb.coef);
-                    self.policy_backprop(&self.actor, &mut mb, masked, 0.0, &mut s, &mut agrad);
-                    // g2: gradient of mean_b ln π_old(a_b | o_b) at θ_old (joint log-prob).
-                    self.policy_eval(&old, &mut mb, masked, &mut s);
-                    mb.coef.iter_mut().for_each(|v| *v = 1.0 / b as f64);
-                    self.policy_backprop(&old, &mut mb, masked, 0.0, &mut s, &mut g2);
-                    let cdot = -agrad
-                        .iter()
-                        .zip(&g2)
-                        .map(|(&a, &b)| a as f64 * b as f64)
-                        .sum::<f64>();
-                    idx_us.clear();
-                    idx_us.extend(idx.iter().map(|&i| i as usize));
-                    let g = lcf.l3_grad(&streams, &idx_us, lcf_s)?;
-                    lcf.meta_step(cdot, g);
-                    c_sum += cdot;
-                    count += 1;
-                }
+    /// W epochs of LCF meta-gradient steps (§7.4): per minibatch, the dot product of the
+    /// global surrogate's gradient at θ_new with the gradient of ln π_old at θ_old, times the
+    /// LCF gradient of the cooperative advantage. Returns the mean dot product (`None` without
+    /// an LCF).
+    #[allow(clippy::too_many_arguments)]
+    fn lcf_meta_gradient(
+        &mut self,
+        cfg: &TrainConfig,
+        inp: &UpdateInputs,
+        adv: &[Vec<f32>],
+        actor: &ActorAdvantage,
+        old: &MlpBank,
+        mb: &mut Mb,
+        s: &mut BankScratch,
+    ) -> Result<Option<f64>, LearnError> {
+        let Some(mut lcf) = self.lcf.clone() else {
+            return Ok(None);
+        };
+        let (d, masked, n_act) = (self.actor.d, cfg.mask_in_update, self.actor.out);
+        let mut g1 = vec![0.0f32; self.actor.num_params()];
+        let mut g2 = vec![0.0f32; self.actor.num_params()];
+        let streams = match lcf.kind {
+            LcfKind::Copo => CoStreams::Copo {
+                own: &adv[0],
+                nei: &adv[1],
+            },
+            LcfKind::Hcopo { .. } => CoStreams::Hcopo {
+                own: &adv[0],
+                uav: &adv[1],
+                car: &adv[2],
+            },
+        };
+        let (mut c_sum, mut count) = (0.0, 0usize);
+        let mut idx_us = Vec::new();
+        for perm in inp.meta_perms {
+            for idx in perm.chunks(cfg.minibatch) {
+                let b = idx.len();
+                self.gather_policy_batch(inp, d, n_act, idx, mb);
+                gather(&actor.global, 1, idx, &mut mb.adv_g);
+                // g1: gradient of the global surrogate objective at θ_new. The loss gradient
+                // of ppo_coefficients is −g1.
+                self.policy_eval(&self.actor, mb, masked, s);
+                mb.coef.resize(b, 0.0);
+                ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv_g, cfg.clip, &mut mb.coef);
+                self.policy_backprop(&self.actor, mb, masked, 0.0, s, &mut g1);
+                // g2: gradient of mean_b ln π_old(a_b | o_b) at θ_old (joint log-prob).
+                self.policy_eval(old, mb, masked, s);
+                mb.coef.iter_mut().for_each(|v| *v = 1.0 / b as f64);
+                self.policy_backprop(old, mb, masked, 0.0, s, &mut g2);
+                let cdot = -g1
+                    .iter()
+                    .zip(&g2)
+                    .map(|(&a, &b)| a as f64 * b as f64)
+                    .sum::<f64>();
+                idx_us.clear();
+                idx_us.extend(idx.iter().map(|&i| i as usize));
+                let g = lcf.l3_grad(&streams, &idx_us, actor.lcf_scale)?;
+                lcf.meta_step(cdot, g);
+                c_sum += cdot;
+                count += 1;
             }
-            stats.meta_c = Some(c_sum / count.max(1) as f64);
-            self.lcf = Some(lcf);
         }
-        if let Some(l) = &self.lcf {
-            stats.phi_deg = Some(l.phi_deg());
-            if matches!(l.kind, LcfKind::Hcopo { .. }) {
-                stats.theta_deg = Some(l.theta_deg());
-            }
-        }
-        Ok(stats)
+        self.lcf = Some(lcf);
+        Ok(Some(c_sum / count.max(1) as f64))
     }
 }
 
