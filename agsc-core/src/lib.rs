@@ -14,6 +14,8 @@
 //! * [`action`] — UAV `[0,1]²` → heading/speed → displacement with the boundary rule; UGV candidate
 //!   choice.
 //! * [`metrics`] — ψ, σ, ξ, κ, λ as coded and as in the paper.
+//! * [`contract`] — the MAVLink contract of the SITL server and the onboard agent: ids, type
+//!   masks, setpoints, conversions, timeouts, PX4 mode numbers (no dependency on `mavlink`).
 //! * [`blob`] — the policy-blob schema (postcard wire format, version, CRC-32): the only thing
 //!   that crosses from the trainer to a vehicle.
 //!
@@ -26,6 +28,7 @@
 pub mod action;
 pub mod blob;
 pub mod channel;
+pub mod contract;
 pub mod energy;
 pub mod frame;
 pub mod metrics;

@@ -17,7 +17,7 @@ use agsc_infer::agent::mavlink::{
 };
 use agsc_infer::agent::{
     AgentConfig, AgentState, DefaultAgent, Outbound, SerialLink, Setpoint, POI_CHUNK,
-    TASK_SERVER_SYSID, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
+    TASK_SERVER_COMPID, TASK_SERVER_SYSID, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
 };
 use agsc_infer::host::{BlobSpec, SplitMix64};
 use agsc_infer::{Action, InferError, Policy, Scratch};
@@ -119,7 +119,7 @@ fn debug_float_array(
         0,
         0,
         TASK_SERVER_SYSID,
-        1,
+        TASK_SERVER_COMPID,
         id[0],
         id[1],
         id[2],
@@ -228,7 +228,7 @@ fn burst(policy: &Policy<'_>, w: &World, t: u32, omit: Omit) -> Vec<u8> {
     }
     if !omit.system_time {
         out.extend(frame(
-            header(TASK_SERVER_SYSID, 1),
+            header(TASK_SERVER_SYSID, TASK_SERVER_COMPID),
             &MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
                 time_boot_ms: ms,
                 time_unix_usec: 0,
@@ -443,7 +443,12 @@ fn uav_setpoint_is_policy_act_plus_codec_for_the_simulator_observation() {
             let want = expected_setpoint(&policy, &obs, (w.vehicles[0].x, w.vehicles[0].y));
             assert_eq!(decisions[0].setpoint, want);
             assert!(decisions[0].action.is_ok());
-            let sps = setpoints(&sent(&mut link));
+            // The slot's decision once, besides the previous slot's re-sent from the agent's loop
+            // (every 100 ms of its clock: the pump runs 100 ms later).
+            let sps: Vec<_> = setpoints(&sent(&mut link))
+                .into_iter()
+                .filter(|(_, sp)| sp.time_boot_ms == t * TAU_MS)
+                .collect();
             assert_eq!(sps.len(), 1);
             let (h, sp) = sps[0].clone();
             assert_eq!((h.system_id, h.component_id), (1, 191));
@@ -619,7 +624,20 @@ fn own_telemetry_lost_for_more_than_a_second_stops_setpoints_but_not_heartbeats(
         assert_eq!(agent.state(), AgentState::TelemetryLost);
     }
     let msgs = sent(&mut link);
-    assert_eq!(setpoints(&msgs).len(), 1, "only the slot-1 setpoint");
+    // Slot 0's setpoint re-sent at 1000 ms (telemetry exactly 1 s old still counts) and slot
+    // 1's decision; nothing once the telemetry is older.
+    let sps = setpoints(&msgs);
+    assert!(
+        sps.iter().all(|(_, sp)| sp.time_boot_ms <= TAU_MS),
+        "{sps:?}"
+    );
+    assert_eq!(
+        sps.iter()
+            .filter(|(_, sp)| sp.time_boot_ms == TAU_MS)
+            .count(),
+        1,
+        "only the slot-1 setpoint"
+    );
     let heartbeats: Vec<_> = msgs
         .iter()
         .filter_map(|(_, m)| match m {
@@ -1100,7 +1118,9 @@ fn a_mission_other_than_the_policys_is_refused() {
                 d[i] += 3.0;
             }
         });
-        assert!(agent.handle(&header(TASK_SERVER_SYSID, 1), &m, 0).is_none());
+        assert!(agent
+            .handle(&header(TASK_SERVER_SYSID, TASK_SERVER_COMPID), &m, 0)
+            .is_none());
         let mut link = new_link(64);
         link.reader_mut()
             .push(&burst(&policy, &w, 0, Omit::default()));
@@ -1142,7 +1162,12 @@ fn udp_link_ignores_datagrams_from_other_senders() {
     let spoofer = UdpSocket::bind("127.0.0.1:0").expect("bind");
     let frame = |sysid: u8, msg: &MavMessage| {
         let mut b = Vec::new();
-        mavlink::write_v2_msg(&mut b, header(sysid, 1), msg).unwrap();
+        let compid = if sysid == TASK_SERVER_SYSID {
+            TASK_SERVER_COMPID
+        } else {
+            1
+        };
+        mavlink::write_v2_msg(&mut b, header(sysid, compid), msg).unwrap();
         b
     };
     let st = MavMessage::SYSTEM_TIME(

@@ -280,10 +280,20 @@ impl CampusOpt {
 struct SitlOpts {
     #[command(flatten)]
     scenario: ScenarioOpts,
-    /// UDP port of uav1; vehicle k (0-based agent index, k = 0 for uav1) listens on
-    /// 127.0.0.1:(udp-base + k). 0 picks ephemeral ports (printed on stderr).
-    #[arg(long, default_value_t = 14540)]
+    /// UDP port the server binds for uav1's offboard link; vehicle k (0-based agent index,
+    /// k = 0 for uav1) binds 127.0.0.1:(udp-base + k), PX4 SITL's 14580 + instance. 0 picks
+    /// ephemeral ports (printed on stderr). A client may send first to it (`udpout:`).
+    #[arg(long, default_value_t = 14580)]
     udp_base: u16,
+    /// Vehicle k also sends first to 127.0.0.1:(offboard-base + k), where MAVSDK's
+    /// `udp://:14540` (or `agsc fly --connect udpin:127.0.0.1:14540`) listens, like PX4 SITL.
+    /// 0: off.
+    #[arg(long, default_value_t = 14540)]
+    offboard_base: u16,
+    /// Every vehicle also sends first to 127.0.0.1:GCS_PORT (QGroundControl's listener) from a
+    /// socket of its own, carrying only that vehicle. 0: off.
+    #[arg(long, default_value_t = 14550)]
+    gcs_port: u16,
     /// TCP listener ports on 127.0.0.1, one per vehicle in agent order (e.g. for QEMU's
     /// `-serial tcp:127.0.0.1:PORT`).
     #[arg(long, num_args = 1..)]
@@ -476,6 +486,8 @@ fn sitl(o: SitlOpts) -> Result<()> {
     };
     let config = sitl::SitlConfig {
         udp_base: o.udp_base,
+        offboard_base: (o.offboard_base != 0).then_some(o.offboard_base),
+        gcs_port: (o.gcs_port != 0).then_some(o.gcs_port),
         tcp_ports: o.tcp,
         mode,
         episodes: o.episodes,

@@ -620,7 +620,17 @@ fn fly_refuses_a_blob_of_another_campus_than_the_servers() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let mut sitl = Command::new(env!("CARGO_BIN_EXE_agsc"))
-        .args(["sitl", "--campus", "purdue", "--udp-base", "0"])
+        .args([
+            "sitl",
+            "--campus",
+            "purdue",
+            "--udp-base",
+            "0",
+            "--offboard-base",
+            "0",
+            "--gcs-port",
+            "0",
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()

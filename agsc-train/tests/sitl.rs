@@ -302,6 +302,8 @@ fn lockstep_clients_replaying_an_action_file_match_agsc_replay() {
     let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
     let config = SitlConfig {
         udp_base: 0,
+        offboard_base: None,
+        gcs_port: None,
         tcp_ports: vec![0; 4],
         mode: Mode::Lockstep {
             slot_timeout: Duration::from_secs(60),
@@ -454,6 +456,10 @@ fn the_binary_prints_one_json_object_with_the_replay_keys() {
             "--lockstep",
             "--udp-base",
             "0",
+            "--offboard-base",
+            "0",
+            "--gcs-port",
+            "0",
             "--episodes",
             "2",
             "--json",
@@ -555,6 +561,8 @@ fn clock_mode_gaps(extra: usize, window: Duration) -> (f64, f64) {
     let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
     let config = SitlConfig {
         udp_base: 0,
+        offboard_base: None,
+        gcs_port: None,
         tcp_ports: vec![],
         mode: Mode::Clock { speedup: 1.0 },
         episodes: 1,
@@ -625,6 +633,8 @@ fn a_tcp_peer_streaming_garbage_does_not_hold_the_server() {
     let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
     let config = SitlConfig {
         udp_base: 0,
+        offboard_base: None,
+        gcs_port: None,
         tcp_ports: vec![0],
         // 100 slots of 1 ms: the episode is over long before the peer stops.
         mode: Mode::Clock { speedup: 1.0e4 },
@@ -684,6 +694,8 @@ fn soak_under_a_mixed_flood_gives_the_clean_runs_metrics() {
         let mut env = load_env(Campus::Purdue, Profile::Reference, None).unwrap();
         let config = SitlConfig {
             udp_base: 0,
+            offboard_base: None,
+            gcs_port: None,
             tcp_ports: vec![0],
             mode: Mode::Lockstep {
                 slot_timeout: Duration::from_secs(20),

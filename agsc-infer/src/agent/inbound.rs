@@ -22,6 +22,10 @@ pub const ID_ATTITUDE: u32 = 30;
 pub const ID_BATTERY_STATUS: u32 = 147;
 /// `SYSTEM_TIME` message id.
 pub const ID_SYSTEM_TIME: u32 = 2;
+/// `HEARTBEAT` message id.
+pub const ID_HEARTBEAT: u32 = 0;
+/// `COMMAND_ACK` message id.
+pub const ID_COMMAND_ACK: u32 = 77;
 /// `DEBUG_FLOAT_ARRAY` message id.
 pub const ID_DEBUG_FLOAT_ARRAY: u32 = 350;
 
@@ -72,6 +76,20 @@ pub enum Inbound {
         name: [u8; DEBUG_NAME_LEN],
         /// `data`.
         data: [f32; POI_CHUNK],
+    },
+    /// `HEARTBEAT`.
+    Heartbeat {
+        /// `custom_mode` (PX4: main mode << 16 | sub mode << 24).
+        custom_mode: u32,
+        /// `base_mode` flags.
+        base_mode: u8,
+    },
+    /// `COMMAND_ACK`.
+    CommandAck {
+        /// `command`.
+        command: u16,
+        /// `result` (`MAV_RESULT`).
+        result: u8,
     },
     /// A valid frame of another message.
     Other {
@@ -144,6 +162,20 @@ impl Inbound {
                     array_id: u16::from_le_bytes([b[8], b[9]]),
                     name,
                     data,
+                }
+            }
+            ID_HEARTBEAT => {
+                let b = padded::<9>(payload);
+                Inbound::Heartbeat {
+                    custom_mode: u32_at(&b, 0),
+                    base_mode: b[6],
+                }
+            }
+            ID_COMMAND_ACK => {
+                let b = padded::<3>(payload);
+                Inbound::CommandAck {
+                    command: u16::from_le_bytes([b[0], b[1]]),
+                    result: b[2],
                 }
             }
             message_id => Inbound::Other { message_id },

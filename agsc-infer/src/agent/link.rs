@@ -142,6 +142,7 @@ impl<R: embedded_io::Read, W: embedded_io::Write> Link for SerialLink<R, W> {
         match msg {
             Outbound::Heartbeat(h) => raw.serialize_message_data(header, h),
             Outbound::Setpoint(s) => raw.serialize_message_data(header, s),
+            Outbound::Command(c) => raw.serialize_message_data(header, c),
         }
         self.writer
             .write_all(raw.raw_bytes())

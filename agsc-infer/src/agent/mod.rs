@@ -67,16 +67,15 @@
 //! scenario ([`DefaultAgent`]) that is 10,456 bytes on `thumbv7em` (measured by the firmware
 //! self-test); the firmware keeps it on the stack.
 
-use core::f64::consts::PI;
-
-use agsc_core::action::{uav_velocity, UavLimits};
+use agsc_core::action::UavLimits;
 use agsc_core::blob::{AgentKind, PolicyBlob, RoadGrid};
+use agsc_core::contract;
 use agsc_core::frame::NedFrame;
 use agsc_core::obs::{build_observation, ObsError, ObsParams, PoiState, VehicleState, WorldView};
 use agsc_core::params::{Campus, Scenario};
 use mavlink::dialects::common::{
-    MavAutopilot, MavFrame, MavMessage, MavModeFlag, MavState, MavType, PositionTargetTypemask,
-    HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
+    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::MavHeader;
 
@@ -93,20 +92,17 @@ pub use link::{Link, SerialError, SerialLink};
 /// use the same version and features.
 pub use mavlink;
 
-/// System id of the task server (PoI state, slot clock).
-pub const TASK_SERVER_SYSID: u8 = 250;
-/// Component id of every telemetry source (`MAV_COMP_ID_AUTOPILOT1`).
-pub const AUTOPILOT_COMPID: u8 = 1;
-/// Component id of the agent's own messages (`MAV_COMP_ID_ONBOARD_COMPUTER`).
-pub const ONBOARD_COMPID: u8 = 191;
-/// `type_mask` of a UAV velocity setpoint (0x0DC7: velocity only).
-pub const TYPE_MASK_VELOCITY: u16 = 3527;
-/// `type_mask` of a UGV position setpoint (0x0DF8: position only).
-pub const TYPE_MASK_POSITION: u16 = 3576;
-/// PoIs per `POI_DATA` chunk (`DEBUG_FLOAT_ARRAY.data` length).
-pub const POI_CHUNK: usize = 58;
-/// `DEBUG_FLOAT_ARRAY.name` of the PoI state chunks.
-pub const POI_DATA_NAME: &[u8] = b"POI_DATA";
+/// `MAV_CMD_DO_SET_MODE`.
+const CMD_DO_SET_MODE: u16 = 176;
+/// `MAV_CMD_COMPONENT_ARM_DISARM`.
+const CMD_ARM_DISARM: u16 = 400;
+
+pub use agsc_core::contract::{
+    heading_from_yaw, Setpoint, AUTOPILOT_COMPID, ONBOARD_COMPID, POI_CHUNK, TASK_SERVER_COMPID,
+    TASK_SERVER_SYSID, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
+};
+/// `DEBUG_FLOAT_ARRAY.name` of the PoI state chunks ([`contract::POI_DATA_NAME`]).
+pub const POI_DATA_NAME: &[u8] = contract::POI_DATA_NAME.as_bytes();
 /// Longest UGV action mask (`ugv_actions` is a `u8`).
 pub const MAX_UGV_ACTIONS: usize = 255;
 
@@ -116,7 +112,7 @@ pub type DefaultAgent<'a> = Agent<'a, 4, 100, 316>;
 /// Settings that are not in the policy blob.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AgentConfig {
-    /// Area and speed limits of the UAV action codec ([`uav_velocity`]).
+    /// Area and speed limits of the UAV action codec ([`agsc_core::action::uav_velocity`]).
     pub uav_limits: UavLimits,
     /// Own telemetry older than this (ms of the caller's clock) stops the setpoints.
     pub telemetry_timeout_ms: u64,
@@ -217,21 +213,9 @@ pub enum AgentState {
     WrongMission,
 }
 
-/// `DEBUG_FLOAT_ARRAY.name` of the task server's mission announcement.
-pub const MISSION_NAME: &[u8] = b"MISSION";
-
-/// The fields of the mission announcement, in order (`docs/mavlink.md`, "Mission").
-const MISSION_FIELDS: [&str; 9] = [
-    "format",
-    "campus",
-    "profile",
-    "num_uav",
-    "num_ugv",
-    "num_poi",
-    "num_slots",
-    "max_x",
-    "max_y",
-];
+/// `DEBUG_FLOAT_ARRAY.name` of the task server's mission announcement
+/// ([`contract::MISSION_NAME`]).
+pub const MISSION_NAME: &[u8] = contract::MISSION_NAME.as_bytes();
 
 /// What the agent knows about the server's mission.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -287,24 +271,29 @@ pub struct Stats {
     pub skipped: u32,
     /// `SYSTEM_TIME`s of a slot already acted on.
     pub duplicate_slots: u32,
+    /// Setpoints sent (the slot's decision re-sent every [`contract::SETPOINT_PERIOD_MS`]).
+    pub setpoints_sent: u32,
+    /// `COMMAND_LONG`s sent (OFFBOARD and arming requests, with their retries).
+    pub commands_sent: u32,
+    /// Requests the autopilot refused [`contract::COMMAND_ATTEMPTS`] times: the agent stopped
+    /// asking (the setpoints keep streaming; the autopilot decides what they do).
+    pub commands_given_up: u32,
 }
 
-/// A setpoint in the vehicle's local NED frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Setpoint {
-    /// UAV: horizontal velocity, m/s (`type_mask` [`TYPE_MASK_VELOCITY`]).
-    Velocity {
-        /// North velocity.
-        north: f32,
-        /// East velocity.
-        east: f32,
+/// The state of one request to the autopilot (OFFBOARD, arming).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Request {
+    /// Not sent yet, or sent and not acknowledged: `attempts` so far.
+    Pending {
+        /// Times sent.
+        attempts: u8,
     },
-    /// UGV: position of the target grid node, m (`type_mask` [`TYPE_MASK_POSITION`]).
-    Position {
-        /// North.
-        north: f32,
-        /// East.
-        east: f32,
+    /// Acknowledged with `MAV_RESULT_ACCEPTED` (or the heartbeat shows it).
+    Done,
+    /// Refused or unanswered [`contract::COMMAND_ATTEMPTS`] times; the last `MAV_RESULT`.
+    GaveUp {
+        /// The last result (`None`: never answered).
+        result: Option<u8>,
     },
 }
 
@@ -327,6 +316,8 @@ pub enum Outbound {
     Heartbeat(HEARTBEAT_DATA),
     /// A slot's `SET_POSITION_TARGET_LOCAL_NED`.
     Setpoint(SET_POSITION_TARGET_LOCAL_NED_DATA),
+    /// A `COMMAND_LONG` to the own autopilot (OFFBOARD, arming).
+    Command(COMMAND_LONG_DATA),
 }
 
 impl Outbound {
@@ -335,6 +326,7 @@ impl Outbound {
         match self {
             Outbound::Heartbeat(h) => MavMessage::HEARTBEAT(h.clone()),
             Outbound::Setpoint(s) => MavMessage::SET_POSITION_TARGET_LOCAL_NED(s.clone()),
+            Outbound::Command(c) => MavMessage::COMMAND_LONG(c.clone()),
         }
     }
 }
@@ -375,21 +367,6 @@ const EMPTY_POI: PoiState = PoiState {
     data: 0.0,
 };
 
-/// Stored heading (rad, `[0, 2π)`) from an `ATTITUDE.yaw`: `(yaw − π) mod 2π`.
-///
-/// `π` is taken as the `f32` nearest to it, which is what a server sends for "did not move"
-/// (`yaw = π`), so that case decodes to exactly 0 as in the simulator.
-pub fn heading_from_yaw(yaw: f32) -> f64 {
-    let two_pi = 2.0 * PI;
-    let h = libm::fmod(f64::from(yaw) - f64::from(core::f32::consts::PI), two_pi);
-    let h = if h < 0.0 { h + two_pi } else { h };
-    if h >= two_pi {
-        0.0
-    } else {
-        h
-    }
-}
-
 /// The vehicle state machine; see the [module docs](self).
 ///
 /// `A`: capacity in agents, `P`: in PoIs, `W`: scratch width (≥ the policy's
@@ -414,6 +391,10 @@ pub struct Agent<'a, const A: usize, const P: usize, const W: usize> {
     last_heartbeat_ms: Option<u64>,
     sequence: u8,
     mission: MissionCheck,
+    /// The decision being streamed, and when it was last sent.
+    streaming: Option<(Decision, u64)>,
+    /// OFFBOARD, then arming: state and when last sent.
+    requests: [(Request, Option<u64>); 2],
     vehicles: [VehicleState; A],
     pois: [PoiState; P],
     obs: [f32; W],
@@ -463,6 +444,8 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             last_heartbeat_ms: None,
             sequence: 0,
             mission: MissionCheck::Unknown,
+            streaming: None,
+            requests: [(Request::Pending { attempts: 0 }, None); 2],
             vehicles: [EMPTY_VEHICLE; A],
             pois: [EMPTY_POI; P],
             obs: [0.0; W],
@@ -489,6 +472,11 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
     /// Counters.
     pub fn stats(&self) -> &Stats {
         &self.stats
+    }
+
+    /// The OFFBOARD and arming requests.
+    pub fn requests(&self) -> [Request; 2] {
+        [self.requests[0].0, self.requests[1].0]
     }
 
     /// What the task server's mission announcement said, if it sent one.
@@ -528,10 +516,10 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
     /// it is allowed to command.
     pub fn handle(&mut self, header: &MavHeader, msg: &Inbound, now_ms: u64) -> Option<Decision> {
         self.stats.messages = self.stats.messages.wrapping_add(1);
-        if header.component_id != AUTOPILOT_COMPID {
-            return self.ignore();
-        }
         if header.system_id == u32::from(TASK_SERVER_SYSID) {
+            if header.component_id != TASK_SERVER_COMPID {
+                return self.ignore();
+            }
             return match *msg {
                 Inbound::SystemTime { time_boot_ms } => self.end_of_slot(time_boot_ms, now_ms),
                 Inbound::DebugFloatArray {
@@ -545,6 +533,9 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                 }
                 _ => self.ignore(),
             };
+        }
+        if header.component_id != AUTOPILOT_COMPID {
+            return self.ignore();
         }
         let k = match usize::try_from(header.system_id) {
             Ok(s) if (1..=self.num_agents).contains(&s) => s - 1,
@@ -566,6 +557,39 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                 }
             }
             Inbound::Attitude { time_boot_ms, yaw } => track.yaw = Some((time_boot_ms, yaw)),
+            Inbound::Heartbeat {
+                custom_mode,
+                base_mode,
+            } if k == self.me => {
+                // The autopilot's own word: in OFFBOARD / armed means the request took.
+                if contract::Px4Mode::from_custom_mode(custom_mode)
+                    == Some(contract::Px4Mode::Offboard)
+                {
+                    self.requests[0].0 = Request::Done;
+                }
+                if base_mode & contract::MODE_FLAG_ARMED != 0 {
+                    self.requests[1].0 = Request::Done;
+                }
+            }
+            Inbound::CommandAck { command, result } if k == self.me => {
+                let i = match command {
+                    CMD_DO_SET_MODE => 0,
+                    CMD_ARM_DISARM => 1,
+                    _ => return self.ignore(),
+                };
+                match (result, self.requests[i].0) {
+                    (0, _) => self.requests[i].0 = Request::Done,
+                    (r, Request::Pending { attempts })
+                        if attempts >= contract::COMMAND_ATTEMPTS =>
+                    {
+                        self.requests[i].0 = Request::GaveUp { result: Some(r) };
+                        self.stats.commands_given_up = self.stats.commands_given_up.wrapping_add(1);
+                    }
+                    // Refused: retried after COMMAND_RETRY_MS (PX4 denies OFFBOARD until the
+                    // setpoints have streamed a moment).
+                    _ => {}
+                }
+            }
             Inbound::Battery { energy_consumed } => {
                 // −1 is MAVLink's "no consumption estimate".
                 track.battery = (energy_consumed != -1).then_some((window, energy_consumed));
@@ -576,20 +600,93 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
         None
     }
 
-    /// Advances the clock: updates the state (telemetry loss) and returns a `HEARTBEAT` when one
-    /// is due (the first call, then every [`AgentConfig::heartbeat_period_ms`]).
+    /// Advances the clock and returns the next message that is due, `None` when nothing is:
+    /// call it until it returns `None`. In order: the `HEARTBEAT` (the first call, then every
+    /// [`AgentConfig::heartbeat_period_ms`]); the current slot's setpoint again every
+    /// [`contract::SETPOINT_PERIOD_MS`] while the agent is [`AgentState::Commanding`] — this is
+    /// the loop that checks the inputs, so the stream stops the moment own telemetry goes stale
+    /// and the autopilot's own failsafe fires; then, once setpoints stream, the OFFBOARD and
+    /// arming requests (`COMMAND_LONG`), each repeated every [`contract::COMMAND_RETRY_MS`]
+    /// until acknowledged, at most [`contract::COMMAND_ATTEMPTS`] times.
     pub fn poll(&mut self, now_ms: u64) -> Option<Outbound> {
         self.update_state(now_ms);
-        let due = match self.last_heartbeat_ms {
+        let due = |last: Option<u64>, period: u64| match last {
             None => true,
             // A clock that went backwards restarts the period.
-            Some(t) => now_ms < t || now_ms - t >= self.config.heartbeat_period_ms,
+            Some(t) => now_ms < t || now_ms - t >= period,
         };
-        if !due {
+        if due(self.last_heartbeat_ms, self.config.heartbeat_period_ms) {
+            self.last_heartbeat_ms = Some(now_ms);
+            return Some(self.heartbeat());
+        }
+        if self.state != AgentState::Commanding {
             return None;
         }
-        self.last_heartbeat_ms = Some(now_ms);
-        Some(self.heartbeat())
+        if let Some((d, last)) = self.streaming {
+            if due(Some(last), contract::SETPOINT_PERIOD_MS) {
+                self.streaming = Some((d, now_ms));
+                self.stats.setpoints_sent = self.stats.setpoints_sent.wrapping_add(1);
+                return Some(self.setpoint_message(&d));
+            }
+        } else {
+            return None;
+        }
+        for i in 0..2 {
+            let (req, last) = self.requests[i];
+            let Request::Pending { attempts } = req else {
+                continue;
+            };
+            if !due(last, contract::COMMAND_RETRY_MS) {
+                continue;
+            }
+            if attempts >= contract::COMMAND_ATTEMPTS {
+                self.requests[i].0 = Request::GaveUp { result: None };
+                self.stats.commands_given_up = self.stats.commands_given_up.wrapping_add(1);
+                continue;
+            }
+            self.requests[i] = (
+                Request::Pending {
+                    attempts: attempts + 1,
+                },
+                Some(now_ms),
+            );
+            self.stats.commands_sent = self.stats.commands_sent.wrapping_add(1);
+            return Some(self.command(i));
+        }
+        None
+    }
+
+    /// Request `i` (0: OFFBOARD via `MAV_CMD_DO_SET_MODE`, 1: arm) as a `COMMAND_LONG`.
+    fn command(&self, i: usize) -> Outbound {
+        let (main, sub) = contract::Px4Mode::Offboard.main_sub();
+        let (command, p1, p2, p3) = if i == 0 {
+            (
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                f32::from(contract::MODE_FLAG_CUSTOM),
+                f32::from(main),
+                f32::from(sub),
+            )
+        } else {
+            (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0)
+        };
+        let attempts = match self.requests[i].0 {
+            Request::Pending { attempts } => attempts,
+            _ => 1,
+        };
+        Outbound::Command(COMMAND_LONG_DATA {
+            param1: p1,
+            param2: p2,
+            param3: p3,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command,
+            target_system: self.system_id(),
+            target_component: AUTOPILOT_COMPID,
+            // 0 for the first transmission, then counting the retries (MAVLink's rule).
+            confirmation: attempts.saturating_sub(1),
+        })
     }
 
     /// The agent's `HEARTBEAT` (onboard controller; `system_status` `STANDBY` while waiting,
@@ -653,9 +750,9 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                 link.send(header, &msg)?;
             }
         }
-        if let Some(hb) = self.poll(now_ms) {
+        while let Some(m) = self.poll(now_ms) {
             let header = self.next_header();
-            link.send(header, &hb)?;
+            link.send(header, &m)?;
         }
         Ok(decision)
     }
@@ -714,15 +811,9 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             return;
         }
         let blob = self.policy.blob();
-        let campus = match Campus::from_name(blob.scenario.campus) {
-            Some(Campus::Purdue) => 1.0,
-            Some(Campus::Ncsu) => 2.0,
-            None => f32::NAN,
-        };
-        let profile = match blob.scenario.profile {
-            agsc_core::blob::Profile::Reference => 0.0,
-            agsc_core::blob::Profile::Paper => 1.0,
-        };
+        let campus = Campus::from_name(blob.scenario.campus)
+            .map_or(f32::NAN, |c| f32::from(contract::campus_code(c)));
+        let profile = f32::from(contract::profile_code(blob.scenario.profile.into()));
         let ours = [
             (1, campus, 0.0f32),
             (2, profile, 0.0),
@@ -733,7 +824,7 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             (7, blob.obs.max_x as f32, 0.5),
             (8, blob.obs.max_y as f32, 0.5),
         ];
-        if data.first().copied() != Some(1.0) {
+        if data.first().copied() != Some(contract::MISSION_FORMAT) {
             // Another format of announcement: not understood, not trusted either way.
             self.ignore();
             return;
@@ -743,7 +834,7 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             let same = libm::fabsf(announced - policy) <= tol;
             if !same {
                 self.mission = MissionCheck::Differs {
-                    field: MISSION_FIELDS[i],
+                    field: contract::MISSION_FIELDS[i],
                     announced,
                     policy,
                 };
@@ -769,6 +860,9 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
         self.last_slot = Some(slot_ms);
         let decision = self.decide(slot_ms, window);
         self.stats.decisions = self.stats.decisions.wrapping_add(1);
+        // `step` sends it now; `poll` re-sends it from then on.
+        self.streaming = Some((decision, now_ms));
+        self.stats.setpoints_sent = self.stats.setpoints_sent.wrapping_add(1);
         if let Err(e) = decision.action {
             self.stats.faults = self.stats.faults.wrapping_add(1);
             self.stats.last_fault = Some(e);
@@ -881,17 +975,10 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                     Ok(()) => self.policy.act(&self.obs[..dim], &[], &mut self.scratch),
                 };
                 let setpoint = match action {
-                    Ok(Action::Uav { heading, speed }) => {
-                        let (vx, vy) = uav_velocity(
-                            &self.config.uav_limits,
-                            [f64::from(heading), f64::from(speed)],
-                        );
-                        let [north, east] = NedFrame::velocity_to_ned(vx, vy);
-                        Setpoint::Velocity {
-                            north: north as f32,
-                            east: east as f32,
-                        }
-                    }
+                    Ok(Action::Uav { heading, speed }) => contract::uav_velocity_setpoint(
+                        &self.config.uav_limits,
+                        [f64::from(heading), f64::from(speed)],
+                    ),
                     _ => Setpoint::Velocity {
                         north: 0.0,
                         east: 0.0,
@@ -952,26 +1039,4 @@ fn ugv_target(road: Option<&RoadGrid<'_>>, node: Option<u16>, choice: usize) -> 
         .candidate(node, choice)
         .map_or(node, |c| usize::from(c.node));
     road.node(dest).or_else(|| road.node(node))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn yaw_decoding() {
-        // Did not move: yaw = π (as f32) → stored heading exactly 0.
-        assert_eq!(heading_from_yaw(core::f32::consts::PI), 0.0);
-        // Moved along campus angle θ = π/2 (east): stored heading (−π/2) mod 2π = 3π/2.
-        let h = heading_from_yaw((PI - PI / 2.0) as f32);
-        assert!((h - 1.5 * PI).abs() < 1e-6, "{h}");
-        // θ = 3π/2 (west): yaw = −π/2 → stored heading π/2.
-        let h = heading_from_yaw((PI - 1.5 * PI) as f32);
-        assert!((h - 0.5 * PI).abs() < 1e-6, "{h}");
-        for yaw in [-4.0f32, -PI as f32, 0.0, 1.0, 3.5, 100.0] {
-            let h = heading_from_yaw(yaw);
-            assert!((0.0..2.0 * PI).contains(&h), "{yaw} → {h}");
-        }
-        assert!(heading_from_yaw(f32::NAN).is_nan());
-    }
 }

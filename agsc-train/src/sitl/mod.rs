@@ -29,7 +29,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-pub mod convert;
+pub mod autopilot;
 pub mod server;
 pub mod world;
 

@@ -19,6 +19,7 @@ use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader};
 
+use super::autopilot::STREAMS;
 use super::world::{Advance, Fallback, Handled, Outgoing, SitlWorld};
 use super::SitlError;
 use crate::scenario::agent_names;
@@ -61,9 +62,15 @@ pub enum Mode {
 /// Where and how `agsc sitl` runs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SitlConfig {
-    /// UDP port of vehicle 0; vehicle k listens on `udp_base + k`. 0: every socket gets an
-    /// ephemeral port (see [`Server::udp_addrs`]).
+    /// UDP port of vehicle 0's offboard link; vehicle k binds `udp_base + k` (PX4 SITL: 14580).
+    /// 0: every socket gets an ephemeral port (see [`Server::udp_addrs`]).
     pub udp_base: u16,
+    /// Vehicle k sends first to `127.0.0.1:(offboard_base + k)` on its offboard link (PX4 SITL:
+    /// 14540, MAVSDK's default listener); `None`: it only answers peers that sent to it.
+    pub offboard_base: Option<u16>,
+    /// Each vehicle also has a GCS link that sends first to `127.0.0.1:gcs_port` (PX4 SITL:
+    /// 14550, QGroundControl's listener), carrying only that vehicle; `None`: no GCS links.
+    pub gcs_port: Option<u16>,
     /// TCP ports, one per vehicle in agent order (may be fewer than the vehicles; 0 = ephemeral).
     pub tcp_ports: Vec<u16>,
     /// Lockstep or clock.
@@ -75,7 +82,9 @@ pub struct SitlConfig {
 impl Default for SitlConfig {
     fn default() -> Self {
         SitlConfig {
-            udp_base: 14540,
+            udp_base: 14580,
+            offboard_base: Some(14540),
+            gcs_port: Some(14550),
             tcp_ports: Vec::new(),
             mode: Mode::Clock { speedup: 1.0 },
             episodes: 1,
@@ -166,16 +175,60 @@ struct UdpLink {
     socket: UdpSocket,
     /// Peers, most recently heard last.
     peers: Arc<Mutex<Vec<SocketAddr>>>,
+    /// The vehicle whose link this is.
+    vehicle: usize,
+    /// A GCS link (only this vehicle's own messages), else the offboard link.
+    gcs: bool,
+    /// Where it sends first, before (and besides) any peer it has heard.
+    target: Option<SocketAddr>,
 }
 
 struct TcpConn {
     id: u64,
+    vehicle: usize,
     stream: TcpStream,
 }
 
 struct TcpPort {
     name: String,
+    vehicle: usize,
     listener: TcpListener,
+}
+
+/// Which links a message goes to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Route {
+    /// Vehicle k's own links (offboard, GCS, TCP): its heartbeat, streams and replies.
+    Own(usize),
+    /// Vehicle k's links and every offboard / TCP link: a slot burst's vehicle telemetry, which
+    /// the agents need of their teammates.
+    Team(usize),
+    /// Every offboard / TCP link: the task server.
+    Task,
+}
+
+impl Route {
+    fn reaches(self, vehicle: usize, gcs: bool) -> bool {
+        match self {
+            Route::Own(k) => k == vehicle,
+            Route::Team(k) => k == vehicle || !gcs,
+            Route::Task => !gcs,
+        }
+    }
+
+    /// The route of a message from `sysid`: a vehicle's own, or the task server's.
+    fn of(sysid: u32, team: bool) -> Route {
+        match usize::try_from(sysid) {
+            Ok(s) if s >= 1 && s < usize::from(super::world::TASK_SERVER_SYSID) => {
+                if team {
+                    Route::Team(s - 1)
+                } else {
+                    Route::Own(s - 1)
+                }
+            }
+            _ => Route::Task,
+        }
+    }
 }
 
 /// Stops a running [`Server`] from another thread: [`Server::run`] then returns
@@ -245,11 +298,44 @@ impl Server {
             socket
                 .set_read_timeout(Some(POLL))
                 .map_err(|source| SitlError::Bind { addr, source })?;
+            let target = match config.offboard_base {
+                Some(b) => Some(SocketAddr::from((
+                    Ipv4Addr::LOCALHOST,
+                    u16::try_from(usize::from(b) + k).map_err(|_| {
+                        SitlError::Config(format!(
+                            "offboard ports {b}..={} go past 65535",
+                            usize::from(b) + k_n - 1
+                        ))
+                    })?,
+                ))),
+                None => None,
+            };
             udp.push(UdpLink {
                 name: format!("udp/{name}"),
                 socket,
                 peers: Arc::new(Mutex::new(Vec::new())),
+                vehicle: k,
+                gcs: false,
+                target,
             });
+        }
+        if let Some(gcs) = config.gcs_port {
+            for (k, name) in names.iter().enumerate() {
+                let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, 0));
+                let socket =
+                    UdpSocket::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
+                socket
+                    .set_read_timeout(Some(POLL))
+                    .map_err(|source| SitlError::Bind { addr, source })?;
+                udp.push(UdpLink {
+                    name: format!("gcs/{name}"),
+                    socket,
+                    peers: Arc::new(Mutex::new(Vec::new())),
+                    vehicle: k,
+                    gcs: true,
+                    target: Some(SocketAddr::from((Ipv4Addr::LOCALHOST, gcs))),
+                });
+            }
         }
         let mut tcp = Vec::with_capacity(config.tcp_ports.len());
         for (k, &port) in config.tcp_ports.iter().enumerate() {
@@ -261,6 +347,7 @@ impl Server {
                 .map_err(|source| SitlError::Bind { addr, source })?;
             tcp.push(TcpPort {
                 name: format!("tcp/{}", names[k]),
+                vehicle: k,
                 listener,
             });
         }
@@ -278,10 +365,11 @@ impl Server {
         StopHandle(Arc::clone(&self.cancel))
     }
 
-    /// The bound UDP addresses, vehicle k at index k.
+    /// The bound addresses of the offboard links, vehicle k at index k.
     pub fn udp_addrs(&self) -> Vec<SocketAddr> {
         self.udp
             .iter()
+            .filter(|l| !l.gcs)
             .filter_map(|l| l.socket.local_addr().ok())
             .collect()
     }
@@ -299,6 +387,11 @@ impl Server {
     pub fn run(self, env: &mut Env) -> Result<SitlReport, SitlError> {
         for (k, (name, addr)) in self.names.iter().zip(self.udp_addrs()).enumerate() {
             eprintln!("sitl: {name} = sysid {}: udp {addr}", k + 1);
+        }
+        for l in &self.udp {
+            if let Some(t) = l.target {
+                eprintln!("sitl: {}: sends first to udp {t}", l.name);
+            }
         }
         for (name, addr) in self.names.iter().zip(self.tcp_addrs()) {
             eprintln!("sitl: {name}: tcp {addr}");
@@ -327,7 +420,13 @@ impl Server {
                 what: "clone a UDP socket",
                 source,
             })?;
-            udp_out.push((socket, Arc::clone(&link.peers)));
+            udp_out.push(UdpOut {
+                socket,
+                peers: Arc::clone(&link.peers),
+                vehicle: link.vehicle,
+                gcs: link.gcs,
+                target: link.target,
+            });
         }
         for link in self.udp {
             threads.push(spawn_udp_reader(link, tx.clone(), Arc::clone(&stop))?);
@@ -357,6 +456,8 @@ impl Server {
             discarded_bytes: 0,
             peers_seen: false,
             next_heartbeat: Instant::now(),
+            start: Instant::now(),
+            next_stream: Vec::new(),
         };
         let result = run.episodes(env);
         stop.store(true, Ordering::Relaxed);
@@ -368,45 +469,71 @@ impl Server {
     }
 }
 
+/// Outgoing side of a UDP link.
+struct UdpOut {
+    socket: UdpSocket,
+    peers: Arc<Mutex<Vec<SocketAddr>>>,
+    vehicle: usize,
+    gcs: bool,
+    target: Option<SocketAddr>,
+}
+
 /// Outgoing side of every link.
 struct Links {
-    udp: Vec<(UdpSocket, Arc<Mutex<Vec<SocketAddr>>>)>,
+    udp: Vec<UdpOut>,
     tcp: Arc<Mutex<Vec<TcpConn>>>,
 }
 
 impl Links {
     fn any_peer(&self) -> bool {
-        self.udp.iter().any(|(_, p)| !lock(p).is_empty()) || !lock(&self.tcp).is_empty()
+        self.udp.iter().any(|l| !lock(&l.peers).is_empty()) || !lock(&self.tcp).is_empty()
     }
 
-    /// Sends every message to every peer: one datagram per message on UDP, one write per batch
-    /// on TCP.
-    fn send(&self, msgs: &[Outgoing]) {
+    /// Sends each message to the peers of the links its route reaches (and to their send-first
+    /// targets): one datagram per message on UDP, one write per batch on TCP. `team`: vehicle
+    /// messages are slot telemetry that every agent needs ([`Route::Team`]).
+    fn send(&self, msgs: &[Outgoing], team: bool) {
         let mut frames = Vec::with_capacity(msgs.len());
         for (h, m) in msgs {
             let mut buf = Vec::with_capacity(64);
             // Writing to a Vec cannot fail.
             if mavlink::write_v2_msg(&mut buf, *h, m).is_ok() {
-                frames.push(buf);
+                frames.push((Route::of(h.system_id, team), buf));
             }
         }
-        for (socket, peers) in &self.udp {
-            let peers: Vec<SocketAddr> = lock(peers).clone();
+        for l in &self.udp {
+            let mut peers: Vec<SocketAddr> = lock(&l.peers).clone();
+            if let Some(t) = l.target {
+                if !peers.contains(&t) {
+                    peers.push(t);
+                }
+            }
             for p in peers {
-                for f in &frames {
-                    // A peer that went away (ICMP unreachable) is not an error of the run.
-                    let _ = socket.send_to(f, p);
+                for (route, f) in &frames {
+                    if route.reaches(l.vehicle, l.gcs) {
+                        // A peer that went away (ICMP unreachable) is not an error of the run.
+                        let _ = l.socket.send_to(f, p);
+                    }
                 }
             }
         }
-        let batch: Vec<u8> = frames.concat();
         let mut conns = lock(&self.tcp);
-        conns.retain_mut(|c| match c.stream.write_all(&batch) {
-            Ok(()) => true,
-            Err(e) => {
-                eprintln!("sitl: closing TCP connection {}: {e}", c.id);
-                let _ = c.stream.shutdown(std::net::Shutdown::Both);
-                false
+        conns.retain_mut(|c| {
+            let batch: Vec<u8> = frames
+                .iter()
+                .filter(|(r, _)| r.reaches(c.vehicle, false))
+                .flat_map(|(_, f)| f.iter().copied())
+                .collect();
+            if batch.is_empty() {
+                return true;
+            }
+            match c.stream.write_all(&batch) {
+                Ok(()) => true,
+                Err(e) => {
+                    eprintln!("sitl: closing TCP connection {}: {e}", c.id);
+                    let _ = c.stream.shutdown(std::net::Shutdown::Both);
+                    false
+                }
             }
         });
     }
@@ -452,6 +579,10 @@ struct Runner<'a> {
     discarded_bytes: u64,
     peers_seen: bool,
     next_heartbeat: Instant,
+    /// The server's wall clock origin (autopilot times are ms since it).
+    start: Instant,
+    /// Per vehicle, per entry of [`STREAMS`]: when it is next due.
+    next_stream: Vec<Vec<Instant>>,
 }
 
 impl Runner<'_> {
@@ -512,14 +643,15 @@ impl Runner<'_> {
 
     fn episode(&mut self, env: &mut Env, world: &mut SitlWorld) -> Result<(), SitlError> {
         let tau = env.scenario().tau_move;
-        // Nothing can be sent before a peer is known: wait for the first one.
+        // The episode starts with the first peer; until then the vehicles heartbeat and stream
+        // to their send-first targets (PX4-like), so a listening SDK or GCS finds them.
         while !self.peers_seen {
-            self.wait_event(env, world, Instant::now() + HEARTBEAT)?;
+            self.idle(env, world, Instant::now() + HEARTBEAT)?;
         }
         let mut episode_start = Instant::now();
         loop {
             let burst = world.burst(env);
-            self.links.send(&burst);
+            self.links.send(&burst, true);
             if env.done() {
                 return Ok(());
             }
@@ -559,21 +691,16 @@ impl Runner<'_> {
                     }
                     break;
                 }
-                if now >= self.next_heartbeat {
-                    self.heartbeat(env, world);
-                    if lockstep {
-                        // A peer that lost (or missed) the burst gets it again.
-                        let burst = world.burst(env);
-                        self.links.send(&burst);
-                    } else {
-                        // Real-time slots last seconds: the vehicles' state at 1 Hz, so an
-                        // agent's own position is never older than its telemetry timeout.
-                        let tel = world.telemetry(env);
-                        self.links.send(&tel);
-                    }
+                if lockstep && now >= self.next_heartbeat {
+                    // A peer that lost (or missed) the burst gets it again (with the heartbeats
+                    // that `idle` sends now).
+                    let burst = world.burst(env);
+                    self.links.send(&burst, true);
                 }
-                let until = deadline.min(self.next_heartbeat);
-                self.wait_event(env, world, until)?;
+                // Between bursts the streams carry the vehicles' state (10 Hz positions by
+                // default), so an agent's own position is never older than its timeout even
+                // when a real-time slot lasts seconds.
+                self.idle(env, world, deadline)?;
             }
             let t = env.t();
             let (_, acts) = world.advance(env)?;
@@ -590,11 +717,77 @@ impl Runner<'_> {
                         format!("slot {t}: {name}: target is a masked candidate: stay")
                     }),
                     Fallback::NotACandidate => self.warn.warn("not a candidate", || {
-                        format!("slot {t}: {name}: target is no candidate's node: stay")
+                        format!("slot {t}: {name}: target is no candidate's node: greedy step")
+                    }),
+                    Fallback::NotOffboard => self.warn.note("not offboard", || {
+                        format!("slot {t}: {name}: not armed in OFFBOARD: setpoints not flown")
                     }),
                 }
             }
         }
+    }
+
+    /// One round of the server's own schedule, then waits for one event until `until` at the
+    /// latest: the 1 Hz heartbeats when due, the message streams that are due, the
+    /// offboard-loss failsafe.
+    fn idle(&mut self, env: &Env, world: &mut SitlWorld, until: Instant) -> Result<(), SitlError> {
+        let now = Instant::now();
+        if now >= self.next_heartbeat {
+            self.heartbeat(env, world);
+        }
+        let next = self.streams(env, world, now);
+        let now_ms = self.now_ms();
+        for k in world.tick(now_ms) {
+            let name = &self.names[k];
+            self.warn.note("offboard lost", || {
+                format!("{name}: no setpoint for COM_OF_LOSS_T: OFFBOARD → HOLD")
+            });
+        }
+        let until = until.min(self.next_heartbeat).min(next);
+        self.wait_event(env, world, until)
+    }
+
+    fn now_ms(&self) -> u64 {
+        u64::try_from(self.start.elapsed().as_millis()).unwrap_or(u64::MAX)
+    }
+
+    /// Sends each vehicle's streamed messages that are due; returns when the next one is.
+    fn streams(&mut self, env: &Env, world: &mut SitlWorld, now: Instant) -> Instant {
+        let n = world.num_vehicles();
+        if self.next_stream.len() != n {
+            self.next_stream = vec![vec![now; STREAMS.len()]; n];
+        }
+        let mut msgs = Vec::new();
+        let mut next = now + HEARTBEAT;
+        for k in 0..n {
+            for (i, &(id, _)) in STREAMS.iter().enumerate() {
+                let us = world
+                    .autopilot(k)
+                    .and_then(|a| a.interval(id))
+                    .unwrap_or(-1);
+                if us <= 0 {
+                    continue;
+                }
+                let period = Duration::from_micros(us as u64);
+                let due = &mut self.next_stream[k][i];
+                if *due <= now {
+                    if let Some(o) = world.vehicle_outgoing(env, k, id) {
+                        msgs.push(o);
+                    }
+                    // Keep the phase unless the loop fell more than a period behind.
+                    *due = if *due + period <= now {
+                        now + period
+                    } else {
+                        *due + period
+                    };
+                }
+                next = next.min(*due);
+            }
+        }
+        if !msgs.is_empty() {
+            self.links.send(&msgs, false);
+        }
+        next
     }
 
     /// The scheduled 1 Hz round: every vehicle's HEARTBEAT and the task server's MISSION.
@@ -612,7 +805,7 @@ impl Runner<'_> {
     fn send_heartbeats(&mut self, env: &Env, world: &mut SitlWorld) {
         let mut msgs = world.heartbeats();
         msgs.push(world.mission(env));
-        self.links.send(&msgs);
+        self.links.send(&msgs, false);
     }
 
     /// Waits for one event until `until` and handles it; fails once the server is stopped.
@@ -639,7 +832,14 @@ impl Runner<'_> {
 
     fn handle(&mut self, env: &Env, world: &mut SitlWorld, ev: Event) {
         match ev {
-            Event::Message(m) => match world.handle(env, &m.0, &m.1) {
+            Event::Message(m) => {
+                let mut replies = Vec::new();
+                let now_ms = self.now_ms();
+                let handled = world.handle(env, &m.0, &m.1, now_ms, &mut replies);
+                if !replies.is_empty() {
+                    self.links.send(&replies, false);
+                }
+                match handled {
                 Handled::WrongTarget { system, component } => {
                     self.warn.warn("wrong target", || {
                         format!(
@@ -665,8 +865,9 @@ impl Runner<'_> {
                         })
                     }
                 }
-                Handled::Heartbeat { .. } | Handled::Ignored => {}
-            },
+                Handled::Heartbeat { .. } | Handled::Ignored | Handled::Request { .. } => {}
+            }
+            }
             Event::Undecodable { link, error } => {
                 self.undecodable += 1;
                 self.warn
@@ -685,7 +886,7 @@ impl Runner<'_> {
                 self.peers_seen = true;
                 self.send_heartbeats(env, world);
                 let burst = world.burst(env);
-                self.links.send(&burst);
+                self.links.send(&burst, true);
             }
             Event::Closed { link, addr } => self
                 .warn
@@ -886,7 +1087,11 @@ fn spawn_tcp_acceptor(
                 };
                 // Unique over all ports: a reader removes its connection by id.
                 let id = NEXT_CONN_ID.fetch_add(1, Ordering::Relaxed);
-                lock(&conns).push(TcpConn { id, stream });
+                lock(&conns).push(TcpConn {
+                    id,
+                    vehicle: port.vehicle,
+                    stream,
+                });
                 if tx
                     .send(Event::Peer {
                         link: port.name.clone(),
