@@ -94,6 +94,7 @@ def main():
 
     # Command the same velocity for `slots` slots, once per slot on its SYSTEM_TIME.
     sent = []
+    acks = {}
     poi_chunks = set()
     mission = None
     latest = {}
@@ -103,6 +104,8 @@ def main():
         src = m.get_srcSystem()
         if src == args.sysid and t in ("LOCAL_POSITION_NED", "ATTITUDE"):
             latest[t] = m
+        elif src == args.sysid and t == "COMMAND_ACK":
+            acks[m.command] = m.result
         elif src == TASK_SERVER and t == "DEBUG_FLOAT_ARRAY" and m.name == "MISSION":
             # docs/mavlink.md: format 1, campus (1 purdue, 2 ncsu), profile, U, G, I, T, max_x, max_y.
             if len(m.data) != 58 or m.data[0] != 1.0 or m.data[1] not in (1.0, 2.0):
@@ -130,7 +133,18 @@ def main():
                 0, 0,
             )
             sent.append(ms)
+            if len(sent) == 1:
+                # As on PX4: with setpoints streaming, arm and switch to OFFBOARD (main mode 6);
+                # only then do the setpoints fly the vehicle (clock mode).
+                for cmd, p1, p2 in (
+                    (mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0),
+                    (mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 6),
+                ):
+                    conn.mav.command_long_send(args.sysid, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0)
 
+    for cmd in (mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavutil.mavlink.MAV_CMD_DO_SET_MODE):
+        if acks.get(cmd) != mavutil.mavlink.MAV_RESULT_ACCEPTED:
+            fail(f"command {cmd}: COMMAND_ACK {acks.get(cmd)} (want ACCEPTED); acks {acks}")
     # The burst that ended with this SYSTEM_TIME shows where the setpoints took the vehicle.
     p = latest.get("LOCAL_POSITION_NED")
     att = latest.get("ATTITUDE")
