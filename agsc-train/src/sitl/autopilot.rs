@@ -253,10 +253,12 @@ impl Autopilot {
         use MavResult::*;
         match cmd {
             MAV_CMD_COMPONENT_ARM_DISARM => {
-                let arm = match p[0] {
-                    x if x == 1.0 => true,
-                    x if x == 0.0 => false,
-                    _ => return (MAV_RESULT_DENIED, REASON_BAD_PARAM, Effect::None),
+                let arm = if p[0] == 1.0 {
+                    true
+                } else if p[0] == 0.0 {
+                    false
+                } else {
+                    return (MAV_RESULT_DENIED, REASON_BAD_PARAM, Effect::None);
                 };
                 // Disarming a UAV "in the air" needs the force value (as in PX4); the simulated
                 // UAV then hovers, it does not fall.
@@ -289,13 +291,15 @@ impl Autopilot {
                 else {
                     return (MAV_RESULT_UNSUPPORTED, 0, Effect::None);
                 };
-                let us = match p[1] {
-                    x if x == 0.0 => default,
-                    x if x == -1.0 => -1,
-                    x if x.is_finite() && x > 0.0 => {
-                        (x.min(i32::MAX as f32) as i32).max(MIN_INTERVAL_US)
-                    }
-                    _ => return (MAV_RESULT_DENIED, REASON_BAD_PARAM, Effect::None),
+                let x = p[1];
+                let us = if x == 0.0 {
+                    default
+                } else if x == -1.0 {
+                    -1
+                } else if x.is_finite() && x > 0.0 {
+                    (x.min(i32::MAX as f32) as i32).max(MIN_INTERVAL_US)
+                } else {
+                    return (MAV_RESULT_DENIED, REASON_BAD_PARAM, Effect::None);
                 };
                 self.set_interval(id, us);
                 (MAV_RESULT_ACCEPTED, 0, Effect::Interval(id, us))

@@ -1768,7 +1768,6 @@ mod tests {
     #[test]
     fn a_ugv_position_that_is_no_candidate_steps_towards_it() {
         let env = env();
-        let mut w = SitlWorld::new(&env, Advance::Clock).unwrap();
         let cands = env.ugv_candidates(0);
         let grid = &env.campus().grid;
         // Far beyond the selectable candidate nearest to some far point: the step goes there.
