@@ -87,6 +87,14 @@ pub enum HeadSpec {
         /// `h → 2` layer for β.
         beta: DenseSpec,
     },
+    /// UAV Beta head whose deterministic heading is the circular mean
+    /// ([`Head::BetaCircularMean`]); what `agsc export` writes.
+    BetaCircularMean {
+        /// `h → 2` layer for α.
+        alpha: DenseSpec,
+        /// `h → 2` layer for β.
+        beta: DenseSpec,
+    },
     /// UGV categorical head: logits, identity activation.
     MaskedArgmax {
         /// `h → n` logits layer.
@@ -105,7 +113,7 @@ pub struct ActorSpec {
 
 impl ActorSpec {
     /// `obs_dim → hidden[0] → … (tanh)`, then `BetaMean` (UAV, two `h → 2` heads) or
-    /// `MaskedArgmax` (UGV, `h → ugv_actions`), PyTorch-initialised (ALGORITHMS.md §3.1).
+    /// `MaskedArgmax` (UGV, `h → ugv_actions`), PyTorch-initialised (docs/algorithms.md §3.1).
     pub fn random(
         kind: AgentKind,
         obs_dim: usize,
@@ -135,7 +143,9 @@ impl ActorSpec {
     pub fn layers(&self) -> Vec<&DenseSpec> {
         let mut v: Vec<&DenseSpec> = self.trunk.iter().collect();
         match &self.head {
-            HeadSpec::BetaMean { alpha, beta } => v.extend([alpha, beta]),
+            HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
+                v.extend([alpha, beta])
+            }
             HeadSpec::MaskedArgmax { logits } => v.push(logits),
         }
         v
@@ -261,10 +271,12 @@ impl BlobSpec {
             .map(|l| LayerBytes::new(l, precision))
             .collect::<Result<Vec<_>, _>>()?;
         let head_bytes = match &self.actor.head {
-            HeadSpec::BetaMean { alpha, beta } => vec![
-                LayerBytes::new(alpha, precision)?,
-                LayerBytes::new(beta, precision)?,
-            ],
+            HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
+                vec![
+                    LayerBytes::new(alpha, precision)?,
+                    LayerBytes::new(beta, precision)?,
+                ]
+            }
             HeadSpec::MaskedArgmax { logits } => vec![LayerBytes::new(logits, precision)?],
         };
         let mut trunk = Trunk::new();
@@ -274,6 +286,11 @@ impl BlobSpec {
         let small = |v: usize| u8::try_from(v).map_err(|_| BlobError::Malformed);
         let head = match (&self.actor.head, head_bytes.as_slice()) {
             (HeadSpec::BetaMean { alpha, .. }, [a, b]) => Head::BetaMean {
+                action_dim: small(alpha.out_dim)?,
+                alpha: a.layer(),
+                beta: b.layer(),
+            },
+            (HeadSpec::BetaCircularMean { alpha, .. }, [a, b]) => Head::BetaCircularMean {
                 action_dim: small(alpha.out_dim)?,
                 alpha: a.layer(),
                 beta: b.layer(),
@@ -338,7 +355,7 @@ impl BlobSpec {
         Ok(buf)
     }
 
-    /// A synthetic purdue-like scenario (frame and normalisers of `spec/ENV.md` §2.1, reference
+    /// A synthetic purdue-like scenario (frame and normalisers of `docs/environment.md` §2.1, reference
     /// profile, 2 UAVs + 2 UGVs, 100 pseudo-random PoIs, 10 UGV actions) with a random
     /// `316 → 150 → 150` actor for agent 0 (UAV) or agent 2 (UGV). UGV blobs get a synthetic
     /// 60-node road grid whose candidates are the nearest nodes by 1.3 × Euclidean distance; on

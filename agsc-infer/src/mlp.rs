@@ -22,7 +22,9 @@
 //! Every target uses the same layouts and the sums are exact, so every kernel — x86 SIMD
 //! ([`dot_i8`], `I8_LANES`-wide, `pmaddwd`), the Arm `smlad` assembly, the portable loops —
 //! computes the same integers. Tanh after an int8 layer is [`tanh_fast`] (≤ 1.2e-7 from
-//! `libm::tanhf`); f32 layers keep `libm::tanhf` so they match the trainer.
+//! `libm::tanhf`); f32 layers use `libm::tanhf` itself. (The trainer's hidden tanh is a rational
+//! approximation within 4e-7 of tanh, so f32 blob outputs agree with the trainer to about 1e-5,
+//! not bit for bit.)
 //!
 //! # Cost
 //!
@@ -1176,7 +1178,7 @@ fn dense_i8_on(
     }
 }
 
-/// Applies `activation` in place (`libm::tanhf`: the f32 layers, which match the trainer).
+/// Applies `activation` in place (`libm::tanhf`: the f32 layers).
 pub fn activate(activation: Activation, y: &mut [f32]) {
     match activation {
         Activation::Identity => {}
@@ -1257,6 +1259,66 @@ pub fn beta_mean(h_alpha: f32, h_beta: f32) -> f32 {
     let alpha = softplus(h_alpha) + 1.0;
     let beta = softplus(h_beta) + 1.0;
     (alpha / (alpha + beta)).clamp(0.0, 1.0)
+}
+
+/// Terms of the series summed by [`circular_mean_of_beta`]. The `n`-th term is at most
+/// `(2π)ⁿ/n!` in modulus: below `2e-9` from `n = 32` on, so 40 terms leave a truncation error far
+/// below the f32 rounding of the sum (≈ 1e-5 after the cancellation of terms up to ≈ 85).
+pub const CIRCULAR_TERMS: usize = 40;
+
+/// Below this resultant length `|E[exp(i·2π·a)]|` a heading distribution has no preferred
+/// direction (the uniform Beta(1, 1) has 0), its circular mean is ill-conditioned, and
+/// [`circular_mean_of_beta`] returns the Beta mean instead.
+pub const CIRCULAR_MIN_RESULTANT: f32 = 1e-3;
+
+/// Circular mean of a heading `a ~ Beta(α, β)` that means the angle `a·2π`: the direction of
+/// `E[exp(i·2π·a)]`, as a fraction of a turn in `[0, 1]`.
+///
+/// `E[exp(i·t·a)]` of a Beta variable is Kummer's function `M(α; α+β; i·t)`, summed here as its
+/// power series `Σₙ (α)ₙ/(α+β)ₙ · (i·t)ⁿ/n!` with a fixed number of terms
+/// ([`CIRCULAR_TERMS`]), so the cost is bounded and the result depends on nothing but `α` and
+/// `β`. The Beta mean `α/(α+β)` treats the interval as a line: a distribution with its mass
+/// near `0 ≡ 1` (east) has a mean near `½` (west). When the resultant length is below
+/// [`CIRCULAR_MIN_RESULTANT`] the Beta mean is returned. Non-finite inputs give a non-finite
+/// result.
+pub fn circular_mean_of_beta(alpha: f32, beta: f32) -> f32 {
+    circular_mean_and_resultant(alpha, beta).0
+}
+
+/// [`circular_mean_of_beta`] and the resultant length `R = |E[exp(i·2π·a)]|` ∈ [0, 1] it was
+/// taken from (1 for a point mass, 0 for the uniform distribution). An error `ε` in the
+/// distribution's parameters moves the direction by about `ε/R`: the heading of a broad
+/// distribution is as uncertain as the policy's preference for it.
+pub fn circular_mean_and_resultant(alpha: f32, beta: f32) -> (f32, f32) {
+    let t = core::f32::consts::TAU;
+    let (mut re, mut im) = (1.0f32, 0.0f32);
+    let (mut tr, mut ti) = (1.0f32, 0.0f32);
+    for n in 0..CIRCULAR_TERMS {
+        let n = n as f32;
+        let f = (alpha + n) / (alpha + beta + n) * (t / (n + 1.0));
+        // term ← term · i·f
+        let next_re = -ti * f;
+        ti = tr * f;
+        tr = next_re;
+        re += tr;
+        im += ti;
+    }
+    let mean = (alpha / (alpha + beta)).clamp(0.0, 1.0);
+    let resultant = libm::sqrtf(re * re + im * im);
+    if !resultant.is_finite() || !mean.is_finite() {
+        return (f32::NAN, f32::NAN);
+    }
+    if resultant < CIRCULAR_MIN_RESULTANT {
+        return (mean, resultant);
+    }
+    let turn = libm::atan2f(im, re) / t;
+    let turn = if turn < 0.0 { turn + 1.0 } else { turn };
+    (turn.clamp(0.0, 1.0), resultant.min(1.0))
+}
+
+/// [`circular_mean_of_beta`] with `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1`.
+pub fn beta_circular_mean(h_alpha: f32, h_beta: f32) -> f32 {
+    circular_mean_of_beta(softplus(h_alpha) + 1.0, softplus(h_beta) + 1.0)
 }
 
 /// Index of the largest `logits[j]` with `mask[j]`; ties go to the lowest index; `0` if every

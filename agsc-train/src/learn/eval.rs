@@ -1,4 +1,4 @@
-//! Evaluation of a trained run (ALGORITHMS.md §9): one deterministic episode (Beta mean,
+//! Evaluation of a trained run (docs/algorithms.md §9): one deterministic episode (Beta mean,
 //! masked argmax; §4 eval mode) whose actions can be saved as an action file that
 //! `agsc replay` reproduces exactly, plus N stochastic episodes (§4 run mode) on a separate
 //! RNG stream (decision on §11.A.7: evaluation never touches the training streams).
@@ -75,7 +75,7 @@ pub const MAX_EVAL_EPISODES: usize = 100_000;
 /// The deterministic episode plus `n` stochastic ones (seeded from `seed`).
 ///
 /// # Errors
-/// [`TrainError::Config`] for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
+/// [`TrainError::Config`](super::train::TrainError::Config) for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
 /// allocated), or a refused step as in [`episode`].
 pub fn evaluate(
     agents: &[Agent],

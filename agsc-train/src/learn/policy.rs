@@ -6,7 +6,7 @@
 //!
 //! | file | written | what |
 //! |---|---|---|
-//! | `best-policy.bin` | whenever a round's best training episode beats every earlier one | the reference's `model/train/best_model` (ALGORITHMS.md §9): actors at the end of the round whose best stochastic episode had the highest extrinsic return |
+//! | `best-policy.bin` | whenever a round's best training episode beats every earlier one | the reference's `model/train/best_model` (docs/algorithms.md §9): actors at the end of the round whose best stochastic episode had the highest extrinsic return |
 //! | `final-policy.bin` | at the end of training | the actors after the last update |
 //! | `checkpoint.bin` | every `checkpoint_every` updates | everything, for `--resume` |
 //!
@@ -15,7 +15,7 @@
 //! runs the final actors evaluate as well or better; `RESULTS.md`).
 //!
 //! # File format
-//! The checkpoint envelope (module [`checkpoint`](super::checkpoint)) with magic `b"AGSCPLCY"`:
+//! The checkpoint envelope (module [`checkpoint`]) with magic `b"AGSCPLCY"`:
 //! header, FNV-1a-64 checksum, then a postcard [`Snapshot`] whose configuration is TOML.
 
 use std::path::{Path, PathBuf};

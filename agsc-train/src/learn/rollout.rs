@@ -1,4 +1,4 @@
-//! Vectorised rollouts (ALGORITHMS.md §2, §4): E environments in lock-step, batched actor
+//! Vectorised rollouts (docs/algorithms.md §2, §4): E environments in lock-step, batched actor
 //! forward passes per agent, per-env seeded action sampling, and the fragment buffer the
 //! update reads.
 //!
@@ -95,7 +95,9 @@ pub fn actor_outputs(agents: &[Agent], envs: &[Env]) -> Vec<Vec<f32>> {
 
 /// Chooses env `e`'s actions from the actor outputs: stochastic (Beta samples clamped to
 /// `[1e-6, 1 − 1e-6]`, masked categorical samples) when `rng` is given, else deterministic
-/// (Beta mean, masked argmax; log-probs are then those of the chosen actions too).
+/// (heading: circular mean of its Beta, speed: Beta mean — `agsc_infer::mlp::
+/// beta_circular_mean` on the raw outputs, what the exported blobs fly; UGV: masked argmax; log-probs are then
+/// those of the chosen actions too).
 pub fn choose(
     agents: &[Agent],
     ys: &[Vec<f32>],
@@ -126,6 +128,12 @@ pub fn choose(
                                 .expect("α, β ≥ 1 are valid Beta parameters");
                             let v: f32 = d.sample(r);
                             v.clamp(BETA_SAMPLE_EPS, 1.0 - BETA_SAMPLE_EPS)
+                        }
+                        // The rule the exported blobs fly (`Head::BetaCircularMean`): the
+                        // heading's circular mean, the speed's Beta mean; one implementation.
+                        None if j == 0 => {
+                            let a = row.len() / 2;
+                            agsc_infer::mlp::beta_circular_mean(row[0], row[a])
                         }
                         None => ((al / (al + be)) as f32).clamp(0.0, 1.0),
                     };

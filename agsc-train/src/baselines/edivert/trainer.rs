@@ -1129,7 +1129,9 @@ impl EDivert {
                 if let Some(snap) = self.new_best.take() {
                     write_policy(&d.join(BEST_POLICY_FILE), &self.cfg, &snap)?;
                 }
-                if self.iterations % self.cfg.checkpoint_every == 0 || self.iterations == total {
+                if self.iterations.is_multiple_of(self.cfg.checkpoint_every)
+                    || self.iterations == total
+                {
                     self.save(d)?;
                 }
                 if self.iterations == total {
