@@ -19,8 +19,10 @@ use agsc_core::obs::{build_observation, PoiState, VehicleState, WorldView};
 use agsc_infer::host::{BlobSpec, SplitMix64};
 use agsc_infer::{Action, Policy, Scratch};
 
-/// Observations per blob.
-const CASES: usize = 6;
+/// Observations per blob. Five, not six: with the blob v3 circular-mean head the self-test
+/// binary (three embedded blobs, one of them f32 at 284 KB) no longer fit the 512 KiB FLASH
+/// region with six (overflowed by 1716 B); five leave 852 B free (523,436 of 524,288 B).
+const CASES: usize = 5;
 
 fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));

@@ -37,8 +37,8 @@ use agsc_infer::agent::mavlink::{
     calculate_crc, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MessageData,
 };
 use agsc_infer::agent::{
-    heading_from_yaw, AgentConfig, POI_CHUNK, TASK_SERVER_SYSID, TYPE_MASK_POSITION,
-    TYPE_MASK_VELOCITY,
+    heading_from_yaw, AgentConfig, AUTOPILOT_COMPID, POI_CHUNK, TASK_SERVER_COMPID,
+    TASK_SERVER_SYSID, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
 };
 use agsc_infer::host::{BlobSpec, SplitMix64};
 use agsc_infer::{Action, Policy, Scratch};
@@ -53,11 +53,17 @@ enum Expected {
     Position(f32, f32, [f64; 2]),
 }
 
+/// One MAVLink 2 frame from `sysid`: compid 1 (the autopilot) for a vehicle, the task server's
+/// own compid for sysid 250 (the agent ignores the task server under any other compid).
 fn frame(sysid: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
     let mut raw = MAVLinkV2MessageRaw::new();
     let header = MavHeader {
         system_id: u32::from(sysid),
-        component_id: 1,
+        component_id: if sysid == TASK_SERVER_SYSID {
+            TASK_SERVER_COMPID
+        } else {
+            AUTOPILOT_COMPID
+        },
         sequence: seq,
     };
     raw.serialize_message(header, msg);
@@ -83,7 +89,7 @@ fn poi_chunk(seq: u8, time_usec: u64, chunk: u16, data: &[f32; POI_CHUNK]) -> Ve
         0,
         seq,
         TASK_SERVER_SYSID,
-        1,
+        TASK_SERVER_COMPID,
         id[0],
         id[1],
         id[2],
