@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use agsc_core::metrics::Metrics;
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
-use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message as _};
 
 use super::autopilot::STREAMS;
 use super::world::{Advance, Fallback, Handled, Outgoing, SitlWorld};
@@ -971,6 +971,19 @@ fn decode_datagram(bytes: &[u8]) -> (Vec<(MavHeader, MavMessage)>, Vec<String>, 
     (d.msgs, d.errors, discarded)
 }
 
+/// Whether a link of `vehicle` takes `msg`. A GCS hears every vehicle from its own socket and
+/// sends each message to all of them (pymavlink's `udpin` and QGroundControl write to every peer
+/// they heard): as in a multi-vehicle PX4 SITL, where each socket is one autopilot, vehicle k's
+/// GCS link takes only what is not addressed to another vehicle, so a command is executed and
+/// acknowledged once, not once per vehicle. Offboard and TCP links take everything (routed by
+/// `target_system`, docs/mavlink.md).
+fn accepts(gcs: bool, vehicle: usize, msg: &MavMessage) -> bool {
+    match msg.target_system_id() {
+        Some(t) if gcs && t != 0 => usize::from(t) == vehicle + 1,
+        _ => true,
+    }
+}
+
 fn spawn_udp_reader(
     link: UdpLink,
     tx: Sender<Event>,
@@ -1033,6 +1046,9 @@ fn spawn_udp_reader(
                     }
                 }
                 for m in msgs {
+                    if !accepts(link.gcs, link.vehicle, &m.1) {
+                        continue;
+                    }
                     if tx.send(Event::Message(Box::new(m))).is_err() {
                         return;
                     }
@@ -1209,6 +1225,28 @@ mod tests {
             mavlink::write_v1_msg(&mut b, h, msg).unwrap();
         }
         b
+    }
+
+    #[test]
+    fn a_gcs_link_takes_only_its_vehicles_messages() {
+        use mavlink::dialects::common::{MavCmd, COMMAND_LONG_DATA};
+        let cmd = |target_system| {
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                target_system,
+                target_component: 1,
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                ..Default::default()
+            })
+        };
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        // Vehicle k = 2 (sysid 3): its GCS link drops a command for sysid 1, keeps its own,
+        // broadcasts and messages without a target; offboard links keep everything.
+        assert!(!accepts(true, 2, &cmd(1)));
+        assert!(accepts(true, 2, &cmd(3)));
+        assert!(accepts(true, 2, &cmd(0)));
+        assert!(accepts(true, 2, &hb));
+        assert!(accepts(false, 2, &cmd(1)));
+        assert!(accepts(false, 0, &cmd(4)));
     }
 
     #[test]
