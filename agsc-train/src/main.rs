@@ -141,8 +141,10 @@ enum Command {
         /// Policy blob (from `agsc export`).
         #[arg(long)]
         policy: PathBuf,
-        /// MAVLink address, e.g. `udpout:127.0.0.1:14540` (the vehicle's SITL port).
-        #[arg(long, default_value = "udpout:127.0.0.1:14540")]
+        /// MAVLink address: `udpin:127.0.0.1:14540` (default) listens where PX4 SITL's vehicle 0
+        /// (and `agsc sitl`'s uav1) sends first, 14540 + k for vehicle k; `udpout:127.0.0.1:PORT`
+        /// sends first to a vehicle's bound port (`agsc sitl --udp-base`, 14580 + k).
+        #[arg(long, default_value = "udpin:127.0.0.1:14540")]
         connect: String,
         /// Stop after this many slots (default: the scenario's episode length; 0 flies none).
         #[arg(long)]

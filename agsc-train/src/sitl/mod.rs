@@ -23,7 +23,7 @@
 //!     mode: Mode::Lockstep { slot_timeout: std::time::Duration::from_secs(30) },
 //!     ..SitlConfig::default()
 //! };
-//! let server = Server::bind(config, &env)?; // UDP 127.0.0.1:14540.. (one port per vehicle)
+//! let server = Server::bind(config, &env)?; // binds UDP 127.0.0.1:14580.., sends to 14540.., 14550
 //! let report = server.run(&mut env)?;       // blocks until the episode is over
 //! println!("lambda {}", report.episodes[0].metrics.lambda);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
