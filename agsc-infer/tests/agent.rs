@@ -9,7 +9,7 @@ use agsc_core::frame::NedFrame;
 use agsc_core::obs::{build_observation, PoiState, VehicleState, WorldView};
 use agsc_infer::agent::inbound::{Inbound, ID_DEBUG_FLOAT_ARRAY};
 use agsc_infer::agent::mavlink::dialects::common::{
-    MavMessage, MavType, ATTITUDE_DATA, BATTERY_STATUS_DATA, DEBUG_FLOAT_ARRAY_DATA,
+    MavMessage, MavModeFlag, MavType, ATTITUDE_DATA, BATTERY_STATUS_DATA, DEBUG_FLOAT_ARRAY_DATA,
     GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SYSTEM_TIME_DATA,
 };
 use agsc_infer::agent::mavlink::{
@@ -222,6 +222,9 @@ fn burst(policy: &Policy<'_>, w: &World, t: u32, omit: Omit) -> Vec<u8> {
             h,
             &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                 mavtype: MavType::MAV_TYPE_QUADROTOR,
+                // Disarmed, as the server boots (mavlink's `Default` is SAFETY_ARMED, the
+                // first flag, which the agent would take as "arming done").
+                base_mode: MavModeFlag::empty(),
                 ..Default::default()
             }),
         ));
@@ -1232,4 +1235,242 @@ fn fly_gives_up_when_nothing_arrives() {
     assert!(matches!(r, Err(FlyError::Idle(_))), "{r:?}");
     assert!(r.unwrap_err().to_string().contains("no MAVLink message"));
     assert!(t.elapsed() < Duration::from_secs(5));
+}
+
+/// Everything `poll` returns at `now_ms` (it is called until it returns `None`).
+fn poll_all(agent: &mut DefaultAgent<'_>, now_ms: u64) -> Vec<Outbound> {
+    let mut out = Vec::new();
+    while let Some(m) = agent.poll(now_ms) {
+        out.push(m);
+        assert!(out.len() < 16, "poll does not run dry at {now_ms} ms");
+    }
+    out
+}
+
+/// An agent that has decided slot 0 at 0 ms (and sent what `step` sends then).
+fn commanding_agent(bytes: &[u8]) -> (Box<DefaultAgent<'_>>, TestLink) {
+    let policy = Policy::from_bytes(bytes).expect("valid");
+    let mut agent = Box::new(
+        DefaultAgent::new(policy.clone(), AgentConfig::for_blob(policy.blob())).expect("fits"),
+    );
+    let mut link = new_link(64);
+    link.reader_mut()
+        .push(&burst(&policy, &exact_world(1), 0, Omit::default()));
+    assert_eq!(pump(&mut agent, &mut link, 0).len(), 1);
+    assert_eq!(agent.state(), AgentState::Commanding);
+    (agent, link)
+}
+
+/// Issue 15 item 4: the slot's setpoint goes out again every 100 ms from `poll`, identical to
+/// the decision, while the own position is at most 1 s old, and stops the moment it is older
+/// (the heartbeat goes on, `MAV_STATE_CRITICAL`); fresh telemetry resumes the stream.
+#[test]
+fn the_slot_setpoint_is_resent_at_10_hz_until_telemetry_goes_stale() {
+    let bytes = blob(AgentKind::Uav, Precision::Int8);
+    let (mut agent, mut link) = commanding_agent(&bytes);
+    let first = setpoints(&sent(&mut link));
+    assert_eq!(first.len(), 1, "step sends the decision once");
+    let decided = first[0].1.clone();
+    let mut times = Vec::new();
+    let mut beats = Vec::new();
+    for now in (10..=2500u64).step_by(10) {
+        for m in poll_all(&mut agent, now) {
+            match m {
+                Outbound::Setpoint(sp) => {
+                    assert_eq!(sp, decided, "the re-sent setpoint is the slot's decision");
+                    times.push(now);
+                }
+                Outbound::Heartbeat(h) => beats.push((now, h.system_status)),
+                Outbound::Command(_) => {}
+            }
+        }
+    }
+    // Telemetry arrived at 0 ms: 1000 ms old still counts, 1010 ms does not.
+    let expected: Vec<u64> = (1..=10).map(|i| i * 100).collect();
+    assert_eq!(times, expected);
+    assert_eq!(agent.state(), AgentState::TelemetryLost);
+    use agsc_infer::agent::mavlink::dialects::common::MavState;
+    assert_eq!(
+        beats,
+        [
+            (1000, MavState::MAV_STATE_ACTIVE),
+            (2000, MavState::MAV_STATE_CRITICAL)
+        ]
+    );
+    // 1 decision + 10 re-sends.
+    assert_eq!(agent.stats().setpoints_sent, 11);
+    // Own position again (no new slot yet): the same decision streams again.
+    let own = Inbound::LocalPosition {
+        time_boot_ms: 0,
+        ned: [-600.0, 800.0, -50.0],
+    };
+    assert!(agent.handle(&header(1, 1), &own, 2600).is_none());
+    let resumed: Vec<_> = poll_all(&mut agent, 2600)
+        .into_iter()
+        .filter(|m| matches!(m, Outbound::Setpoint(_)))
+        .collect();
+    assert_eq!(resumed, [Outbound::Setpoint(decided)]);
+}
+
+/// The `COMMAND_LONG`s in `msgs`: (command id, confirmation, param1..3, target).
+fn commands(msgs: &[Outbound]) -> Vec<(u16, u8, [f32; 3], (u8, u8))> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            Outbound::Command(c) => Some((
+                c.command as u16,
+                c.confirmation,
+                [c.param1, c.param2, c.param3],
+                (c.target_system, c.target_component),
+            )),
+            _ => None,
+        })
+        .collect()
+}
+
+const DO_SET_MODE: u16 = 176;
+const ARM_DISARM: u16 = 400;
+/// DO_SET_MODE for PX4 OFFBOARD: custom-mode flag, main mode 6, sub mode 0.
+const OFFBOARD: [f32; 3] = [1.0, 6.0, 0.0];
+const ARM: [f32; 3] = [1.0, 0.0, 0.0];
+
+/// Keeps the own telemetry fresh at `now_ms`.
+fn fresh(agent: &mut DefaultAgent<'_>, now_ms: u64) {
+    let own = Inbound::LocalPosition {
+        time_boot_ms: 0,
+        ned: [-600.0, 800.0, -50.0],
+    };
+    assert!(agent.handle(&header(1, 1), &own, now_ms).is_none());
+}
+
+fn ack(agent: &mut DefaultAgent<'_>, command: u16, result: u8, now_ms: u64) {
+    let m = Inbound::CommandAck { command, result };
+    assert!(agent.handle(&header(1, 1), &m, now_ms).is_none());
+}
+
+/// Issue 15 item 4: once setpoints stream, OFFBOARD (DO_SET_MODE) and arming go to the own
+/// autopilot as COMMAND_LONG, each repeated every 500 ms (confirmation counting the retries)
+/// until a COMMAND_ACK ACCEPTED or the autopilot's heartbeat shows it; a refusal is retried.
+#[test]
+fn offboard_and_arming_are_retried_until_acknowledged() {
+    use agsc_infer::agent::Request;
+    let bytes = blob(AgentKind::Uav, Precision::Int8);
+    let (mut agent, mut link) = commanding_agent(&bytes);
+    // `step` at 0 ms: the decision, the heartbeat, then both requests (first transmission).
+    let sent0: Vec<Outbound> = sent(&mut link)
+        .into_iter()
+        .filter_map(|(_, m)| match m {
+            MavMessage::COMMAND_LONG(c) => Some(Outbound::Command(c)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        commands(&sent0),
+        [
+            (DO_SET_MODE, 0, OFFBOARD, (1, 1)),
+            (ARM_DISARM, 0, ARM, (1, 1))
+        ]
+    );
+    // PX4 refuses OFFBOARD at first (MAV_RESULT_DENIED = 2); nothing answers the arming.
+    ack(&mut agent, DO_SET_MODE, 2, 50);
+    assert_eq!(
+        agent.requests(),
+        [
+            Request::Pending { attempts: 1 },
+            Request::Pending { attempts: 1 }
+        ]
+    );
+    assert!(
+        commands(&poll_all(&mut agent, 490)).is_empty(),
+        "not due yet"
+    );
+    assert_eq!(
+        commands(&poll_all(&mut agent, 500)),
+        [
+            (DO_SET_MODE, 1, OFFBOARD, (1, 1)),
+            (ARM_DISARM, 1, ARM, (1, 1))
+        ]
+    );
+    // Arming accepted; OFFBOARD still pending.
+    ack(&mut agent, ARM_DISARM, 0, 600);
+    fresh(&mut agent, 900);
+    assert_eq!(
+        commands(&poll_all(&mut agent, 1000)),
+        [(DO_SET_MODE, 2, OFFBOARD, (1, 1))]
+    );
+    // The autopilot's heartbeat shows OFFBOARD: done without an ACK.
+    let hb = Inbound::Heartbeat {
+        custom_mode: 6 << 16,
+        base_mode: 1 | 128,
+    };
+    assert!(agent.handle(&header(1, 1), &hb, 1100).is_none());
+    assert_eq!(agent.requests(), [Request::Done, Request::Done]);
+    fresh(&mut agent, 1400);
+    for now in (1500..=2400).step_by(100) {
+        assert!(commands(&poll_all(&mut agent, now)).is_empty(), "{now} ms");
+    }
+    assert_eq!(agent.stats().commands_sent, 5);
+    assert_eq!(agent.stats().commands_given_up, 0);
+    // Another vehicle's ACK or heartbeat changes nothing of ours.
+    let (mut agent, _link) = commanding_agent(&bytes);
+    ack(&mut agent, DO_SET_MODE, 0, 10);
+    let other = Inbound::CommandAck {
+        command: ARM_DISARM,
+        result: 0,
+    };
+    agent.handle(&header(2, 1), &other, 10);
+    let hb_other = Inbound::Heartbeat {
+        custom_mode: 6 << 16,
+        base_mode: 1 | 128,
+    };
+    agent.handle(&header(2, 1), &hb_other, 10);
+    assert_eq!(
+        agent.requests(),
+        [Request::Done, Request::Pending { attempts: 1 }]
+    );
+}
+
+/// A request refused (or unanswered) COMMAND_ATTEMPTS = 5 times is given up and counted; the
+/// setpoints keep streaming (the autopilot decides what they do).
+#[test]
+fn requests_refused_or_unanswered_five_times_are_given_up() {
+    use agsc_infer::agent::Request;
+    let bytes = blob(AgentKind::Uav, Precision::Int8);
+    let (mut agent, _link) = commanding_agent(&bytes);
+    let mut sent_cmds = vec![(DO_SET_MODE, 0), (ARM_DISARM, 0)];
+    // OFFBOARD denied after every attempt; arming never answered.
+    ack(&mut agent, DO_SET_MODE, 2, 10);
+    let mut streamed = 0;
+    for now in (100..=3000u64).step_by(100) {
+        fresh(&mut agent, now);
+        let out = poll_all(&mut agent, now);
+        streamed += out
+            .iter()
+            .filter(|m| matches!(m, Outbound::Setpoint(_)))
+            .count();
+        for (cmd, conf, _, _) in commands(&out) {
+            sent_cmds.push((cmd, conf));
+            if cmd == DO_SET_MODE {
+                ack(&mut agent, DO_SET_MODE, 2, now + 10);
+            }
+        }
+    }
+    let of = |c: u16| {
+        sent_cmds
+            .iter()
+            .filter(|(cmd, _)| *cmd == c)
+            .map(|(_, conf)| *conf)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(of(DO_SET_MODE), [0, 1, 2, 3, 4]);
+    assert_eq!(of(ARM_DISARM), [0, 1, 2, 3, 4]);
+    assert_eq!(
+        agent.requests(),
+        [
+            Request::GaveUp { result: Some(2) },
+            Request::GaveUp { result: None }
+        ]
+    );
+    assert_eq!(agent.stats().commands_sent, 10);
+    assert_eq!(agent.stats().commands_given_up, 2);
+    assert_eq!(streamed, 30, "the stream goes on at 10 Hz");
 }
