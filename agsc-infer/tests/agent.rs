@@ -1312,8 +1312,11 @@ fn the_slot_setpoint_is_resent_at_10_hz_until_telemetry_goes_stale() {
     assert_eq!(resumed, [Outbound::Setpoint(decided)]);
 }
 
-/// The `COMMAND_LONG`s in `msgs`: (command id, confirmation, param1..3, target).
-fn commands(msgs: &[Outbound]) -> Vec<(u16, u8, [f32; 3], (u8, u8))> {
+/// One sent `COMMAND_LONG`: (command id, confirmation, param1..3, (target system, component)).
+type Cmd = (u16, u8, [f32; 3], (u8, u8));
+
+/// The `COMMAND_LONG`s in `msgs`.
+fn commands(msgs: &[Outbound]) -> Vec<Cmd> {
     msgs.iter()
         .filter_map(|m| match m {
             Outbound::Command(c) => Some((
