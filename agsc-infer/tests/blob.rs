@@ -147,7 +147,10 @@ fn wrong_magic_and_version() {
     magic[..4].copy_from_slice(b"AGSD");
     reseal(&mut magic);
     assert_eq!(Policy::from_bytes(&magic), Err(BlobError::BadMagic));
-    for version in [0u8, 3, 0x7F] {
+    // Readable: 1..=FORMAT_VERSION (3 since the circular-mean head); 0 and anything newer
+    // are refused.
+    let newer = u8::try_from(agsc_core::blob::FORMAT_VERSION + 1).unwrap();
+    for version in [0u8, newer, 0x7F] {
         let mut v = good.clone();
         v[4] = version;
         reseal(&mut v);
