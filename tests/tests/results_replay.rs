@@ -64,3 +64,46 @@ fn committed_action_files_reproduce_their_evaluations() {
     // Shortest Path baselines on both campuses.
     assert!(checked >= 18, "only {checked} results replayed");
 }
+
+/// The finished runs of the learning-quality study (`results/learning-quality/<campus>/<run>/`,
+/// written by `agsc study`) replay their deterministic episode to its `eval.json`.
+#[test]
+fn committed_study_runs_reproduce_their_evaluations() {
+    let root = results_dir().join("learning-quality");
+    let mut checked = 0;
+    for (campus, name) in [(Campus::Purdue, "purdue"), (Campus::Ncsu, "ncsu")] {
+        let dir = root.join(name);
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        let mut env = load_env(campus, Profile::Reference, None).unwrap();
+        let sc = *env.scenario();
+        let mut runs: Vec<PathBuf> = entries.map(|e| e.unwrap().path()).collect();
+        runs.sort();
+        for run in runs {
+            let path = run.join("actions.csv");
+            let text = std::fs::read_to_string(run.join("eval.json"))
+                .unwrap_or_else(|e| panic!("{}: {e}", run.display()));
+            let eval: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!(eval["stochastic"].as_array().map(Vec::len), Some(50));
+            let file = read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
+            let m = replay(&mut env, &file, &path).unwrap().metrics;
+            for (key, got) in [
+                ("psi", m.psi),
+                ("sigma", m.sigma),
+                ("xi", m.xi),
+                ("kappa", m.kappa),
+                ("lambda", m.lambda),
+            ] {
+                let want = eval["deterministic"][key].as_f64().unwrap();
+                assert_eq!(got, want, "{}: {key}", path.display());
+            }
+            checked += 1;
+        }
+    }
+    assert!(
+        checked >= 1,
+        "no study run replayed under {}",
+        root.display()
+    );
+}
