@@ -947,34 +947,10 @@ pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), TrainError> 
 /// `> updates`, logged before an interruption and about to be redone), so the resumed log reads
 /// like an uninterrupted one. A missing log is fine; the rewrite is atomic.
 pub fn truncate_log(path: &Path, updates: u64) -> Result<(), TrainError> {
-    let io = |source| TrainError::Io {
+    super::rundir::truncate_jsonl(path, "update", updates).map_err(|source| TrainError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(io(e)),
-    };
-    let keep: Vec<&str> = text
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v.get("update").and_then(|u| u.as_u64()))
-                .is_some_and(|u| u <= updates)
-        })
-        .collect();
-    if keep.len() == text.lines().count() {
-        return Ok(());
-    }
-    let tmp = path.with_extension("jsonl.tmp");
-    let mut body = keep.join("\n");
-    if !body.is_empty() {
-        body.push('\n');
-    }
-    std::fs::write(&tmp, body).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    })
 }
 
 /// Result of `agsc bench train`.

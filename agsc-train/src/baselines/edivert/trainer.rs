@@ -1305,34 +1305,12 @@ pub fn prepare_run_dir(dir: &Path, cfg: &EDivertConfig) -> Result<(), EDivertErr
 /// Drops the log lines written after the checkpoint a run resumes from (iteration greater
 /// than `iterations`); atomic; a missing log is fine.
 pub(crate) fn truncate_log(path: &Path, iterations: u64) -> Result<(), EDivertError> {
-    let io = |source| EDivertError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(io(e)),
-    };
-    let keep: Vec<&str> = text
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v.get("iteration").and_then(|u| u.as_u64()))
-                .is_some_and(|u| u <= iterations)
-        })
-        .collect();
-    if keep.len() == text.lines().count() {
-        return Ok(());
-    }
-    let tmp = path.with_extension("jsonl.tmp");
-    let mut body = keep.join("\n");
-    if !body.is_empty() {
-        body.push('\n');
-    }
-    std::fs::write(&tmp, body).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    crate::learn::rundir::truncate_jsonl(path, "iteration", iterations).map_err(|source| {
+        EDivertError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    })
 }
 
 /// The environment of a configuration's campus (reference profile, built-in data).
