@@ -6,9 +6,13 @@
 //! * Self-test cases per blob: observations built with `agsc_core::obs::build_observation` (the
 //!   simulator's builder) from synthetic world states (random positions, headings, energies and
 //!   PoI data, seeded), UGV masks from the blob's road grid, and the actions the **host** runtime
-//!   computes for them. The firmware recomputes the actions and compares bit for bit.
+//!   computes for them — deterministic, and sampled with the vehicle's stream of episode seed
+//!   `case` (`agsc_infer::sample`), plus the stream's next draw after it. The firmware
+//!   recomputes the actions and compares bit for bit.
 //! * The blob the `fly` binary flies: `$AGSC_FIRMWARE_BLOB` if set (e.g. a trained, exported
-//!   policy), else the int8 UAV self-test blob.
+//!   policy), else the int8 UAV self-test blob; and its action rule, `fly.rule`: sampled with
+//!   episode seed `$AGSC_FIRMWARE_SAMPLE_SEED` if set, else deterministic (9 bytes: `u8` 0/1,
+//!   `u64` seed, little-endian).
 
 use std::env;
 use std::fs;
@@ -17,12 +21,15 @@ use std::path::{Path, PathBuf};
 use agsc_core::blob::{AgentKind, Precision};
 use agsc_core::obs::{build_observation, PoiState, VehicleState, WorldView};
 use agsc_infer::host::{BlobSpec, SplitMix64};
+use agsc_infer::sample::vehicle_rng;
 use agsc_infer::{Action, Policy, Scratch};
+use rand_core::RngCore;
 
-/// Observations per blob. Five, not six: with the blob v3 circular-mean head the self-test
-/// binary (three embedded blobs, one of them f32 at 284 KB) no longer fit the 512 KiB FLASH
-/// region with six (overflowed by 1716 B); five leave 852 B free (523,436 of 524,288 B).
-const CASES: usize = 5;
+/// Observations per blob. Three: the self-test binary (three embedded blobs, one of them f32 at
+/// 284 KB) must fit the 512 KiB FLASH region. Six fitted until the blob v3 circular-mean head,
+/// five until the sampled action rule (its Gamma, normal and categorical samplers overflowed it
+/// by 4144 B); each case costs ≈ 2.6 KB (two 316-float observations and the expected actions).
+const CASES: usize = 3;
 
 fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
@@ -31,6 +38,7 @@ fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=AGSC_FIRMWARE_BLOB");
+    println!("cargo:rerun-if-env-changed=AGSC_FIRMWARE_SAMPLE_SEED");
 
     let blobs = [
         ("uav_i8", AgentKind::Uav, Precision::Int8, 7u64),
@@ -56,12 +64,37 @@ fn main() {
         None => fs::read(out.join("uav_i8.agsc")).expect("read uav_i8.agsc"),
     };
     fs::write(out.join("fly.agsc"), fly).expect("write fly blob");
+    let mut rule = vec![0u8; 9];
+    // Unset or empty: deterministic.
+    if let Some(seed) = env::var_os("AGSC_FIRMWARE_SAMPLE_SEED").filter(|s| !s.is_empty()) {
+        let seed = seed
+            .to_str()
+            .and_then(|s| s.parse::<u64>().ok())
+            .unwrap_or_else(|| {
+                panic!("$AGSC_FIRMWARE_SAMPLE_SEED = {seed:?} is not an integer in 0..2^64")
+            });
+        rule[0] = 1;
+        rule[1..].copy_from_slice(&seed.to_le_bytes());
+    }
+    fs::write(out.join("fly.rule"), rule).expect("write fly rule");
+}
+
+/// An action as the self-test stores it: `u8` tag (0 UAV, 1 UGV), `u32, u32` (UAV: heading and
+/// speed bits; UGV: choice, 0).
+fn push_action(out: &mut Vec<u8>, action: Action) {
+    let (tag, a, b) = match action {
+        Action::Uav { heading, speed } => (0u8, heading.to_bits(), speed.to_bits()),
+        Action::Ugv { choice } => (1, u32::from(choice), 0),
+    };
+    out.push(tag);
+    out.extend_from_slice(&a.to_le_bytes());
+    out.extend_from_slice(&b.to_le_bytes());
 }
 
 /// `CASES` observations and the host runtime's actions for them, as two files:
 /// observations `u32 count`, then per case `obs_dim × f32`, `mask_len × u8`; actions per case
-/// `u8 tag` (0 UAV, 1 UGV), `u32, u32` (UAV: heading and speed bits; UGV: choice, 0). All
-/// little-endian. The same agent and seed give the same observations (the f32 and int8 UAV
+/// the deterministic action, the action sampled with `vehicle_rng(case, agent)` (each as in
+/// [`push_action`]) and that stream's next `u32`. All little-endian. The same agent and seed give the same observations (the f32 and int8 UAV
 /// blobs share theirs in flash).
 fn cases(bytes: &[u8], seed: u64) -> (Vec<u8>, Vec<u8>) {
     let policy = Policy::from_bytes(bytes).expect("valid blob");
@@ -126,17 +159,17 @@ fn cases(bytes: &[u8], seed: u64) -> (Vec<u8>, Vec<u8>) {
             road.fill_mask(usize::from(node), &mut mask).expect("mask");
         }
         let action = policy.act(&obs, &mask, &mut scratch).expect("host acts");
+        let mut stream = vehicle_rng(case as u64, me);
+        let sampled = policy
+            .sample(&obs, &mask, &mut scratch, &mut stream)
+            .expect("host samples");
         for v in &obs {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.extend(mask.iter().map(|&m| u8::from(m)));
-        let (tag, a, b) = match action {
-            Action::Uav { heading, speed } => (0u8, heading.to_bits(), speed.to_bits()),
-            Action::Ugv { choice } => (1, u32::from(choice), 0),
-        };
-        actions.push(tag);
-        actions.extend_from_slice(&a.to_le_bytes());
-        actions.extend_from_slice(&b.to_le_bytes());
+        push_action(&mut actions, action);
+        push_action(&mut actions, sampled);
+        actions.extend_from_slice(&stream.next_u32().to_le_bytes());
     }
     (out, actions)
 }

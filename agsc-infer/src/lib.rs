@@ -7,8 +7,12 @@
 //!   borrowing the weights in place. It never panics.
 //! * [`Scratch`] holds the activations; its capacity is a const generic so it can live on the
 //!   stack or in a `static`. [`Scratch::for_policy`] checks it against [`Policy::required_width`].
-//! * [`Policy::act`] runs the actor ([`mlp`]: f32 or int8 dense layers, tanh / ReLU) and the head:
-//!   the Beta mean `α/(α+β)` for a UAV, the masked argmax of the logits for a UGV.
+//! * [`Policy::act`] runs the actor ([`mlp`]: f32 or int8 dense layers, tanh / ReLU) and the head's
+//!   deterministic rule: for a UAV the heading's circular mean (or Beta mean, per blob head) and
+//!   the speed's Beta mean `α/(α+β)`, for a UGV the masked argmax of the logits.
+//! * [`Policy::sample`] draws the action from the same distributions instead, with a seeded
+//!   per-vehicle stream ([`sample`]; the same bits on every target), so a vehicle can fly the
+//!   trained distribution reproducibly. [`ActionRule`] picks one of the two.
 //!
 //! ```
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -74,6 +78,9 @@ pub mod agent;
 #[cfg(feature = "host")]
 pub mod host;
 pub mod mlp;
+pub mod sample;
+
+pub use sample::ActionRule;
 
 /// A deterministic action, before conversion to a vehicle command (`agsc-core`'s action codec).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -404,6 +411,62 @@ impl<'a> Policy<'a> {
                     choice: u8::try_from(choice).map_err(|_| InferError::NonFiniteOutput)?,
                 })
             }
+        }
+    }
+
+    /// Draws an action from the policy's distributions ([`sample`]): UAV — heading and speed
+    /// from their Betas (heading first); UGV — a masked-softmax candidate, `choice = 0` (stay)
+    /// when every candidate is masked. `rng` advances only when an action is returned.
+    /// Arguments and errors as [`Policy::act`].
+    pub fn sample<R: rand_core::RngCore, const W: usize>(
+        &self,
+        obs: &[f32],
+        mask: &[bool],
+        scratch: &mut Scratch<W>,
+        rng: &mut R,
+    ) -> Result<Action, InferError> {
+        if mask.len() != self.mask_len() {
+            return Err(InferError::MaskLength {
+                expected: self.mask_len(),
+                found: mask.len(),
+            });
+        }
+        let out = self.head_outputs(obs, scratch)?;
+        match self.blob.actor.head {
+            Head::BetaMean { action_dim, .. } | Head::BetaCircularMean { action_dim, .. } => {
+                let d = usize::from(action_dim);
+                let (ha, hb) = out.split_at(d);
+                if ha[..2].iter().chain(&hb[..2]).any(|v| !v.is_finite()) {
+                    return Err(InferError::NonFiniteOutput);
+                }
+                let mut draw = |k: usize| {
+                    sample::beta_from_head(ha[k], hb[k], rng).ok_or(InferError::NonFiniteOutput)
+                };
+                let heading = draw(0)?;
+                let speed = draw(1)?;
+                Ok(Action::Uav { heading, speed })
+            }
+            Head::MaskedArgmax { .. } => {
+                let choice = sample::masked_categorical(out, mask, rng)
+                    .ok_or(InferError::NonFiniteOutput)?;
+                Ok(Action::Ugv {
+                    choice: u8::try_from(choice).map_err(|_| InferError::NonFiniteOutput)?,
+                })
+            }
+        }
+    }
+
+    /// [`Policy::act`] when `rng` is `None`, [`Policy::sample`] with it otherwise.
+    pub fn decide<R: rand_core::RngCore, const W: usize>(
+        &self,
+        obs: &[f32],
+        mask: &[bool],
+        scratch: &mut Scratch<W>,
+        rng: Option<&mut R>,
+    ) -> Result<Action, InferError> {
+        match rng {
+            Some(r) => self.sample(obs, mask, scratch, r),
+            None => self.act(obs, mask, scratch),
         }
     }
 }

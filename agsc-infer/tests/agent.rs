@@ -20,7 +20,8 @@ use agsc_infer::agent::{
     TASK_SERVER_COMPID, TASK_SERVER_SYSID, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
 };
 use agsc_infer::host::{BlobSpec, SplitMix64};
-use agsc_infer::{Action, InferError, Policy, Scratch};
+use agsc_infer::sample::vehicle_rng;
+use agsc_infer::{Action, ActionRule, InferError, Policy, Scratch};
 use proptest::prelude::*;
 
 const TAU_MS: u32 = 10_000;
@@ -511,6 +512,47 @@ fn ugv_setpoint_is_the_chosen_grid_node() {
             moved > 0,
             "the random policy picks a non-stay candidate at least once"
         );
+    }
+}
+
+/// Under `ActionRule::Sampled`, each slot's action is `Policy::sample` on the simulator's
+/// observation (and mask) with the vehicle's stream, continued across slots — what
+/// `agsc_train::onboard` computes in-process for the same seed.
+#[test]
+fn sampled_rule_draws_from_the_vehicles_stream_one_decision_per_slot() {
+    for (kind, me, first_world) in [(AgentKind::Uav, 0usize, 100u64), (AgentKind::Ugv, 2, 300)] {
+        let bytes = blob(kind, Precision::Int8);
+        let policy = Policy::from_bytes(&bytes).expect("valid");
+        let seed = 41;
+        let config = AgentConfig {
+            rule: ActionRule::Sampled { seed },
+            ..AgentConfig::for_blob(policy.blob())
+        };
+        let mut agent = Box::new(DefaultAgent::new(policy.clone(), config).expect("fits"));
+        let mut stream = vehicle_rng(seed, me);
+        let mut scratch = Scratch::<316>::new();
+        let mut link = new_link(64);
+        let mut differs = 0;
+        for t in 0..8u32 {
+            let w = exact_world(first_world + u64::from(t));
+            link.reader_mut()
+                .push(&burst(&policy, &w, t, Omit::default()));
+            let decisions = pump(&mut agent, &mut link, 100 * u64::from(t));
+            assert_eq!(decisions.len(), 1, "{kind:?} slot {t}: one decision");
+            let obs = sim_observation(&policy, &w, None, 0..0);
+            let mask = agent.mask()[..policy.mask_len()].to_vec();
+            let want = policy
+                .sample(&obs, &mask, &mut scratch, &mut stream)
+                .expect("samples");
+            assert_eq!(decisions[0].action, Ok(want), "{kind:?} slot {t}");
+            let det = policy.act(&obs, &mask, &mut scratch).expect("acts");
+            differs += usize::from(det != want);
+        }
+        assert!(
+            differs > 0,
+            "{kind:?}: sampling never left the deterministic action"
+        );
+        assert_eq!(agent.stats().faults, 0);
     }
 }
 

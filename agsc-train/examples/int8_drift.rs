@@ -13,10 +13,12 @@
 //!    the int8 runtime is accurate enough.
 
 use agsc_core::blob::Precision;
+use agsc_infer::ActionRule;
 use agsc_infer::{Action, Policy};
-use agsc_train::export::{export_run, fly_episode, nudged_episode, PolicyScratch};
+use agsc_train::export::export_run;
 use agsc_train::learn::policy::{load, Which};
 use agsc_train::learn::train::template_env;
+use agsc_train::onboard::{fly_episode, nudged_episode, PolicyScratch};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -97,8 +99,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     // 2. Each runtime's own episode.
-    let lambda_f32 = fly_episode(&mut env, &f32_blobs, 0)?.0.lambda;
-    let lambda_int8 = fly_episode(&mut env, &int8_blobs, 0)?.0.lambda;
+    let lambda_f32 = fly_episode(&mut env, &f32_blobs, ActionRule::Deterministic)?
+        .metrics
+        .lambda;
+    let lambda_int8 = fly_episode(&mut env, &int8_blobs, ActionRule::Deterministic)?
+        .metrics
+        .lambda;
     println!(
         "lambda: f32 {lambda_f32:.4}, int8 {lambda_int8:.4} ({:+.2} %)",
         100.0 * (lambda_int8 / lambda_f32 - 1.0)

@@ -1,5 +1,5 @@
-//! Export of trained actors as policy blobs (the writer side of `agsc_core::blob`), and flying a
-//! deterministic episode in-process with the exported blobs, exactly as a vehicle would.
+//! Export of trained actors as policy blobs (the writer side of `agsc_core::blob`). Flying the
+//! exported blobs in-process is [`crate::onboard`].
 //!
 //! A blob carries everything a vehicle needs: the scenario id and dims, the observation
 //! normalisers, the campus frame and PoI positions, the actor's layers (f32, or int8 with
@@ -10,13 +10,12 @@
 use agsc_core::blob::{
     self, AgentId, AgentKind, BlobError, Conditions, Dims, ObsLayout as WireObs, Precision,
 };
-use agsc_core::metrics::Metrics;
 use agsc_core::Scenario;
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
-use agsc_infer::{Action, InferError, Policy, Scratch};
+use agsc_infer::InferError;
 
 use crate::learn::nets::{Activation, LayerExport};
-use crate::sim::{CampusData, Env, StepError};
+use crate::sim::{CampusData, StepError};
 
 /// Why an actor could not be exported or flown.
 #[derive(Debug, thiserror::Error)]
@@ -190,118 +189,6 @@ pub fn policy_blob(
     precision: Precision,
 ) -> Result<Vec<u8>, ExportError> {
     Ok(blob_spec(sc, campus, agent, layers)?.encode(precision)?)
-}
-
-/// Scratch wide enough for every actor of the default and swept scenarios (obs dim ≤ 1024).
-pub type PolicyScratch = Scratch<1024>;
-
-/// The environment action of a policy output.
-fn to_env(a: Action) -> ([f64; 2], usize) {
-    match a {
-        Action::Uav { heading, speed } => ([heading as f64, speed as f64], 0),
-        Action::Ugv { choice } => ([0.0; 2], choice as usize),
-    }
-}
-
-/// One deterministic step: every agent acts with its blob policy on its own observation (and
-/// UGVs on their mask), exactly as onboard. Fills `uav`/`ugv` with the chosen actions.
-pub fn policy_actions(
-    env: &Env,
-    policies: &[Policy<'_>],
-    scratch: &mut PolicyScratch,
-    uav: &mut [[f64; 2]],
-    ugv: &mut [usize],
-) -> Result<(), ExportError> {
-    let nu = env.scenario().num_uav;
-    for (k, p) in policies.iter().enumerate() {
-        let mask: &[bool] = if k < nu { &[] } else { env.mask(k - nu) };
-        let a = p
-            .act(env.observation(k), mask, scratch)
-            .map_err(|source| ExportError::Infer { agent: k, source })?;
-        let (ua, gc) = to_env(a);
-        if k < nu {
-            uav[k] = ua;
-        } else {
-            ugv[k - nu] = gc;
-        }
-    }
-    Ok(())
-}
-
-/// Flies one deterministic episode of `env` (after `reset(seed)`) with one blob per agent, in
-/// agent order. Returns the final metrics and per-agent returns.
-pub fn fly_episode(
-    env: &mut Env,
-    blobs: &[Vec<u8>],
-    seed: u64,
-) -> Result<(Metrics, Vec<f64>), ExportError> {
-    let sc = *env.scenario();
-    if blobs.len() != sc.num_agents() {
-        return Err(ExportError::Mismatch(format!(
-            "{} policies for {} agents",
-            blobs.len(),
-            sc.num_agents()
-        )));
-    }
-    let policies = blobs
-        .iter()
-        .enumerate()
-        .map(|(k, b)| {
-            Policy::from_bytes(b).map_err(|source| ExportError::Load { agent: k, source })
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    for (k, p) in policies.iter().enumerate() {
-        if p.obs_dim() != env.obs_dim() || p.blob().agent.index as usize != k {
-            return Err(ExportError::Mismatch(format!(
-                "blob {k} is for agent {} with obs dim {}, the environment's agent {k} has obs dim {}",
-                p.blob().agent.index,
-                p.obs_dim(),
-                env.obs_dim()
-            )));
-        }
-    }
-    let mut scratch = PolicyScratch::new();
-    let (mut uav, mut ugv) = (vec![[0.0; 2]; sc.num_uav], vec![0usize; sc.num_ugv]);
-    env.reset(seed);
-    while !env.done() {
-        policy_actions(env, &policies, &mut scratch, &mut uav, &mut ugv)?;
-        env.step(&uav, &ugv)?;
-    }
-    Ok((env.metrics(), env.returns().to_vec()))
-}
-
-/// How chaotic a deterministic episode is: [`fly_episode`]'s episode (after `reset(0)`) with
-/// every UAV action component moved by ±`delta` (signs from an xorshift sequence seeded by
-/// `seq`) and clamped to `[0, 1]`. Returns the final metrics.
-pub fn nudged_episode(
-    env: &mut Env,
-    policies: &[Policy<'_>],
-    delta: f64,
-    seq: u64,
-) -> Result<Metrics, ExportError> {
-    let sc = *env.scenario();
-    let mut state = 0x2545_F491_4F6C_DD1Du64 ^ (seq + 1);
-    let mut nudge = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        if state & 1 == 0 {
-            delta
-        } else {
-            -delta
-        }
-    };
-    let mut scratch = PolicyScratch::new();
-    let (mut uav, mut ugv) = (vec![[0.0; 2]; sc.num_uav], vec![0usize; sc.num_ugv]);
-    env.reset(0);
-    while !env.done() {
-        policy_actions(env, policies, &mut scratch, &mut uav, &mut ugv)?;
-        for a in uav.iter_mut().flatten() {
-            *a = (*a + nudge()).clamp(0.0, 1.0);
-        }
-        env.step(&uav, &ugv)?;
-    }
-    Ok(env.metrics())
 }
 
 /// A trained agent's actor as exported layers in the order [`blob_spec`] expects: the trunk, then

@@ -26,6 +26,7 @@ pub mod data;
 pub mod experiments;
 pub mod export;
 pub mod learn;
+pub mod onboard;
 pub mod scenario;
 pub mod sim;
 pub mod sitl;

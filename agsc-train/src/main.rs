@@ -97,14 +97,18 @@ enum Command {
         /// (best-policy.bin, the reference's "best model") or the latest checkpoint's.
         #[arg(long, value_enum, default_value_t = Which::Final)]
         policy: Which,
-        /// Who flies the deterministic episode: the trainer's networks, or the onboard runtime
-        /// on the f32 / int8 blobs `agsc export` writes (deterministic only: no stochastic
-        /// episodes, no --save-actions).
+        /// Who flies the episodes: the trainer's networks, or the onboard runtime on the f32 /
+        /// int8 blobs `agsc export` writes — then stochastic episode s is drawn by the onboard
+        /// sampler with seed s, as `agsc fly --sample-seed s` and the firmware draw.
         #[arg(long, value_enum, default_value_t = eval::Runtime::Trainer)]
         runtime: eval::Runtime,
         /// Stochastic episodes.
         #[arg(long, default_value_t = 10)]
         episodes: usize,
+        /// With --runtime f32|int8: report (and --save-actions) the episode the vehicles fly
+        /// with `agsc fly --sample-seed S` instead of the deterministic one.
+        #[arg(long)]
+        sample_seed: Option<u64>,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -152,6 +156,12 @@ enum Command {
         /// Give up when nothing arrives from the vehicle for this many seconds.
         #[arg(long, default_value_t = 30.0)]
         timeout: f64,
+        /// Sample each action from the policy's distribution with this episode seed instead of
+        /// the deterministic rule (every vehicle of the episode gets the same seed; vehicle k
+        /// draws from its own stream). A lockstep `agsc sitl` flight with seed s flies
+        /// `agsc eval --runtime f32 --episodes N`'s stochastic episode s.
+        #[arg(long)]
+        sample_seed: Option<u64>,
     },
     /// Studies: plan many runs from a study file, run them here or on Slurm, collect statistics.
     Study {
@@ -438,7 +448,13 @@ fn export(
     Ok(())
 }
 
-fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>, timeout: f64) -> Result<()> {
+fn fly(
+    policy: &std::path::Path,
+    connect: &str,
+    slots: Option<u32>,
+    timeout: f64,
+    sample_seed: Option<u64>,
+) -> Result<()> {
     use agsc_infer::agent::{udp, Agent, AgentConfig};
     let idle = Duration::try_from_secs_f64(timeout)
         .ok()
@@ -447,7 +463,13 @@ fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>, timeout: f64
     let bytes = std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
     let p = agsc_infer::Policy::from_bytes(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a valid policy blob: {e}", policy.display()))?;
-    let config = AgentConfig::for_blob(p.blob());
+    let config = AgentConfig {
+        rule: match sample_seed {
+            Some(seed) => agsc_infer::ActionRule::Sampled { seed },
+            None => agsc_infer::ActionRule::Deterministic,
+        },
+        ..AgentConfig::for_blob(p.blob())
+    };
     let slots = slots.unwrap_or(100);
     if slots == 0 {
         eprintln!("--slots 0: nothing to fly, no setpoint sent");
@@ -457,7 +479,11 @@ fn fly(policy: &std::path::Path, connect: &str, slots: Option<u32>, timeout: f64
         Agent::new(p, config).map_err(|e| anyhow::anyhow!("{}: {e:?}", policy.display()))?;
     let mut link =
         udp::UdpLink::connect(connect).with_context(|| format!("connecting {connect}"))?;
-    eprintln!("flying agent {} over {connect}", agent.system_id());
+    eprintln!(
+        "flying agent {} over {connect}, {:?}",
+        agent.system_id(),
+        config.rule
+    );
     let mut decided = 0u32;
     udp::fly(&mut agent, &mut link, idle, |d| {
         decided += 1;
@@ -624,10 +650,14 @@ fn run(cli: Cli) -> Result<()> {
             policy,
             runtime,
             episodes,
+            sample_seed,
             json,
             save_actions,
             scenario,
         } => {
+            if sample_seed.is_some() && runtime == eval::Runtime::Trainer {
+                anyhow::bail!("--sample-seed needs --runtime f32 or int8 (the onboard sampler)");
+            }
             let run = match (run, algo) {
                 (Some(run), _) => run,
                 (None, Some(AlgoOpt::EDivert)) => anyhow::bail!(
@@ -700,9 +730,6 @@ fn run(cli: Cli) -> Result<()> {
                     &scenario,
                 )?,
                 onboard => {
-                    if save_actions.is_some() {
-                        anyhow::bail!("--save-actions needs --runtime trainer");
-                    }
                     if !scenario.is_empty() {
                         anyhow::bail!("scenario overrides need --runtime trainer (the blobs fly the run's scenario)");
                     }
@@ -711,7 +738,14 @@ fn run(cli: Cli) -> Result<()> {
                     } else {
                         agsc_core::blob::Precision::Int8
                     };
-                    eval::eval_onboard(&run, policy, precision)?
+                    eval::eval_onboard(
+                        &run,
+                        policy,
+                        precision,
+                        episodes,
+                        sample_seed,
+                        save_actions.as_deref(),
+                    )?
                 }
             };
             if json {
@@ -803,7 +837,8 @@ fn run(cli: Cli) -> Result<()> {
             connect,
             slots,
             timeout,
-        } => fly(&policy, &connect, slots, timeout)?,
+            sample_seed,
+        } => fly(&policy, &connect, slots, timeout, sample_seed)?,
         Command::Bench {
             what:
                 BenchWhat::Env {

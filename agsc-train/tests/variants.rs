@@ -7,8 +7,9 @@ use std::path::PathBuf;
 
 use agsc_core::blob::Precision;
 use agsc_core::{Campus, Profile};
+use agsc_infer::ActionRule;
 use agsc_infer::{Action, Policy, Scratch};
-use agsc_train::export::{export_run, fly_episode};
+use agsc_train::export::export_run;
 use agsc_train::learn::bank::BankScratch;
 use agsc_train::learn::checkpoint::digest;
 use agsc_train::learn::config::{Algo, TrainConfig};
@@ -18,6 +19,7 @@ use agsc_train::learn::policy::{self, Which};
 use agsc_train::learn::ppo::explained_variance;
 use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
 use agsc_train::learn::train::{critic_union_states, template_env, union_states, Trainer};
+use agsc_train::onboard::fly_episode;
 use agsc_train::scenario::load_env;
 
 fn tiny(campus: Campus, algo: Algo) -> TrainConfig {
@@ -213,7 +215,9 @@ fn variants_train_evaluate_and_export() {
             assert_eq!(blobs.len(), 4, "{name}");
             let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
             let mut fly = env.clone();
-            let (m, _) = fly_episode(&mut fly, &bytes, 0).unwrap();
+            let m = fly_episode(&mut fly, &bytes, ActionRule::Deterministic)
+                .unwrap()
+                .metrics;
             assert!(m.lambda.is_finite());
             if precision == Precision::Int8 {
                 continue;

@@ -37,6 +37,24 @@ pub mod data {
         include_bytes!(concat!(env!("OUT_DIR"), "/ugv_i8.expected"));
     /// The blob the `fly` binary flies (`$AGSC_FIRMWARE_BLOB` at build time, else [`UAV_I8`]).
     pub static FLY: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/fly.agsc"));
+    /// The action rule the `fly` binaries use (`$AGSC_FIRMWARE_SAMPLE_SEED` at build time;
+    /// format: `build.rs`).
+    pub static FLY_RULE: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/fly.rule"));
+}
+
+/// Decodes [`data::FLY_RULE`]: `u8` 1 then a little-endian `u64` seed is
+/// [`ActionRule::Sampled`]; anything else is [`ActionRule::Deterministic`].
+pub fn fly_rule(bytes: &[u8]) -> agsc_infer::ActionRule {
+    match bytes {
+        [1, seed @ ..] if seed.len() == 8 => {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(seed);
+            agsc_infer::ActionRule::Sampled {
+                seed: u64::from_le_bytes(b),
+            }
+        }
+        _ => agsc_infer::ActionRule::Deterministic,
+    }
 }
 
 /// System clock of the mps2-an386 image (and of QEMU's model of it), Hz.
@@ -316,8 +334,21 @@ pub enum Expected {
     Ugv(u8),
 }
 
+/// What the host computed for one case.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ExpectedCase {
+    /// The deterministic action.
+    pub act: Expected,
+    /// The action sampled with `vehicle_rng(case, agent)`.
+    pub sampled: Expected,
+    /// That stream's next `u32` after the sample (checks the number of draws).
+    pub next_draw: u32,
+}
+
 /// Bytes of one expected action.
-const EXPECTED_LEN: usize = 9;
+const ACTION_LEN: usize = 9;
+/// Bytes of one [`ExpectedCase`].
+const EXPECTED_LEN: usize = 2 * ACTION_LEN + 4;
 
 impl<'a> Cases<'a> {
     /// Cases for a policy with `obs_dim` inputs and `mask_len` mask entries.
@@ -343,9 +374,9 @@ impl<'a> Cases<'a> {
         self.len() == 0
     }
 
-    /// Case `i`: fills `obs` and `mask`, returns the expected action (`None` if out of range or
+    /// Case `i`: fills `obs` and `mask`, returns the expected actions (`None` if out of range or
     /// the buffers are too short).
-    pub fn get(&self, i: usize, obs: &mut [f32], mask: &mut [bool]) -> Option<Expected> {
+    pub fn get(&self, i: usize, obs: &mut [f32], mask: &mut [bool]) -> Option<ExpectedCase> {
         let stride = 4 * self.obs_dim + self.mask_len;
         let start = 4 + i.checked_mul(stride)?;
         let c = self.obs.get(start..start + stride)?;
@@ -364,10 +395,15 @@ impl<'a> Cases<'a> {
             .expected
             .get(i * EXPECTED_LEN..(i + 1) * EXPECTED_LEN)?;
         let word = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        match e[0] {
-            0 => Some(Expected::Uav(word(&e[1..5]), word(&e[5..9]))),
-            _ => Some(Expected::Ugv(e[1])),
-        }
+        let action = |e: &[u8]| match e[0] {
+            0 => Expected::Uav(word(&e[1..5]), word(&e[5..9])),
+            _ => Expected::Ugv(e[1]),
+        };
+        Some(ExpectedCase {
+            act: action(&e[..ACTION_LEN]),
+            sampled: action(&e[ACTION_LEN..2 * ACTION_LEN]),
+            next_draw: word(&e[2 * ACTION_LEN..]),
+        })
     }
 }
 
@@ -403,16 +439,20 @@ pub mod flight {
             Ok(p) => p,
             Err(_) => fail("embedded blob rejected"),
         };
-        let config = AgentConfig::for_blob(policy.blob());
+        let config = AgentConfig {
+            rule: super::fly_rule(super::data::FLY_RULE),
+            ..AgentConfig::for_blob(policy.blob())
+        };
         let mut agent = match DefaultAgent::new(policy, config) {
             Ok(a) => a,
             Err(_) => fail("blob does not fit the agent (4 agents, 100 PoIs, width 316)"),
         };
         hprintln!(
-            "fly: agent {} (sysid {}), {:?}, {} B blob; MAVLink on UART0",
+            "fly: agent {} (sysid {}), {:?}, {:?}, {} B blob; MAVLink on UART0",
             agent.system_id() - 1,
             agent.system_id(),
             agent.policy().kind(),
+            agent.config().rule,
             blob.len()
         );
         let mut link = SerialLink::new(rx, tx);

@@ -1,5 +1,6 @@
 //! Self-test: runs the embedded policies on the embedded observations, prints the actions over
-//! semihosting and exits 0 only if every action is bit-identical to the host runtime's.
+//! semihosting and exits 0 only if every action — deterministic, and sampled with the case's
+//! stream — is bit-identical to the host runtime's.
 //! Also prints the cost of one forward (DWT cycles if modelled; SysTick ticks and calibrated
 //! instructions, exact under QEMU `-icount shift=0`) and the agent's memory.
 //!
@@ -13,7 +14,20 @@ use firmware_example::{data, Cases, Counters, Expected};
 use panic_semihosting as _;
 
 use agsc_infer::agent::DefaultAgent;
-use agsc_infer::{Action, Policy, Scratch};
+use agsc_infer::sample::vehicle_rng;
+use agsc_infer::{Action, InferError, Policy, Scratch};
+use rand_core::RngCore;
+
+/// The self-test's form of an action.
+fn expected_of(result: Option<&Result<Action, InferError>>) -> Option<Expected> {
+    match result {
+        Some(Ok(Action::Uav { heading, speed })) => {
+            Some(Expected::Uav(heading.to_bits(), speed.to_bits()))
+        }
+        Some(Ok(Action::Ugv { choice })) => Some(Expected::Ugv(*choice)),
+        _ => None,
+    }
+}
 
 /// Runs one blob's cases; returns (cases, mismatches).
 fn run(
@@ -45,14 +59,16 @@ fn run(
         let cost = counters.measure(|| {
             result = Some(policy.act(&obs[..dim], &mask[..n], &mut scratch));
         });
-        let got = match result {
-            Some(Ok(Action::Uav { heading, speed })) => {
-                Some(Expected::Uav(heading.to_bits(), speed.to_bits()))
-            }
-            Some(Ok(Action::Ugv { choice })) => Some(Expected::Ugv(choice)),
-            _ => None,
-        };
-        let ok = got == Some(expected);
+        let got = expected_of(result.as_ref());
+        let mut stream = vehicle_rng(i as u64, usize::from(policy.blob().agent.index));
+        let mut sampled = None;
+        let sample_cost = counters.measure(|| {
+            sampled = Some(policy.sample(&obs[..dim], &mask[..n], &mut scratch, &mut stream));
+        });
+        let sampled = expected_of(sampled.as_ref());
+        let sampled_ok =
+            sampled == Some(expected.sampled) && stream.next_u32() == expected.next_draw;
+        let ok = got == Some(expected.act) && sampled_ok;
         // The first layer skips the quads of the observation that are all zero.
         let quads = dim / 4;
         let nonzero = obs[..4 * quads]
@@ -76,6 +92,29 @@ fn run(
                 Some(Err(e)) => hprintln!("{} case {}: policy error: {}", name, i, e),
                 _ => hprintln!("{} case {}: wrong action kind", name, i),
             },
+        }
+        let verdict = if sampled_ok { "== host" } else { "!= HOST" };
+        match sampled {
+            Some(Expected::Uav(h, s)) => hprintln!(
+                "{} case {}: sampled heading {:08x} speed {:08x} {} | {} ticks ≈ {} instr",
+                name,
+                i,
+                h,
+                s,
+                verdict,
+                sample_cost.systick_ticks,
+                counters.instructions(sample_cost)
+            ),
+            Some(Expected::Ugv(c)) => hprintln!(
+                "{} case {}: sampled choice {} {} | {} ticks ≈ {} instr",
+                name,
+                i,
+                c,
+                verdict,
+                sample_cost.systick_ticks,
+                counters.instructions(sample_cost)
+            ),
+            None => hprintln!("{} case {}: sampling failed", name, i),
         }
     }
     (cases.len(), bad)

@@ -5,10 +5,12 @@ use std::sync::Arc;
 
 use agsc_core::blob::Precision;
 use agsc_core::{Campus, Scenario};
+use agsc_infer::ActionRule;
 use agsc_infer::{Action, Policy, Scratch};
 use agsc_train::bench::ActionRng;
-use agsc_train::export::{fly_episode, policy_blob};
+use agsc_train::export::policy_blob;
 use agsc_train::learn::nets::{ugv_actor, HeadNet, Network, UavActor};
+use agsc_train::onboard::fly_episode;
 use agsc_train::scenario::load_campus;
 use agsc_train::sim::{CampusData, Env};
 use dfdx::prelude::*;
@@ -198,10 +200,16 @@ fn exported_blobs_fly_a_whole_episode() {
     for campus in Campus::ALL {
         let s = setup(campus, 5);
         let mut env = Env::new(s.sc, s.data.clone()).unwrap();
-        let (mf, rf) = fly_episode(&mut env, &blobs(&s, Precision::F32), 0).unwrap();
-        let (mf2, _) = fly_episode(&mut env, &blobs(&s, Precision::F32), 0).unwrap();
+        let det = ActionRule::Deterministic;
+        let f = fly_episode(&mut env, &blobs(&s, Precision::F32), det).unwrap();
+        let (mf, rf) = (f.metrics, f.returns);
+        let mf2 = fly_episode(&mut env, &blobs(&s, Precision::F32), det)
+            .unwrap()
+            .metrics;
         assert_eq!(mf, mf2, "deterministic policies fly the same episode twice");
-        let (mq, _) = fly_episode(&mut env, &blobs(&s, Precision::Int8), 0).unwrap();
+        let mq = fly_episode(&mut env, &blobs(&s, Precision::Int8), det)
+            .unwrap()
+            .metrics;
         eprintln!(
             "{campus:?}: f32 λ = {:.6}, int8 λ = {:.6}, returns {rf:?}",
             mf.lambda, mq.lambda
@@ -216,6 +224,58 @@ fn exported_blobs_fly_a_whole_episode() {
         // Wrong agent order is refused, not flown.
         let mut wrong = blobs(&s, Precision::F32);
         wrong.swap(0, 2);
-        assert!(fly_episode(&mut env, &wrong, 0).is_err());
+        assert!(fly_episode(&mut env, &wrong, det).is_err());
+    }
+}
+
+/// The sampled rule in-process: one seed, one episode (the same actions and metrics twice);
+/// another seed, another episode; the actions replay to the same metrics through `agsc replay`'s
+/// path (written as an action file and parsed back); and the evaluation protocol's sampled
+/// episode `s` is the episode flown with seed `s`.
+#[test]
+fn sampled_blobs_fly_reproducible_replayable_episodes() {
+    use agsc_train::onboard::{evaluate, fly_episode};
+    use agsc_train::sim::replay::{format_action_file, parse_action_file, replay};
+    let s = setup(Campus::Purdue, 5);
+    let mut env = Env::new(s.sc, s.data.clone()).unwrap();
+    for precision in [Precision::F32, Precision::Int8] {
+        let b = blobs(&s, precision);
+        let fly = |env: &mut Env, rule| fly_episode(env, &b, rule).unwrap();
+        let a = fly(&mut env, ActionRule::Sampled { seed: 7 });
+        let again = fly(&mut env, ActionRule::Sampled { seed: 7 });
+        assert_eq!(
+            a.actions, again.actions,
+            "{precision:?}: one seed, one episode"
+        );
+        assert_eq!(a.metrics, again.metrics);
+        let other = fly(&mut env, ActionRule::Sampled { seed: 8 });
+        assert_ne!(
+            a.actions, other.actions,
+            "{precision:?}: seeds 7 and 8 fly the same"
+        );
+        let det = fly(&mut env, ActionRule::Deterministic);
+        assert_ne!(
+            a.actions, det.actions,
+            "{precision:?}: sampling changed nothing"
+        );
+        let text = format_action_file(&a.actions);
+        let path = std::path::Path::new("sampled.csv");
+        let (nu, ng) = (s.sc.num_uav, s.sc.num_ugv);
+        let parsed = parse_action_file(&text, path, nu, ng, s.sc.num_slots).unwrap();
+        let mut r = env.clone();
+        let out = replay(&mut r, &parsed, path).unwrap();
+        assert_eq!(
+            out.metrics, a.metrics,
+            "{precision:?}: the sampled episode replays"
+        );
+        assert_eq!(out.returns, a.returns);
+        let e = evaluate(&mut env, &b, 3).unwrap();
+        assert_eq!(e.deterministic.metrics, det.metrics);
+        assert_eq!(e.sampled.len(), 3);
+        let s2 = fly(&mut env, ActionRule::Sampled { seed: 2 });
+        assert_eq!(
+            e.sampled[2], s2.metrics,
+            "{precision:?}: sampled episode 2 = seed 2"
+        );
     }
 }

@@ -17,11 +17,12 @@ use std::path::{Path, PathBuf};
 use agsc_core::blob::Precision;
 use agsc_core::Campus;
 use agsc_infer::{Action, Policy, Scratch};
-use agsc_train::export::{export_run, nudged_episode};
+use agsc_train::export::export_run;
 use agsc_train::learn::eval::eval_onboard;
 use agsc_train::learn::policy::{self, Which};
 use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
 use agsc_train::learn::train::template_env;
+use agsc_train::onboard::nudged_episode;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -116,7 +117,11 @@ fn trained_policies_run_the_same_onboard() {
             }
         }
         assert!(uav_rows + ugv_rows >= 1000);
-        let lam = |precision| eval_onboard(&dir, Which::Final, precision).unwrap().lambda;
+        let lam = |precision| {
+            eval_onboard(&dir, Which::Final, precision, 0, None, None)
+                .unwrap()
+                .lambda
+        };
         let (lam_f32, lam_i8) = (lam(Precision::F32), lam(Precision::Int8));
         let lam_rel = (lam_i8 - lam_f32).abs() / lam_f32;
         let delta = 2.0 * sum_i8 / uav_rows as f64;

@@ -79,7 +79,8 @@ use mavlink::dialects::common::{
 };
 use mavlink::MavHeader;
 
-use crate::{Action, InferError, Policy, Scratch};
+use crate::sample::{self, Pcg32};
+use crate::{Action, ActionRule, InferError, Policy, Scratch};
 
 pub mod inbound;
 mod link;
@@ -120,6 +121,10 @@ pub struct AgentConfig {
     pub heartbeat_period_ms: u64,
     /// Local NED frame of the telemetry (the campus corner in `docs/mavlink.md`).
     pub ned: NedFrame,
+    /// Deterministic, or sampled with this vehicle's stream of an episode seed
+    /// ([`crate::sample`]): one draw sequence per decided slot, so a lockstep flight with seed
+    /// `s` flies `agsc eval --runtime f32`'s sampled episode `s`.
+    pub rule: ActionRule,
 }
 
 impl AgentConfig {
@@ -147,6 +152,7 @@ impl AgentConfig {
             telemetry_timeout_ms: 1000,
             heartbeat_period_ms: 1000,
             ned: NedFrame::CAMPUS_CORNER,
+            rule: ActionRule::Deterministic,
         }
     }
 }
@@ -400,6 +406,8 @@ pub struct Agent<'a, const A: usize, const P: usize, const W: usize> {
     obs: [f32; W],
     mask: [bool; MAX_UGV_ACTIONS],
     scratch: Scratch<W>,
+    /// The vehicle's stream under [`ActionRule::Sampled`].
+    rng: Option<Pcg32>,
 }
 
 impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
@@ -427,9 +435,10 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                 capacity: W,
             });
         }
+        let me = usize::from(blob.agent.index);
         Ok(Agent {
             params: blob.obs_params(),
-            me: usize::from(blob.agent.index),
+            me,
             policy,
             config,
             num_uav,
@@ -451,6 +460,10 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
             obs: [0.0; W],
             mask: [false; MAX_UGV_ACTIONS],
             scratch: Scratch::new(),
+            rng: match config.rule {
+                ActionRule::Deterministic => None,
+                ActionRule::Sampled { seed } => Some(sample::vehicle_rng(seed, me)),
+            },
         })
     }
 
@@ -972,7 +985,12 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                         expected: dim,
                         found: 0,
                     }),
-                    Ok(()) => self.policy.act(&self.obs[..dim], &[], &mut self.scratch),
+                    Ok(()) => self.policy.decide(
+                        &self.obs[..dim],
+                        &[],
+                        &mut self.scratch,
+                        self.rng.as_mut(),
+                    ),
                 };
                 let setpoint = match action {
                     Ok(Action::Uav { heading, speed }) => contract::uav_velocity_setpoint(
@@ -1008,9 +1026,12 @@ impl<'a, const A: usize, const P: usize, const W: usize> Agent<'a, A, P, W> {
                         expected: dim,
                         found: 0,
                     }),
-                    Ok(()) => self
-                        .policy
-                        .act(&self.obs[..dim], &self.mask[..n], &mut self.scratch),
+                    Ok(()) => self.policy.decide(
+                        &self.obs[..dim],
+                        &self.mask[..n],
+                        &mut self.scratch,
+                        self.rng.as_mut(),
+                    ),
                 };
                 let choice = match action {
                     Ok(Action::Ugv { choice }) => usize::from(choice),

@@ -195,6 +195,7 @@ fn report(env: &Env, lambdas: &[f64]) -> EvalReport {
     let (lambda_mean, lambda_std) = stats(lambdas);
     EvalReport {
         campus: env.scenario().campus.name(),
+        sample_seed: None,
         psi: m.psi,
         sigma: m.sigma,
         xi: m.xi,

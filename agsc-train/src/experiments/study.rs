@@ -42,8 +42,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{io_err, write_atomic, StudyError};
@@ -51,7 +49,6 @@ use crate::baselines::edivert::config::{EDivertConfig, ALGO_NAME as EDIVERT_ALGO
 use crate::baselines::edivert::{self};
 use crate::baselines::ga::GaConfig;
 use crate::baselines::Baseline;
-use crate::learn::agent::mix_seed;
 use crate::learn::checkpoint::{self, CHECKPOINT_FILE};
 use crate::learn::config::{Algo, TrainConfig};
 use crate::learn::policy::{self, Which, FINAL_POLICY_FILE};
@@ -783,8 +780,9 @@ pub struct JobEval {
 }
 
 /// Evaluates a trained run with the study's protocol, writes `eval.json` and the deterministic
-/// episode's `actions.csv`. The episodes and their seeds are those of `agsc eval` (deterministic
-/// episode from reset seed 0, stochastic episode `i` from reset seed `i + 1` on stream `i`).
+/// episode's `actions.csv`. The episodes are those of `agsc eval --runtime f32`
+/// ([`crate::onboard::evaluate`]): the exported f32 blobs flown by the onboard runtime,
+/// deterministically and with sample seeds `0..episodes` — what the vehicles fly.
 ///
 /// # Errors
 /// A missing or corrupt policy, or an unwritable file.
@@ -798,19 +796,24 @@ pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, Stud
             which = Which::Checkpoint;
         }
     }
+    // What the vehicles fly: the f32 blobs `agsc export` writes, flown by the onboard runtime;
+    // stochastic episode s is the one drawn with sample seed s (`agsc fly --sample-seed s`).
     let rp = policy::load(run, which)?;
     let mut env = train::template_env(&rp.cfg)?;
-    let actions = crate::learn::eval::episode(&rp.agents, &mut env, 0, None)
-        .map_err(train::TrainError::from)?;
-    let deterministic = MetricSet::of(&env.metrics());
-    let mut stochastic = Vec::with_capacity(protocol.episodes);
-    for ep in 0..protocol.episodes {
-        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(rp.cfg.seed, 2022));
-        rng.set_stream(ep as u64);
-        crate::learn::eval::episode(&rp.agents, &mut env, ep as u64 + 1, Some(&mut rng))
-            .map_err(train::TrainError::from)?;
-        stochastic.push(MetricSet::of(&env.metrics()));
-    }
+    let blobs: Vec<Vec<u8>> =
+        crate::export::export_run(run, which, None, agsc_core::blob::Precision::F32)?
+            .into_iter()
+            .map(|b| b.bytes)
+            .collect();
+    let flown = crate::onboard::evaluate(&mut env, &blobs, protocol.episodes).map_err(|e| {
+        StudyError::Train(train::TrainError::Mismatch(format!(
+            "{}: {e}",
+            run.display()
+        )))
+    })?;
+    let actions = flown.deterministic.actions;
+    let deterministic = MetricSet::of(&flown.deterministic.metrics);
+    let stochastic = flown.sampled.iter().map(MetricSet::of).collect();
     let out = JobEval {
         policy: protocol.policy.clone(),
         deterministic,

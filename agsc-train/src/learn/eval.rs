@@ -11,13 +11,17 @@ use super::agent::{mix_seed, Agent};
 use super::rollout::{actor_outputs, choose, EnvActions};
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::{Env, StepError};
+use agsc_infer::ActionRule;
 
 /// What `agsc eval --json` prints.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     /// Campus name.
     pub campus: &'static str,
-    /// ψ of the deterministic episode.
+    /// The headline episode's sample seed (`agsc eval --sample-seed`); null: deterministic.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sample_seed: Option<u64>,
+    /// ψ of the headline episode (the deterministic one unless `sample_seed`).
     pub psi: f64,
     /// σ.
     pub sigma: f64,
@@ -83,12 +87,7 @@ pub fn evaluate(
     n: usize,
     seed: u64,
 ) -> Result<(EvalReport, ActionFile), super::train::TrainError> {
-    if n > MAX_EVAL_EPISODES {
-        return Err(super::config::ConfigError::Invalid(format!(
-            "--episodes {n} is above the limit of {MAX_EVAL_EPISODES} stochastic episodes"
-        ))
-        .into());
-    }
+    check_episodes(n)?;
     let mut env = template.clone();
     let file = episode(agents, &mut env, 0, None)?;
     let m = env.metrics();
@@ -101,11 +100,11 @@ pub fn evaluate(
         episode(agents, &mut env, ep as u64 + 1, Some(&mut rng))?;
         lambdas.push(env.metrics().lambda);
     }
-    let mean = lambdas.iter().sum::<f64>() / n.max(1) as f64;
-    let var = lambdas.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
+    let (lambda_mean, lambda_std) = mean_std(&lambdas);
     Ok((
         EvalReport {
             campus: template.scenario().campus.name(),
+            sample_seed: None,
             psi: m.psi,
             sigma: m.sigma,
             xi: m.xi,
@@ -113,8 +112,8 @@ pub fn evaluate(
             lambda: m.lambda,
             returns,
             episodes: n,
-            lambda_mean: (n > 0).then_some(mean),
-            lambda_std: (n > 1).then_some(var.sqrt()),
+            lambda_mean,
+            lambda_std,
         },
         file,
     ))
@@ -167,12 +166,7 @@ pub fn eval_run_dir_with(
     let env = super::train::template_env(&cfg)?;
     let (report, file) = evaluate(&run.agents, &env, episodes, run.cfg.seed)?;
     if let Some(p) = save_actions {
-        std::fs::write(p, crate::sim::replay::format_action_file(&file)).map_err(|source| {
-            TrainError::Io {
-                path: p.to_path_buf(),
-                source,
-            }
-        })?;
+        write_actions(p, &file)?;
     }
     Ok(report)
 }
@@ -180,17 +174,22 @@ pub fn eval_run_dir_with(
 /// Which implementation flies the actors in `agsc eval`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Runtime {
-    /// The trainer's networks (and the stochastic episodes).
+    /// The trainer's networks; stochastic episodes drawn with the trainer's samplers.
     Trainer,
-    /// The onboard runtime (`agsc-infer`) on f32 policy blobs, as `agsc export --format f32`.
+    /// The onboard runtime (`agsc-infer`) on f32 policy blobs, as `agsc export --format f32`;
+    /// stochastic episodes drawn by the onboard sampler with seeds 0, 1, … (what the vehicles
+    /// fly with `--sample-seed`).
     F32,
     /// The onboard runtime on int8 policy blobs, as `agsc export --format int8`.
     Int8,
 }
 
-/// The deterministic episode flown by the onboard runtime on the blobs `agsc export` would
-/// write for the actors `which` of the run in `dir`: what the vehicles will fly. The runtime is
-/// deterministic, so the report has no stochastic episodes.
+/// The episodes the vehicles fly, flown by the onboard runtime on the blobs `agsc export` would
+/// write for the actors `which` of the run in `dir` ([`crate::onboard::evaluate`]): the
+/// deterministic episode, and `episodes` sampled ones with seeds `0..episodes` — episode `s` is
+/// what the vehicles fly with `--sample-seed s`. The report's headline episode (ψ … λ, returns,
+/// the actions written to `save_actions`) is the deterministic one, or with `sample_seed` the
+/// episode sampled with that seed.
 ///
 /// # Errors
 /// As [`eval_run_dir`], or an export failure.
@@ -198,24 +197,67 @@ pub fn eval_onboard(
     dir: &std::path::Path,
     which: super::policy::Which,
     precision: agsc_core::blob::Precision,
+    episodes: usize,
+    sample_seed: Option<u64>,
+    save_actions: Option<&std::path::Path>,
 ) -> Result<EvalReport, super::train::TrainError> {
     use super::train::TrainError;
+    check_episodes(episodes)?;
     let blobs = crate::export::export_run(dir, which, None, precision)?;
     let run = super::policy::load(dir, which)?;
     let mut env = super::train::template_env(&run.cfg)?;
     let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
-    let (m, returns) = crate::export::fly_episode(&mut env, &bytes, 0)
-        .map_err(|e| TrainError::Mismatch(format!("{}: {e}", run.path.display())))?;
+    let mismatch = |e| TrainError::Mismatch(format!("{}: {e}", run.path.display()));
+    let mut e = crate::onboard::evaluate(&mut env, &bytes, episodes).map_err(mismatch)?;
+    if let Some(seed) = sample_seed {
+        let policies = crate::onboard::load_policies(&env, &bytes).map_err(mismatch)?;
+        e.deterministic = crate::onboard::fly(&mut env, &policies, ActionRule::Sampled { seed })
+            .map_err(mismatch)?;
+    }
+    if let Some(p) = save_actions {
+        write_actions(p, &e.deterministic.actions)?;
+    }
+    let lambdas: Vec<f64> = e.sampled.iter().map(|m| m.lambda).collect();
+    let (lambda_mean, lambda_std) = mean_std(&lambdas);
+    let m = e.deterministic.metrics;
     Ok(EvalReport {
         campus: env.scenario().campus.name(),
+        sample_seed,
         psi: m.psi,
         sigma: m.sigma,
         xi: m.xi,
         kappa: m.kappa,
         lambda: m.lambda,
-        returns,
-        episodes: 0,
-        lambda_mean: None,
-        lambda_std: None,
+        returns: e.deterministic.returns,
+        episodes,
+        lambda_mean,
+        lambda_std,
+    })
+}
+
+/// Mean and unbiased standard deviation (`None` for fewer than 1 / 2 values).
+fn mean_std(xs: &[f64]) -> (Option<f64>, Option<f64>) {
+    let n = xs.len();
+    let mean = xs.iter().sum::<f64>() / n.max(1) as f64;
+    let var = xs.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
+    ((n > 0).then_some(mean), (n > 1).then_some(var.sqrt()))
+}
+
+fn check_episodes(n: usize) -> Result<(), super::train::TrainError> {
+    if n > MAX_EVAL_EPISODES {
+        return Err(super::config::ConfigError::Invalid(format!(
+            "--episodes {n} is above the limit of {MAX_EVAL_EPISODES} stochastic episodes"
+        ))
+        .into());
+    }
+    Ok(())
+}
+
+fn write_actions(p: &std::path::Path, file: &ActionFile) -> Result<(), super::train::TrainError> {
+    std::fs::write(p, crate::sim::replay::format_action_file(file)).map_err(|source| {
+        super::train::TrainError::Io {
+            path: p.to_path_buf(),
+            source,
+        }
     })
 }

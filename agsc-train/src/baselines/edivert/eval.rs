@@ -203,6 +203,7 @@ impl Actors {
         Ok((
             EvalReport {
                 campus: template.scenario().campus.name(),
+                sample_seed: None,
                 psi: m.psi,
                 sigma: m.sigma,
                 xi: m.xi,
