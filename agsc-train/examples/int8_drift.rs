@@ -16,9 +16,8 @@ use agsc_core::blob::Precision;
 use agsc_infer::ActionRule;
 use agsc_infer::{Action, Policy};
 use agsc_train::export::export_run;
-use agsc_train::learn::policy::{load, Which};
-use agsc_train::learn::train::template_env;
 use agsc_train::onboard::{fly_episode, nudged_episode, PolicyScratch};
+use agsc_train::run::{load, Which};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -29,8 +28,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some("final") => Which::Final,
         Some(other) => return Err(format!("unknown policy {other}").into()),
     };
+    let run = load(&dir, which)?;
     let blobs = |precision| -> Result<Vec<Vec<u8>>, Box<dyn std::error::Error>> {
-        let exported = export_run(&dir, which, None, precision)?;
+        let exported = export_run(&run, None, precision)?;
         Ok(exported.into_iter().map(|b| b.bytes).collect())
     };
     let (f32_blobs, int8_blobs) = (blobs(Precision::F32)?, blobs(Precision::Int8)?);
@@ -42,7 +42,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .iter()
         .map(|b| Policy::from_bytes(b))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut env = template_env(&load(&dir, which)?.cfg)?;
+    let mut env = run.env.clone();
     let nu = env.scenario().num_uav;
     let mut scratch = PolicyScratch::new();
 

@@ -15,6 +15,7 @@ use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
 use agsc_infer::InferError;
 
 use crate::learn::nets::{Activation, LayerExport};
+use crate::run::{RunError, TrainedRun};
 use crate::sim::{CampusData, StepError};
 
 /// Why an actor could not be exported or flown.
@@ -267,24 +268,25 @@ pub struct ExportedBlob {
     pub bytes: Vec<u8>,
 }
 
-/// Blobs of the agents `agents` (all if `None`) of the run in `dir`, from its actors `policy`
-/// (`best-policy.bin`, `final-policy.bin` or `checkpoint.bin`).
+/// Blobs of the agents `agents` (all if `None`) of a loaded run ([`crate::run::load()`], from its
+/// actors `best-policy.bin`, `final-policy.bin` or `checkpoint.bin`), for the run's scenario and
+/// campus.
+///
+/// # Errors
+/// [`RunError::Mismatch`] for an agent the run does not have, or actors that do not export
+/// (naming the run's file).
 pub fn export_run(
-    dir: &std::path::Path,
-    policy: crate::learn::policy::Which,
+    run: &TrainedRun,
     agents: Option<usize>,
     precision: Precision,
-) -> Result<Vec<ExportedBlob>, crate::learn::train::TrainError> {
-    use crate::learn::train::TrainError;
-    let run = crate::learn::policy::load(dir, policy)?;
-    let path = run.path;
-    let env = crate::learn::train::template_env(&run.cfg)?;
-    let sc = *env.scenario();
+) -> Result<Vec<ExportedBlob>, RunError> {
+    let path = &run.path;
+    let sc = *run.env.scenario();
     let names = crate::scenario::agent_names(&sc);
     let which: Vec<usize> = match agents {
         Some(k) if k < sc.num_agents() => vec![k],
         Some(k) => {
-            return Err(TrainError::Mismatch(format!(
+            return Err(RunError::Mismatch(format!(
                 "agent {k} does not exist (the run has agents 0..{})",
                 sc.num_agents()
             )))
@@ -297,9 +299,9 @@ pub fn export_run(
             // Shared-parameter actors get their vehicle's one-hot id folded into the bias.
             let index = crate::learn::agent::kind_of(&sc, k).1;
             let layers = bake_agent_id(actor_layers(&run.agents[k]), sc.obs_dim(), k, index)
-                .map_err(|e| TrainError::Mismatch(format!("{}: {e}", path.display())))?;
-            let bytes = policy_blob(&sc, env.campus(), k, &layers, precision)
-                .map_err(|e| TrainError::Mismatch(format!("{}: {e}", path.display())))?;
+                .map_err(|e| RunError::Mismatch(format!("{}: {e}", path.display())))?;
+            let bytes = policy_blob(&sc, run.env.campus(), k, &layers, precision)
+                .map_err(|e| RunError::Mismatch(format!("{}: {e}", path.display())))?;
             Ok(ExportedBlob {
                 agent: k,
                 name: names[k].clone(),

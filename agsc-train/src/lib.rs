@@ -8,8 +8,12 @@
 //! * [`learn`] — the learners (IPPO, MAPPO, i-EOI, CoPO / h-CoPO) on fused, hand-differentiated
 //!   MLPs, the training loop, checkpoints and evaluation; dfdx autodiff versions of the networks
 //!   serve as the gradient oracle of its tests (`docs/algorithms.md`).
+//! * [`run`] — run directories: their layout, policy snapshots, loading a trained run (its
+//!   configuration, environment and actors) once, the directory lock.
 //! * [`baselines`] — the baselines: Random, Shortest Path (GA tours) and e-Divert (MADDPG).
-//! * [`export`] — actors → policy blobs (f32 / int8), and flying an episode with blobs in-process.
+//! * [`export`] — actors → policy blobs (f32 / int8).
+//! * [`onboard`] — flying exported blobs in-process with the onboard runtime; `agsc eval
+//!   --runtime f32|int8`.
 //! * [`experiments`] — studies (plan, local / Slurm runs, collect), statistics across seeds,
 //!   plots.
 //! * [`mod@bench`] — throughput measurements.
@@ -27,6 +31,7 @@ pub mod experiments;
 pub mod export;
 pub mod learn;
 pub mod onboard;
+pub mod run;
 pub mod scenario;
 pub mod sim;
 pub mod sitl;

@@ -10,8 +10,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use agsc_core::{Campus, Profile};
 use agsc_train::bench;
 use agsc_train::learn::config::{Algo, TrainConfig};
-use agsc_train::learn::policy::Which;
 use agsc_train::learn::{eval, train};
+use agsc_train::run::Which;
 use agsc_train::scenario::{load_env_with, ScenarioOverrides};
 use agsc_train::sim::replay;
 use agsc_train::sitl;
@@ -429,7 +429,8 @@ fn export(
         FormatOpt::F32 => (agsc_core::blob::Precision::F32, "f32"),
         FormatOpt::Int8 => (agsc_core::blob::Precision::Int8, "int8"),
     };
-    let blobs = agsc_train::export::export_run(run, policy, which, precision)?;
+    let loaded = agsc_train::run::load(run, policy)?;
+    let blobs = agsc_train::export::export_run(&loaded, which, precision)?;
     let write = |path: &std::path::Path, bytes: &[u8]| -> Result<()> {
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
@@ -738,7 +739,7 @@ fn run(cli: Cli) -> Result<()> {
                     } else {
                         agsc_core::blob::Precision::Int8
                     };
-                    eval::eval_onboard(
+                    agsc_train::onboard::eval_onboard(
                         &run,
                         policy,
                         precision,
@@ -784,7 +785,7 @@ fn run(cli: Cli) -> Result<()> {
                     threads: threads.unwrap_or(0),
                     ..TrainConfig::default()
                 };
-                let env = train::template_env(&cfg)?;
+                let env = agsc_train::run::template_env(&cfg)?;
                 train::bench_train(cfg, &env, updates.unwrap_or(3))?
             };
             let cfg_name = match algo {

@@ -5,11 +5,17 @@
 //! use this, so what they report is what `agsc fly`, the firmware and a lockstep `agsc sitl`
 //! flight with the same rule and seed fly.
 
+use std::path::Path;
+
+use agsc_core::blob::Precision;
 use agsc_core::metrics::Metrics;
 use agsc_infer::sample::{vehicle_rng, Pcg32};
 use agsc_infer::{Action, ActionRule, Policy, Scratch};
 
 use crate::export::ExportError;
+use crate::learn::eval::{check_episodes, mean_std, write_actions, EvalReport};
+use crate::learn::train::TrainError;
+use crate::run::{TrainedRun, Which};
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::Env;
 
@@ -221,4 +227,73 @@ pub fn nudged_episode(
         env.step(&uav, &ugv)?;
     }
     Ok(env.metrics())
+}
+
+/// The episodes the vehicles fly, for the actors `which` of the run in `dir`: loads the run
+/// once ([`crate::run::load()`]) and evaluates it with [`eval_run`].
+///
+/// # Errors
+/// [`TrainError::Config`] for more than [`MAX_EVAL_EPISODES`](crate::learn::eval::MAX_EVAL_EPISODES)
+/// episodes (checked before the run is read), a missing or corrupt policy file or checkpoint
+/// (naming the file), or as [`eval_run`].
+pub fn eval_onboard(
+    dir: &Path,
+    which: Which,
+    precision: Precision,
+    episodes: usize,
+    sample_seed: Option<u64>,
+    save_actions: Option<&Path>,
+) -> Result<EvalReport, TrainError> {
+    check_episodes(episodes)?;
+    let run = crate::run::load(dir, which)?;
+    eval_run(&run, precision, episodes, sample_seed, save_actions)
+}
+
+/// `agsc eval --runtime f32|int8`: the episodes the vehicles fly, flown by the onboard runtime
+/// on the blobs `agsc export` would write for `run`'s actors ([`crate::export::export_run`],
+/// [`evaluate`]): the deterministic episode, and `episodes` sampled ones with seeds
+/// `0..episodes` — episode `s` is what the vehicles fly with `--sample-seed s`. The report's
+/// headline episode (ψ … λ, returns, the actions written to `save_actions`) is the
+/// deterministic one, or with `sample_seed` the episode sampled with that seed.
+///
+/// # Errors
+/// [`TrainError::Config`] for too many episodes, an export failure or a blob that does not fly
+/// (naming the run's file), or an unwritable action file.
+pub fn eval_run(
+    run: &TrainedRun,
+    precision: Precision,
+    episodes: usize,
+    sample_seed: Option<u64>,
+    save_actions: Option<&Path>,
+) -> Result<EvalReport, TrainError> {
+    check_episodes(episodes)?;
+    let blobs = crate::export::export_run(run, None, precision)?;
+    let mut env = run.env.clone();
+    let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
+    let mismatch = |e| TrainError::Mismatch(format!("{}: {e}", run.path.display()));
+    let mut e = evaluate(&mut env, &bytes, episodes).map_err(mismatch)?;
+    if let Some(seed) = sample_seed {
+        let policies = load_policies(&env, &bytes).map_err(mismatch)?;
+        e.deterministic =
+            fly(&mut env, &policies, ActionRule::Sampled { seed }).map_err(mismatch)?;
+    }
+    if let Some(p) = save_actions {
+        write_actions(p, &e.deterministic.actions)?;
+    }
+    let lambdas: Vec<f64> = e.sampled.iter().map(|m| m.lambda).collect();
+    let (lambda_mean, lambda_std) = mean_std(&lambdas);
+    let m = e.deterministic.metrics;
+    Ok(EvalReport {
+        campus: env.scenario().campus.name(),
+        sample_seed,
+        psi: m.psi,
+        sigma: m.sigma,
+        xi: m.xi,
+        kappa: m.kappa,
+        lambda: m.lambda,
+        returns: e.deterministic.returns,
+        episodes,
+        lambda_mean,
+        lambda_std,
+    })
 }

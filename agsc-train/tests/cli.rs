@@ -283,14 +283,14 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
             "{f} differs"
         );
     }
-    let (_, fin) = agsc_train::learn::policy::read(&a.join("final-policy.bin")).unwrap();
+    let (_, fin) = agsc_train::run::snapshot::read(&a.join("final-policy.bin")).unwrap();
     assert_eq!(fin.updates, 3);
     let actors: Vec<_> = sa.agents.iter().map(|g| &g.actor).collect();
     assert!(
         fin.actors.iter().map(|s| &s.actor).eq(actors),
         "final policy ≠ checkpoint actors"
     );
-    let (_, best) = agsc_train::learn::policy::read(&a.join("best-policy.bin")).unwrap();
+    let (_, best) = agsc_train::run::snapshot::read(&a.join("best-policy.bin")).unwrap();
     assert!(best.episode_return.is_some_and(|r| r.is_finite()) && best.updates <= 3);
     // Resuming with a contradicting flag is refused.
     let o = agsc(&[

@@ -370,7 +370,7 @@ fn a_short_run_beats_random() {
     std::fs::write(dir.join("config.toml"), cfg.to_toml()).unwrap();
     let r = agsc_train::baselines::edivert::eval::eval_run_dir(
         &dir,
-        agsc_train::learn::policy::Which::Final,
+        agsc_train::run::Which::Final,
         10,
         None,
     )

@@ -7,9 +7,9 @@ use agsc_core::{Campus, Profile};
 use agsc_train::learn::checkpoint::CHECKPOINT_FILE;
 use agsc_train::learn::config::{Algo, TrainConfig};
 use agsc_train::learn::eval::{eval_run_dir, evaluate};
-use agsc_train::learn::policy::{self, Snapshot, Which};
-use agsc_train::learn::rundir::RunLock;
-use agsc_train::learn::train::{prepare_run_dir, train_command, TrainError, TrainRequest, Trainer};
+use agsc_train::learn::train::{train_command, TrainError, TrainRequest, Trainer};
+use agsc_train::run::snapshot::{self, Snapshot};
+use agsc_train::run::{prepare_run_dir, RunLock, Which};
 use agsc_train::scenario::load_env;
 
 fn small() -> TrainConfig {
@@ -135,7 +135,7 @@ fn a_policy_with_non_finite_weights_is_refused_and_named() {
     t.agents[0].actor.params[3] = f32::NAN;
     let snap = Snapshot::of(&t.agents, 0, 0, 0, None, None);
     let path = dir.join(Which::Final.file_name());
-    policy::write(&path, &cfg, &snap).unwrap();
+    snapshot::write(&path, &cfg, &snap).unwrap();
     let e = eval_run_dir(&dir, Which::Final, 1, None)
         .unwrap_err()
         .to_string();

@@ -15,11 +15,11 @@ use agsc_train::learn::checkpoint::digest;
 use agsc_train::learn::config::{Algo, TrainConfig};
 use agsc_train::learn::eval::{episode, eval_run_dir};
 use agsc_train::learn::gae::{gae, GaeParams};
-use agsc_train::learn::policy::{self, Which};
 use agsc_train::learn::ppo::explained_variance;
 use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
-use agsc_train::learn::train::{critic_union_states, template_env, union_states, Trainer};
+use agsc_train::learn::train::{critic_union_states, union_states, Trainer};
 use agsc_train::onboard::fly_episode;
+use agsc_train::run::{self, template_env, Which};
 use agsc_train::scenario::load_env;
 
 fn tiny(campus: Campus, algo: Algo) -> TrainConfig {
@@ -209,9 +209,9 @@ fn variants_train_evaluate_and_export() {
         let r = eval_run_dir(&dir, Which::Final, 2, None).unwrap();
         assert_eq!(r.episodes, 2);
         assert!(r.lambda.is_finite() && r.lambda_mean.is_some());
-        let run = policy::load(&dir, Which::Final).unwrap();
+        let run = run::load(&dir, Which::Final).unwrap();
         for precision in [Precision::F32, Precision::Int8] {
-            let blobs = export_run(&dir, Which::Final, None, precision).unwrap();
+            let blobs = export_run(&run, None, precision).unwrap();
             assert_eq!(blobs.len(), 4, "{name}");
             let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
             let mut fly = env.clone();

@@ -18,11 +18,9 @@ use agsc_core::blob::Precision;
 use agsc_core::Campus;
 use agsc_infer::{Action, Policy, Scratch};
 use agsc_train::export::export_run;
-use agsc_train::learn::eval::eval_onboard;
-use agsc_train::learn::policy::{self, Which};
 use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
-use agsc_train::learn::train::template_env;
-use agsc_train::onboard::nudged_episode;
+use agsc_train::onboard::{eval_onboard, nudged_episode};
+use agsc_train::run::{self, Which};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -40,11 +38,11 @@ fn run_dir(campus: Campus) -> PathBuf {
 fn trained_policies_run_the_same_onboard() {
     for campus in Campus::ALL {
         let dir = run_dir(campus);
-        let run = policy::load(&dir, Which::Final).unwrap();
-        let mut env = template_env(&run.cfg).unwrap();
+        let run = run::load(&dir, Which::Final).unwrap();
+        let mut env = run.env.clone();
         let sc = *env.scenario();
         let load = |precision| -> Vec<Vec<u8>> {
-            export_run(&dir, Which::Final, None, precision)
+            export_run(&run, None, precision)
                 .unwrap()
                 .into_iter()
                 .map(|b| b.bytes)

@@ -54,6 +54,9 @@ pub enum StudyError {
     /// Training or evaluation failed.
     #[error(transparent)]
     Train(#[from] crate::learn::train::TrainError),
+    /// A run directory cannot be prepared, or a run's files cannot be loaded.
+    #[error(transparent)]
+    Run(#[from] crate::run::RunError),
     /// A checkpoint could not be read.
     #[error(transparent)]
     Checkpoint(#[from] crate::learn::checkpoint::CheckpointError),

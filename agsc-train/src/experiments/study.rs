@@ -51,8 +51,8 @@ use crate::baselines::ga::GaConfig;
 use crate::baselines::Baseline;
 use crate::learn::checkpoint::{self, CHECKPOINT_FILE};
 use crate::learn::config::{Algo, TrainConfig};
-use crate::learn::policy::{self, Which, FINAL_POLICY_FILE};
 use crate::learn::train::{self, Trainer};
+use crate::run::{self as rundir, Which, FINAL_POLICY_FILE};
 use crate::scenario::ScenarioOverrides;
 
 /// File names inside a study directory.
@@ -798,10 +798,10 @@ pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, Stud
     }
     // What the vehicles fly: the f32 blobs `agsc export` writes, flown by the onboard runtime;
     // stochastic episode s is the one drawn with sample seed s (`agsc fly --sample-seed s`).
-    let rp = policy::load(run, which)?;
-    let mut env = train::template_env(&rp.cfg)?;
+    let rp = rundir::load(run, which)?;
+    let mut env = rp.env.clone();
     let blobs: Vec<Vec<u8>> =
-        crate::export::export_run(run, which, None, agsc_core::blob::Precision::F32)?
+        crate::export::export_run(&rp, None, agsc_core::blob::Precision::F32)?
             .into_iter()
             .map(|b| b.bytes)
             .collect();
@@ -1087,19 +1087,19 @@ pub fn run_job(
             }
             cfg.threads = threads;
             cfg.steps = config.steps;
-            let env = train::template_env(&cfg)?;
+            let env = rundir::template_env(&cfg)?;
             let mut t = Trainer::restore(cfg, state, &env)?;
-            train::prepare_run_dir(&run, config)?;
-            train::truncate_log(&run.join("log.jsonl"), t.updates())?;
+            rundir::prepare_run_dir(&run, config)?;
+            rundir::truncate_log(&run.join("log.jsonl"), t.updates())?;
             t.run(Some(&run), progress)?;
             JobOutcome::Resumed(updates)
         }
         JobState::Fresh => {
             let mut cfg = config.clone();
             cfg.threads = threads;
-            let env = train::template_env(&cfg)?;
+            let env = rundir::template_env(&cfg)?;
             let mut t = Trainer::new(cfg, &env)?;
-            train::prepare_run_dir(&run, config)?;
+            rundir::prepare_run_dir(&run, config)?;
             let log = run.join("log.jsonl");
             if log.exists() {
                 std::fs::remove_file(&log).map_err(io_err(&log))?;

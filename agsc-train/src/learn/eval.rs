@@ -9,9 +9,10 @@ use serde::Serialize;
 
 use super::agent::{mix_seed, Agent};
 use super::rollout::{actor_outputs, choose, EnvActions};
+use super::train::TrainError;
+use crate::run::{TrainedRun, Which};
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::{Env, StepError};
-use agsc_infer::ActionRule;
 
 /// What `agsc eval --json` prints.
 #[derive(Debug, Clone, Serialize)]
@@ -79,14 +80,14 @@ pub const MAX_EVAL_EPISODES: usize = 100_000;
 /// The deterministic episode plus `n` stochastic ones (seeded from `seed`).
 ///
 /// # Errors
-/// [`TrainError::Config`](super::train::TrainError::Config) for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
+/// [`TrainError::Config`] for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
 /// allocated), or a refused step as in [`episode`].
 pub fn evaluate(
     agents: &[Agent],
     template: &Env,
     n: usize,
     seed: u64,
-) -> Result<(EvalReport, ActionFile), super::train::TrainError> {
+) -> Result<(EvalReport, ActionFile), TrainError> {
     check_episodes(n)?;
     let mut env = template.clone();
     let file = episode(agents, &mut env, 0, None)?;
@@ -119,19 +120,18 @@ pub fn evaluate(
     ))
 }
 
-/// Runs `agsc eval` on a run directory: loads the actors `which` (module
-/// [`policy`](super::policy)), evaluates, and optionally writes the deterministic episode as an
-/// action file.
+/// Runs `agsc eval` on a run directory: loads the actors `which` ([`crate::run::load()`]),
+/// evaluates, and optionally writes the deterministic episode as an action file.
 ///
 /// # Errors
 /// A missing or corrupt policy file or checkpoint (naming the file), or an unwritable action
 /// file.
 pub fn eval_run_dir(
     dir: &std::path::Path,
-    which: super::policy::Which,
+    which: Which,
     episodes: usize,
     save_actions: Option<&std::path::Path>,
-) -> Result<EvalReport, super::train::TrainError> {
+) -> Result<EvalReport, TrainError> {
     eval_run_dir_with(dir, which, episodes, save_actions, &Default::default())
 }
 
@@ -140,17 +140,30 @@ pub fn eval_run_dir(
 /// trained for: they fix the observation size.
 ///
 /// # Errors
-/// As [`eval_run_dir`], or [`TrainError::Mismatch`](super::train::TrainError::Mismatch) when
-/// the overrides change the vehicle counts.
+/// As [`eval_run_dir`], or [`TrainError::Mismatch`] when the overrides change the vehicle
+/// counts.
 pub fn eval_run_dir_with(
     dir: &std::path::Path,
-    which: super::policy::Which,
+    which: Which,
     episodes: usize,
     save_actions: Option<&std::path::Path>,
     overrides: &crate::scenario::ScenarioOverrides,
-) -> Result<EvalReport, super::train::TrainError> {
-    use super::train::TrainError;
-    let run = super::policy::load(dir, which)?;
+) -> Result<EvalReport, TrainError> {
+    let run = crate::run::load(dir, which)?;
+    eval_run_with(&run, episodes, save_actions, overrides)
+}
+
+/// [`eval_run_dir_with`] on a run already loaded: the environment of the changed scenario is
+/// built on the campus data of `run`'s.
+///
+/// # Errors
+/// As [`eval_run_dir_with`], less the loading.
+pub fn eval_run_with(
+    run: &TrainedRun,
+    episodes: usize,
+    save_actions: Option<&std::path::Path>,
+    overrides: &crate::scenario::ScenarioOverrides,
+) -> Result<EvalReport, TrainError> {
     let trained = run.cfg.scenario()?;
     let mut cfg = run.cfg.clone();
     cfg.scenario = cfg.scenario.merged(overrides);
@@ -158,12 +171,12 @@ pub fn eval_run_dir_with(
     if (sc.num_uav, sc.num_ugv) != (trained.num_uav, trained.num_ugv) {
         return Err(TrainError::Mismatch(format!(
             "{}: the policy was trained for {} UAVs and {} UGVs; --num-uav / --num-ugv cannot change that",
-            dir.display(),
+            run.dir.display(),
             trained.num_uav,
             trained.num_ugv
         )));
     }
-    let env = super::train::template_env(&cfg)?;
+    let env = crate::run::env_on(&cfg, run.env.campus())?;
     let (report, file) = evaluate(&run.agents, &env, episodes, run.cfg.seed)?;
     if let Some(p) = save_actions {
         write_actions(p, &file)?;
@@ -184,66 +197,16 @@ pub enum Runtime {
     Int8,
 }
 
-/// The episodes the vehicles fly, flown by the onboard runtime on the blobs `agsc export` would
-/// write for the actors `which` of the run in `dir` ([`crate::onboard::evaluate`]): the
-/// deterministic episode, and `episodes` sampled ones with seeds `0..episodes` — episode `s` is
-/// what the vehicles fly with `--sample-seed s`. The report's headline episode (ψ … λ, returns,
-/// the actions written to `save_actions`) is the deterministic one, or with `sample_seed` the
-/// episode sampled with that seed.
-///
-/// # Errors
-/// As [`eval_run_dir`], or an export failure.
-pub fn eval_onboard(
-    dir: &std::path::Path,
-    which: super::policy::Which,
-    precision: agsc_core::blob::Precision,
-    episodes: usize,
-    sample_seed: Option<u64>,
-    save_actions: Option<&std::path::Path>,
-) -> Result<EvalReport, super::train::TrainError> {
-    use super::train::TrainError;
-    check_episodes(episodes)?;
-    let blobs = crate::export::export_run(dir, which, None, precision)?;
-    let run = super::policy::load(dir, which)?;
-    let mut env = super::train::template_env(&run.cfg)?;
-    let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
-    let mismatch = |e| TrainError::Mismatch(format!("{}: {e}", run.path.display()));
-    let mut e = crate::onboard::evaluate(&mut env, &bytes, episodes).map_err(mismatch)?;
-    if let Some(seed) = sample_seed {
-        let policies = crate::onboard::load_policies(&env, &bytes).map_err(mismatch)?;
-        e.deterministic = crate::onboard::fly(&mut env, &policies, ActionRule::Sampled { seed })
-            .map_err(mismatch)?;
-    }
-    if let Some(p) = save_actions {
-        write_actions(p, &e.deterministic.actions)?;
-    }
-    let lambdas: Vec<f64> = e.sampled.iter().map(|m| m.lambda).collect();
-    let (lambda_mean, lambda_std) = mean_std(&lambdas);
-    let m = e.deterministic.metrics;
-    Ok(EvalReport {
-        campus: env.scenario().campus.name(),
-        sample_seed,
-        psi: m.psi,
-        sigma: m.sigma,
-        xi: m.xi,
-        kappa: m.kappa,
-        lambda: m.lambda,
-        returns: e.deterministic.returns,
-        episodes,
-        lambda_mean,
-        lambda_std,
-    })
-}
-
 /// Mean and unbiased standard deviation (`None` for fewer than 1 / 2 values).
-fn mean_std(xs: &[f64]) -> (Option<f64>, Option<f64>) {
+pub(crate) fn mean_std(xs: &[f64]) -> (Option<f64>, Option<f64>) {
     let n = xs.len();
     let mean = xs.iter().sum::<f64>() / n.max(1) as f64;
     let var = xs.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
     ((n > 0).then_some(mean), (n > 1).then_some(var.sqrt()))
 }
 
-fn check_episodes(n: usize) -> Result<(), super::train::TrainError> {
+/// Refuses more than [`MAX_EVAL_EPISODES`] stochastic episodes.
+pub(crate) fn check_episodes(n: usize) -> Result<(), TrainError> {
     if n > MAX_EVAL_EPISODES {
         return Err(super::config::ConfigError::Invalid(format!(
             "--episodes {n} is above the limit of {MAX_EVAL_EPISODES} stochastic episodes"
@@ -253,9 +216,10 @@ fn check_episodes(n: usize) -> Result<(), super::train::TrainError> {
     Ok(())
 }
 
-fn write_actions(p: &std::path::Path, file: &ActionFile) -> Result<(), super::train::TrainError> {
+/// Writes an episode's actions as an action file.
+pub(crate) fn write_actions(p: &std::path::Path, file: &ActionFile) -> Result<(), TrainError> {
     std::fs::write(p, crate::sim::replay::format_action_file(file)).map_err(|source| {
-        super::train::TrainError::Io {
+        TrainError::Io {
             path: p.to_path_buf(),
             source,
         }

@@ -1,7 +1,9 @@
 //! The learners of h/i-MADRL: IPPO and MAPPO with Beta (UAV) and masked categorical (UGV)
 //! actors, GAE, i-EOI, CoPO / h-CoPO with the LCF meta-gradient, and the training loop that runs
 //! them on the simulator ([`crate::sim`]). What each piece implements, and where it follows the
-//! authors' code rather than the paper, is `docs/algorithms.md` (section numbers § below).
+//! authors' code rather than the paper, is `docs/algorithms.md` (section numbers § below). What
+//! a run leaves on disk (policy snapshots, the directory lock, loading a trained run) is
+//! [`crate::run`].
 //!
 //! Training runs in f32 through one production path: the fused, hand-differentiated MLP banks
 //! of [`bank`] on the CPU-independent kernels of [`kernels`], with the losses and their
@@ -20,9 +22,7 @@
 //! | [`kernels`] | CPU-independent matmul, sparse-layer, tanh and Adam kernels (AVX-512 / AVX2 / portable, same bits) |
 //! | [`heads`] | losses on bank outputs (PPO surrogate, Beta / categorical, MSE, EOI) with analytic gradients (§5.4, §6, §13) |
 //! | [`checkpoint`] | atomic, checksummed, resumable checkpoints (§11.A.10) |
-//! | [`policy`] | actor-only snapshots: the best training episode's and the final policy (§9) |
 //! | [`eval`] | deterministic + stochastic evaluation, replayable action files (§9) |
-//! | [`rundir`] | the advisory lock of a run directory |
 //! | [`nets`], [`dist`], [`ppo`], [`optim`], [`special`] | the same networks, distributions, losses and optimiser on dfdx 0.13 autodiff (softplus, lnΓ, ψ as tensor ops): the gradient oracle of the [`bank`] and [`heads`] tests (§13) |
 //!
 //! # The dfdx oracle
@@ -52,10 +52,8 @@ pub use agsc_kernels as kernels;
 pub mod lcf;
 pub mod nets;
 pub mod optim;
-pub mod policy;
 pub mod ppo;
 pub mod rollout;
-pub mod rundir;
 pub mod special;
 pub mod train;
 

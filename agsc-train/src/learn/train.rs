@@ -34,9 +34,13 @@ use super::agent::{
 use super::checkpoint::{self, CheckpointError, EnvProgress, TrainState, CHECKPOINT_FILE};
 use super::config::{ConfigError, Coop, TrainConfig};
 use super::eoi::{Eoi, EoiStats};
-use super::policy::{self, Snapshot, BEST_POLICY_FILE, FINAL_POLICY_FILE};
 use super::rollout::{RngState, Rollout, VecEnv};
 use super::LearnError;
+use crate::run::snapshot::{self, Snapshot};
+use crate::run::{
+    prepare_run_dir, template_env, truncate_log, LockError, RunError, RunLock, BEST_POLICY_FILE,
+    FINAL_POLICY_FILE,
+};
 use crate::sim::replay::ActionRow;
 use crate::sim::{Env, SimError, StepError};
 
@@ -71,7 +75,10 @@ pub enum TrainError {
     Mismatch(String),
     /// The run directory is locked by another trainer.
     #[error(transparent)]
-    Locked(#[from] super::rundir::LockError),
+    Locked(#[from] LockError),
+    /// The run directory cannot be prepared, or a run's files cannot be loaded.
+    #[error(transparent)]
+    Run(#[from] RunError),
     /// A loss or a parameter became NaN or infinite: the run stopped before writing anything
     /// of that update, so the run directory keeps its last good checkpoint.
     #[error(
@@ -654,7 +661,7 @@ impl Trainer {
                 // The best policy goes to disk before the checkpoint that records its return:
                 // a resumed run never skips writing a best it has already counted.
                 if let Some(snap) = self.new_best.take() {
-                    policy::write(&d.join(BEST_POLICY_FILE), &self.cfg, &snap)?;
+                    snapshot::write(&d.join(BEST_POLICY_FILE), &self.cfg, &snap)?;
                 }
                 if self.updates.is_multiple_of(self.cfg.checkpoint_every) || self.updates == total {
                     self.save(d)?;
@@ -669,7 +676,7 @@ impl Trainer {
                         None,
                         None,
                     );
-                    policy::write(&d.join(FINAL_POLICY_FILE), &self.cfg, &snap)?;
+                    snapshot::write(&d.join(FINAL_POLICY_FILE), &self.cfg, &snap)?;
                 }
             } else {
                 self.new_best = None;
@@ -920,37 +927,14 @@ pub fn reward_streams(
 }
 
 /// Locks an existing run directory (a missing one is named as such).
-fn lock_existing(dir: &Path) -> Result<super::rundir::RunLock, TrainError> {
+fn lock_existing(dir: &Path) -> Result<RunLock, TrainError> {
     if !dir.is_dir() {
         return Err(TrainError::Io {
             path: dir.to_path_buf(),
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such run directory"),
         });
     }
-    Ok(super::rundir::RunLock::acquire(dir)?)
-}
-
-/// Creates (if needed) a run directory and writes its `config.toml`.
-///
-/// # Errors
-/// [`TrainError::Io`] naming the path.
-pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), TrainError> {
-    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let p = dir.join("config.toml");
-    std::fs::write(&p, cfg.to_toml()).map_err(|source| TrainError::Io { path: p, source })
-}
-
-/// Drops the lines of `log.jsonl` written after the checkpoint a run resumes from (updates
-/// `> updates`, logged before an interruption and about to be redone), so the resumed log reads
-/// like an uninterrupted one. A missing log is fine; the rewrite is atomic.
-pub fn truncate_log(path: &Path, updates: u64) -> Result<(), TrainError> {
-    super::rundir::truncate_jsonl(path, "update", updates).map_err(|source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    Ok(RunLock::acquire(dir)?)
 }
 
 /// Result of `agsc bench train`.
@@ -1045,27 +1029,6 @@ pub struct TrainRequest {
     pub progress: bool,
 }
 
-/// Loads the environment of a configuration's campus (reference profile, built-in data) with
-/// the configuration's `[scenario]` overrides.
-///
-/// # Errors
-/// [`TrainError::Config`] for an unknown campus, [`TrainError::Sim`] if the data fail to load.
-pub fn template_env(cfg: &TrainConfig) -> Result<Env, TrainError> {
-    use crate::scenario::LoadError;
-    crate::scenario::load_env_with(
-        cfg.campus()?,
-        agsc_core::Profile::Reference,
-        None,
-        &cfg.scenario,
-    )
-    .map_err(|e| match e {
-        LoadError::Override(o) => {
-            TrainError::Config(ConfigError::Invalid(format!("[scenario] {o}")))
-        }
-        LoadError::Sim(s) => TrainError::Sim(s),
-    })
-}
-
 /// Runs `agsc train`: a fresh run into `out` (default `runs/<algo>-<campus>-s<seed>`), or the
 /// continuation of the run in `resume` (whose stored configuration is kept; only `steps` may be
 /// raised). Returns the run directory.
@@ -1158,7 +1121,7 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
         source,
     })?;
     // Taken before the directory is inspected, held until the run returns.
-    let _lock = super::rundir::RunLock::acquire(&dir)?;
+    let _lock = RunLock::acquire(&dir)?;
     if dir.join(CHECKPOINT_FILE).exists() {
         return Err(TrainError::Config(ConfigError::Invalid(format!(
             "{} already holds a run; use --resume {} or another --out",

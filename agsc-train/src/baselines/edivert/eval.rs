@@ -18,7 +18,7 @@ use super::trainer::{
 };
 use crate::learn::agent::mix_seed;
 use crate::learn::eval::EvalReport;
-use crate::learn::policy::Which;
+use crate::run::Which;
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::{Env, StepError};
 use agsc_core::metrics::Metrics;

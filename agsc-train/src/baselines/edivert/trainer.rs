@@ -54,10 +54,10 @@ const CKPT_MAGIC: &[u8; 8] = b"AGSCEDCK";
 const POLICY_MAGIC: &[u8; 8] = b"AGSCEDPL";
 const VERSION: u32 = 1;
 
-/// Checkpoint file of a run directory (the learners' name).
-pub use crate::learn::checkpoint::CHECKPOINT_FILE;
-/// Best-episode and final policy files (the learners' names).
-pub use crate::learn::policy::{BEST_POLICY_FILE, FINAL_POLICY_FILE};
+/// Checkpoint file of a run directory (the learners' name, [`crate::run`]).
+pub use crate::run::CHECKPOINT_FILE;
+/// Best-episode and final policy files (the learners' names, [`crate::run`]).
+pub use crate::run::{BEST_POLICY_FILE, FINAL_POLICY_FILE};
 
 /// Why e-Divert training failed.
 #[derive(Debug, thiserror::Error)]
@@ -1305,11 +1305,9 @@ pub fn prepare_run_dir(dir: &Path, cfg: &EDivertConfig) -> Result<(), EDivertErr
 /// Drops the log lines written after the checkpoint a run resumes from (iteration greater
 /// than `iterations`); atomic; a missing log is fine.
 pub(crate) fn truncate_log(path: &Path, iterations: u64) -> Result<(), EDivertError> {
-    crate::learn::rundir::truncate_jsonl(path, "iteration", iterations).map_err(|source| {
-        EDivertError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+    crate::run::truncate_jsonl(path, "iteration", iterations).map_err(|source| EDivertError::Io {
+        path: path.to_path_buf(),
+        source,
     })
 }
 

@@ -1,5 +1,4 @@
-//! The run directory's shared mechanics: the advisory lock (one trainer per directory at a
-//! time) and the truncation of a resumed run's log.
+//! The advisory lock of a run directory: one trainer per directory at a time.
 //!
 //! [`RunLock::acquire`] takes an exclusive `flock`-style lock (std's [`File::try_lock`]) on
 //! `<dir>/.lock` and writes the holder into it (pid, host, start time). The lock lives as long
@@ -105,41 +104,6 @@ impl RunLock {
     pub fn path(&self) -> &Path {
         &self.path
     }
-}
-
-/// Drops the lines of a JSON-lines log whose counter `key` is above `last` (written after the
-/// checkpoint a run resumes from, about to be redone), so a resumed log reads like an
-/// uninterrupted one; lines without the counter go too. A missing file is fine; the rewrite is
-/// atomic (temporary file, then rename). Shared by the learners (`update`) and e-Divert
-/// (`iteration`).
-///
-/// # Errors
-/// An unreadable or unwritable file.
-pub fn truncate_jsonl(path: &Path, key: &str, last: u64) -> std::io::Result<()> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(e),
-    };
-    let keep: Vec<&str> = text
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v.get(key).and_then(|u| u.as_u64()))
-                .is_some_and(|u| u <= last)
-        })
-        .collect();
-    if keep.len() == text.lines().count() {
-        return Ok(());
-    }
-    let tmp = path.with_extension("jsonl.tmp");
-    let mut body = keep.join("\n");
-    if !body.is_empty() {
-        body.push('\n');
-    }
-    std::fs::write(&tmp, body)?;
-    std::fs::rename(&tmp, path)
 }
 
 #[cfg(test)]
