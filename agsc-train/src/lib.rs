@@ -19,7 +19,8 @@
 //! * [`mod@bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
 //!
-//! The `agsc` binary (`src/main.rs`) is the command line over these.
+//! The `agsc` binary is the command line over these: its grammar and dispatch are
+//! `src/main.rs`, one handler per command `src/commands.rs`.
 
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
