@@ -4,14 +4,14 @@
 //!
 //! | command | handler | library |
 //! |---|---|---|
-//! | `agsc info` | [`info`] | `scenario::summary` |
-//! | `agsc replay` | [`replay`] | `sim::replay` |
-//! | `agsc train` | [`train`] | `learn::train::train_command`, e-Divert's `train_command` |
-//! | `agsc eval` | [`eval`] | `learn::eval` (trainer runtime), `onboard` (f32 / int8), `baselines` |
-//! | `agsc export` | [`export`] | `run::load`, `export::export_run` |
-//! | `agsc fly` | [`fly`] | `agsc_infer::agent` |
-//! | `agsc sitl` | [`sitl`] | `sitl` |
-//! | `agsc bench env` / `train` | [`bench_env`] / [`bench_train`] | `bench`, `learn::train::bench_train` |
+//! | `agsc info` | [`info`](info()) | `scenario::summary` |
+//! | `agsc replay` | [`replay`](replay()) | `sim::replay` |
+//! | `agsc train` | [`train`](train()) | `learn::train::train_command`, e-Divert's `train_command` |
+//! | `agsc eval` | [`eval`](eval()) | `learn::eval` (trainer runtime), `onboard` (f32 / int8), `baselines` |
+//! | `agsc export` | [`export`](export()) | `run::load`, `export::export_run` |
+//! | `agsc fly` | [`fly`](fly()) | `agsc_infer::agent` |
+//! | `agsc sitl` | [`sitl`](sitl()) | `sitl` |
+//! | `agsc bench env` / `train` | [`bench_env`](bench_env()) / [`bench_train`](bench_train()) | `bench`, `learn::train::bench_train` |
 //!
 //! `agsc study` and `agsc plot` are dispatched to `experiments::cli` directly.
 

@@ -6,8 +6,10 @@
 //!
 //! Layers:
 //!
-//! * [`convert`] — the number conversions of the contract (actions ↔ setpoints, heading ↔ yaw,
-//!   energy ↔ battery fields), no MAVLink types.
+//! * [`agsc_core::contract`] — ids, type masks and the number conversions of the contract
+//!   (actions ↔ setpoints, heading ↔ yaw, energy ↔ battery fields), shared with the onboard agent.
+//! * [`autopilot`] — the PX4-like vehicle side: modes, arming, commands and their acks,
+//!   parameters, the status messages.
 //! * [`world`] — [`SitlWorld`]: environment state → the messages of a slot burst; incoming
 //!   messages → stored setpoints → environment actions. No I/O, deterministic.
 //! * [`server`] — [`Server`]: UDP sockets and TCP listeners, reader threads, the router and the
