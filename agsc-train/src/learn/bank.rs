@@ -28,7 +28,7 @@
 //!
 //! Initialisation is PyTorch's `nn.Linear` default (U(−1/√fan_in, 1/√fan_in) for weights and
 //! biases). Network c of a bank is exactly the function of a [`HeadNet`]
-//! with the same weights ([`MlpBank::import_headnet`] converts).
+//! with the same weights (the tests load dfdx networks into a bank to check this).
 //!
 //! # Shapes
 //! Batches are row-major `[B][features]`. Outputs and output gradients are network-major
@@ -40,7 +40,10 @@ use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
 use super::kernels::{self, sparse_bwd, sparse_fwd, tanh_back, tanh_inplace, View};
-use super::nets::{Activation, HeadNet, Network, UavActor};
+use super::nets::Activation;
+#[cfg(test)]
+use super::nets::{HeadNet, Network, UavActor};
+#[cfg(test)]
 use super::{check_len, LearnError};
 
 /// Hidden-layer nonlinearity of a bank.
@@ -373,6 +376,8 @@ impl MlpBank {
         col_sums(&s.da0, b, ch, &mut grad[o.b0..o.w1]);
     }
 
+    // Test-only: the dfdx networks are the gradient oracle of the tests.
+    #[cfg(test)]
     /// Loads network `k` of the bank from a dfdx [`HeadNet`] (`in → h → h → out`).
     ///
     /// # Errors
@@ -382,6 +387,8 @@ impl MlpBank {
         self.import_layers(k, &layers[0], &layers[1], &[&layers[2]])
     }
 
+    // Test-only: the dfdx networks are the gradient oracle of the tests.
+    #[cfg(test)]
     /// Loads a one-network bank (`out = 2·A`) from a dfdx [`UavActor`]: head outputs are the α
     /// head's then the β head's.
     ///
@@ -392,6 +399,8 @@ impl MlpBank {
         self.import_layers(0, &l[0], &l[1], &[&l[2], &l[3]])
     }
 
+    // Test-only: the dfdx networks are the gradient oracle of the tests.
+    #[cfg(test)]
     fn import_layers(
         &mut self,
         k: usize,
