@@ -58,7 +58,7 @@ pub const CRC_LEN: usize = 4;
 /// Shortest byte string that can possibly be a blob: magic, a one-byte version varint, CRC.
 pub const MIN_BLOB_LEN: usize = MAGIC.len() + 1 + CRC_LEN;
 
-/// Maximum length of [`Scenario::campus`] in bytes.
+/// Maximum length of [`ScenarioId::campus`] in bytes.
 pub const MAX_CAMPUS_NAME_LEN: usize = 32;
 
 /// Number of continuous action components of a UAV (normalised heading and speed).
@@ -325,11 +325,16 @@ impl core::error::Error for Invalid {}
 
 // ---------------------------------------------------------------------------------------------
 // Schema
+//
+// The wire types are separate from the in-memory ones they mirror (`params::Profile`,
+// `frame::CampusFrame`, `obs::ObsLayout`, `action::Candidate`), so a change to those cannot change
+// the byte format silently; the `From` impls at the end convert. Their names say so: `Wire…`,
+// `ScenarioId`, `ObsNormalisers`, `GridCandidate`.
 // ---------------------------------------------------------------------------------------------
 
 /// Environment profile the policy was trained in (see `docs/environment.md`, "Profiles").
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Profile {
+pub enum WireProfile {
     /// Reproduces the authors' released code.
     Reference,
     /// Follows the paper's equations.
@@ -338,12 +343,12 @@ pub enum Profile {
 
 /// Which scenario the policy belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Scenario<'a> {
+pub struct ScenarioId<'a> {
     /// Campus name as used for the dataset directory (`"purdue"`, `"ncsu"`): 1 to
     /// [`MAX_CAMPUS_NAME_LEN`] printable ASCII bytes.
     pub campus: &'a str,
     /// Environment profile.
-    pub profile: Profile,
+    pub profile: WireProfile,
 }
 
 /// Scenario dimensions.
@@ -425,7 +430,7 @@ pub struct AgentId {
 /// with `e0_ugv`, every PoI `(x/max_x, y/max_y, remaining/d0)`. An entity farther than
 /// `obs_range` (3-D distance, UAVs at `uav_height`) from the observer has its slot zeroed.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ObsLayout {
+pub struct ObsNormalisers {
     /// x normaliser in metres (`round(max_dis_x)`).
     pub max_x: f64,
     /// y normaliser in metres (`round(max_dis_y)`).
@@ -455,7 +460,7 @@ pub struct LonLat {
 ///
 /// `x = −max_dis_x·(lat − ur.lat)/(ur.lat − ll.lat)`, `y = max_dis_y·(lon − ll.lon)/(ur.lon − ll.lon)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CampusFrame {
+pub struct WireFrame {
     /// Lower-left corner of the bounding box.
     pub lower_left: LonLat,
     /// Upper-right corner of the bounding box.
@@ -683,14 +688,14 @@ impl<'a> Actor<'a> {
 
 /// One entry of a road-grid node's candidate list.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Candidate {
+pub struct GridCandidate {
     /// Grid index of the destination node.
     pub node: u16,
     /// Shortest road-path length in metres; `+∞` means unreachable (the action is masked).
     pub length: f32,
 }
 
-impl Candidate {
+impl GridCandidate {
     /// Whether the candidate may be chosen (finite path length).
     pub fn is_reachable(&self) -> bool {
         self.length.is_finite()
@@ -724,7 +729,7 @@ impl RoadGrid<'_> {
     }
 
     /// Candidate `j` of node `n`.
-    pub fn candidate(&self, n: usize, j: usize) -> Option<Candidate> {
+    pub fn candidate(&self, n: usize, j: usize) -> Option<GridCandidate> {
         if j >= usize::from(self.k) {
             return None;
         }
@@ -734,7 +739,7 @@ impl RoadGrid<'_> {
             .candidates
             .get(start..start.checked_add(CANDIDATE_BYTES)?)?;
         let (idx, len) = b.split_at(2);
-        Some(Candidate {
+        Some(GridCandidate {
             node: u16::from_le_bytes([*idx.first()?, *idx.get(1)?]),
             length: le_f32_at(len, 0)?,
         })
@@ -773,15 +778,15 @@ pub struct PolicyBlob<'a> {
     pub version: u16,
     /// Campus and profile.
     #[serde(borrow)]
-    pub scenario: Scenario<'a>,
+    pub scenario: ScenarioId<'a>,
     /// Scenario dimensions.
     pub dims: Dims,
     /// Which agent this policy drives.
     pub agent: AgentId,
     /// Observation normalisers.
-    pub obs: ObsLayout,
+    pub obs: ObsNormalisers,
     /// Campus metre frame.
-    pub frame: CampusFrame,
+    pub frame: WireFrame,
     /// `num_poi` × (`x`, `y`) campus metres as little-endian `f32` ([`POI_BYTES`] per PoI).
     #[serde(serialize_with = "as_bytes")]
     pub pois: &'a [u8],
@@ -803,11 +808,11 @@ struct PolicyBlobV1<'a> {
     magic: [u8; 4],
     version: u16,
     #[serde(borrow)]
-    scenario: Scenario<'a>,
+    scenario: ScenarioId<'a>,
     dims: Dims,
     agent: AgentId,
-    obs: ObsLayout,
-    frame: CampusFrame,
+    obs: ObsNormalisers,
+    frame: WireFrame,
     #[cfg_attr(test, serde(serialize_with = "as_bytes"))]
     pois: &'a [u8],
     #[serde(borrow)]
@@ -1293,9 +1298,9 @@ mod tests {
         PolicyBlob {
             magic: MAGIC,
             version: FORMAT_VERSION,
-            scenario: Scenario {
+            scenario: ScenarioId {
                 campus: "purdue",
-                profile: Profile::Reference,
+                profile: WireProfile::Reference,
             },
             dims: Dims {
                 num_uav: 1,
@@ -1309,7 +1314,7 @@ mod tests {
                 index: 1,
                 kind: AgentKind::Ugv,
             },
-            obs: ObsLayout {
+            obs: ObsNormalisers {
                 max_x: 1221.0,
                 max_y: 1672.0,
                 e0_uav: 1.5e6,
@@ -1318,7 +1323,7 @@ mod tests {
                 obs_range: 305.25,
                 uav_height: 50.0,
             },
-            frame: CampusFrame {
+            frame: WireFrame {
                 lower_left: LonLat {
                     lon: -86.93,
                     lat: 40.4203,
@@ -1387,7 +1392,7 @@ mod tests {
         assert_eq!(road.node(3), Some([6.0, 7.0]));
         assert_eq!(
             road.candidate(2, 1),
-            Some(Candidate {
+            Some(GridCandidate {
                 node: 3,
                 length: 10.0
             })
@@ -1924,27 +1929,27 @@ mod tests {
 // the simulator and the agent compute with live in `params`, `frame` and `obs`; these conversions
 // are the only bridge, so both sides read a blob the same way.
 
-impl From<crate::params::Profile> for Profile {
+impl From<crate::params::Profile> for WireProfile {
     fn from(p: crate::params::Profile) -> Self {
         match p {
-            crate::params::Profile::Reference => Profile::Reference,
-            crate::params::Profile::Paper => Profile::Paper,
+            crate::params::Profile::Reference => WireProfile::Reference,
+            crate::params::Profile::Paper => WireProfile::Paper,
         }
     }
 }
 
-impl From<Profile> for crate::params::Profile {
-    fn from(p: Profile) -> Self {
+impl From<WireProfile> for crate::params::Profile {
+    fn from(p: WireProfile) -> Self {
         match p {
-            Profile::Reference => crate::params::Profile::Reference,
-            Profile::Paper => crate::params::Profile::Paper,
+            WireProfile::Reference => crate::params::Profile::Reference,
+            WireProfile::Paper => crate::params::Profile::Paper,
         }
     }
 }
 
-impl From<crate::frame::CampusFrame> for CampusFrame {
+impl From<crate::frame::CampusFrame> for WireFrame {
     fn from(f: crate::frame::CampusFrame) -> Self {
-        CampusFrame {
+        WireFrame {
             lower_left: LonLat {
                 lon: f.ll_lon,
                 lat: f.ll_lat,
@@ -1959,8 +1964,8 @@ impl From<crate::frame::CampusFrame> for CampusFrame {
     }
 }
 
-impl From<CampusFrame> for crate::frame::CampusFrame {
-    fn from(f: CampusFrame) -> Self {
+impl From<WireFrame> for crate::frame::CampusFrame {
+    fn from(f: WireFrame) -> Self {
         crate::frame::CampusFrame {
             ll_lon: f.lower_left.lon,
             ll_lat: f.lower_left.lat,
@@ -1972,10 +1977,10 @@ impl From<CampusFrame> for crate::frame::CampusFrame {
     }
 }
 
-impl ObsLayout {
+impl ObsNormalisers {
     /// The wire normalisers of a scenario.
-    pub fn of(s: &crate::params::Scenario) -> ObsLayout {
-        ObsLayout {
+    pub fn of(s: &crate::params::Scenario) -> ObsNormalisers {
+        ObsNormalisers {
             max_x: s.max_x,
             max_y: s.max_y,
             e0_uav: s.uav_energy0,
@@ -2016,14 +2021,14 @@ mod wire_tests {
     fn logical_wire_roundtrips() {
         for campus in Campus::ALL {
             let f = campus.frame();
-            assert_eq!(crate::frame::CampusFrame::from(CampusFrame::from(f)), f);
+            assert_eq!(crate::frame::CampusFrame::from(WireFrame::from(f)), f);
             for p in [
                 crate::params::Profile::Reference,
                 crate::params::Profile::Paper,
             ] {
-                assert_eq!(crate::params::Profile::from(Profile::from(p)), p);
+                assert_eq!(crate::params::Profile::from(WireProfile::from(p)), p);
                 let sc = Logical::new(campus, p);
-                let wire = ObsLayout::of(&sc);
+                let wire = ObsNormalisers::of(&sc);
                 assert_eq!(
                     (wire.max_x, wire.obs_range, wire.uav_height),
                     (sc.max_x, sc.obs_range, sc.uav_height())

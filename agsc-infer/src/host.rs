@@ -6,9 +6,9 @@
 //! and bias into a [`DenseSpec`], and pick a [`Precision`].
 
 use agsc_core::blob::{
-    Activation, Actor, AgentId, AgentKind, BlobError, CampusFrame, Conditions, Dims, Head, Layer,
-    ObsLayout, PolicyBlob, Precision, Profile, RoadGrid, Scenario, Trunk, Weights, FORMAT_VERSION,
-    MAGIC,
+    Activation, Actor, AgentId, AgentKind, BlobError, Conditions, Dims, Head, Layer,
+    ObsNormalisers, PolicyBlob, Precision, RoadGrid, ScenarioId, Trunk, Weights, WireFrame,
+    WireProfile, FORMAT_VERSION, MAGIC,
 };
 
 /// SplitMix64: a tiny deterministic generator for synthetic weights and inputs.
@@ -168,15 +168,15 @@ pub struct BlobSpec {
     /// Campus name.
     pub campus: String,
     /// Environment profile.
-    pub profile: Profile,
+    pub profile: WireProfile,
     /// Scenario dimensions.
     pub dims: Dims,
     /// Which agent.
     pub agent: AgentId,
     /// Observation normalisers.
-    pub obs: ObsLayout,
+    pub obs: ObsNormalisers,
     /// Campus frame.
-    pub frame: CampusFrame,
+    pub frame: WireFrame,
     /// PoI positions `[x, y]`.
     pub pois: Vec<[f32; 2]>,
     /// Actor network.
@@ -336,7 +336,7 @@ impl BlobSpec {
         let blob = PolicyBlob {
             magic: MAGIC,
             version: FORMAT_VERSION,
-            scenario: Scenario {
+            scenario: ScenarioId {
                 campus: &self.campus,
                 profile: self.profile,
             },
@@ -384,13 +384,13 @@ impl BlobSpec {
         let road = (kind == AgentKind::Ugv).then(|| synthetic_road(60, 10, max_x, max_y));
         BlobSpec {
             campus: "purdue".into(),
-            profile: Profile::Reference,
+            profile: WireProfile::Reference,
             dims,
             agent: AgentId {
                 index: if kind == AgentKind::Uav { 0 } else { 2 },
                 kind,
             },
-            obs: ObsLayout::of(&purdue),
+            obs: ObsNormalisers::of(&purdue),
             frame: purdue.frame.into(),
             pois,
             actor,

@@ -1115,8 +1115,8 @@ fn mission_message(policy: &Policy<'_>, tweak: impl FnOnce(&mut [f32; POI_CHUNK]
         _ => f32::NAN,
     };
     let profile = match b.scenario.profile {
-        agsc_core::blob::Profile::Reference => 0.0,
-        agsc_core::blob::Profile::Paper => 1.0,
+        agsc_core::blob::WireProfile::Reference => 0.0,
+        agsc_core::blob::WireProfile::Paper => 1.0,
     };
     let mut data = [f32::NAN; POI_CHUNK];
     data[..9].copy_from_slice(&[

@@ -8,7 +8,7 @@
 //! (SINR threshold, neighbour range, UAV speed and slot length). The byte format is documented in `docs/policy-format.md`.
 
 use agsc_core::blob::{
-    self, AgentId, AgentKind, BlobError, Conditions, Dims, ObsLayout as WireObs, Precision,
+    self, AgentId, AgentKind, BlobError, Conditions, Dims, ObsNormalisers, Precision,
 };
 use agsc_core::Scenario;
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
@@ -166,7 +166,7 @@ pub fn blob_spec(
             index: fit_u16("agent", agent)?,
             kind,
         },
-        obs: WireObs::of(sc),
+        obs: ObsNormalisers::of(sc),
         frame: sc.frame.into(),
         pois: campus.pois[..sc.num_poi]
             .iter()
