@@ -19,14 +19,11 @@ use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
 use super::ppo::explained_variance;
 use super::LearnError;
 
-/// Vehicle type of an agent.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum AgentKind {
-    /// UAV: Beta actor over (heading, speed).
-    Uav,
-    /// UGV: masked categorical actor over the candidate nodes.
-    Ugv,
-}
+/// Vehicle type of an agent: the policy blob's (UAV: Beta actor over heading and speed; UGV:
+/// masked categorical actor over the candidate nodes). One type, so a learner's agents and their
+/// exported blobs cannot disagree; its serde form (variant index / name) is what checkpoints held
+/// when the trainer had a copy of its own.
+pub use agsc_core::blob::AgentKind;
 
 /// The vehicle type of agent `k` (agent order `uav1..uavU, ugv1..ugvG`) and its index among
 /// the vehicles of that type.
