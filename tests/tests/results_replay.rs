@@ -65,11 +65,22 @@ fn committed_action_files_reproduce_their_evaluations() {
     assert!(checked >= 18, "only {checked} results replayed");
 }
 
-/// The finished runs of the learning-quality study (`results/learning-quality/<campus>/<run>/`,
-/// written by `agsc study`) replay their deterministic episode to its `eval.json`.
+/// The finished runs of the studies committed by `scripts/study`
+/// (`results/<study>/<campus>/<method>-seed<N>/`: the learning-quality screening and Table VI)
+/// replay their deterministic episode to its `eval.json`.
 #[test]
 fn committed_study_runs_reproduce_their_evaluations() {
-    let root = results_dir().join("learning-quality");
+    for (study, at_least) in [("learning-quality", 4), ("table6", 1)] {
+        let checked = replay_study_runs(&results_dir().join(study));
+        assert!(
+            checked >= at_least,
+            "only {checked} runs of results/{study} replayed"
+        );
+    }
+}
+
+/// Replays every run under `root` (`<campus>/<run>/`); returns how many.
+fn replay_study_runs(root: &std::path::Path) -> usize {
     let mut checked = 0;
     for (campus, name) in [(Campus::Purdue, "purdue"), (Campus::Ncsu, "ncsu")] {
         let dir = root.join(name);
@@ -101,9 +112,5 @@ fn committed_study_runs_reproduce_their_evaluations() {
             checked += 1;
         }
     }
-    assert!(
-        checked >= 1,
-        "no study run replayed under {}",
-        root.display()
-    );
+    checked
 }
