@@ -365,6 +365,23 @@ impl<'a> Policy<'a> {
         Ok(&next[..len])
     }
 
+    /// The mask-length check shared by [`Policy::act`] and [`Policy::sample`], then
+    /// [`Policy::head_outputs`].
+    fn checked_outputs<'s, const W: usize>(
+        &self,
+        obs: &[f32],
+        mask: &[bool],
+        scratch: &'s mut Scratch<W>,
+    ) -> Result<&'s [f32], InferError> {
+        if mask.len() != self.mask_len() {
+            return Err(InferError::MaskLength {
+                expected: self.mask_len(),
+                found: mask.len(),
+            });
+        }
+        self.head_outputs(obs, scratch)
+    }
+
     /// Computes the deterministic action for `obs`.
     ///
     /// * `obs`: `obs_dim` finite values, built by `agsc-core`'s observation builder.
@@ -383,13 +400,7 @@ impl<'a> Policy<'a> {
         mask: &[bool],
         scratch: &mut Scratch<W>,
     ) -> Result<Action, InferError> {
-        if mask.len() != self.mask_len() {
-            return Err(InferError::MaskLength {
-                expected: self.mask_len(),
-                found: mask.len(),
-            });
-        }
-        let out = self.head_outputs(obs, scratch)?;
+        let out = self.checked_outputs(obs, mask, scratch)?;
         match self.blob.actor.head {
             Head::BetaMean { action_dim, .. } | Head::BetaCircularMean { action_dim, .. } => {
                 let d = usize::from(action_dim);
@@ -405,12 +416,7 @@ impl<'a> Policy<'a> {
                 }
                 Ok(Action::Uav { heading, speed })
             }
-            Head::MaskedArgmax { .. } => {
-                let choice = mlp::masked_argmax(out, mask).ok_or(InferError::NonFiniteOutput)?;
-                Ok(Action::Ugv {
-                    choice: u8::try_from(choice).map_err(|_| InferError::NonFiniteOutput)?,
-                })
-            }
+            Head::MaskedArgmax { .. } => ugv_action(mlp::masked_argmax(out, mask)),
         }
     }
 
@@ -425,13 +431,7 @@ impl<'a> Policy<'a> {
         scratch: &mut Scratch<W>,
         rng: &mut R,
     ) -> Result<Action, InferError> {
-        if mask.len() != self.mask_len() {
-            return Err(InferError::MaskLength {
-                expected: self.mask_len(),
-                found: mask.len(),
-            });
-        }
-        let out = self.head_outputs(obs, scratch)?;
+        let out = self.checked_outputs(obs, mask, scratch)?;
         match self.blob.actor.head {
             Head::BetaMean { action_dim, .. } | Head::BetaCircularMean { action_dim, .. } => {
                 let d = usize::from(action_dim);
@@ -446,13 +446,7 @@ impl<'a> Policy<'a> {
                 let speed = draw(1)?;
                 Ok(Action::Uav { heading, speed })
             }
-            Head::MaskedArgmax { .. } => {
-                let choice = sample::masked_categorical(out, mask, rng)
-                    .ok_or(InferError::NonFiniteOutput)?;
-                Ok(Action::Ugv {
-                    choice: u8::try_from(choice).map_err(|_| InferError::NonFiniteOutput)?,
-                })
-            }
+            Head::MaskedArgmax { .. } => ugv_action(sample::masked_categorical(out, mask, rng)),
         }
     }
 
@@ -469,6 +463,14 @@ impl<'a> Policy<'a> {
             None => self.act(obs, mask, scratch),
         }
     }
+}
+
+/// A UGV action from a chosen candidate index (`None`: a non-finite logit).
+fn ugv_action(choice: Option<usize>) -> Result<Action, InferError> {
+    let choice = choice.ok_or(InferError::NonFiniteOutput)?;
+    Ok(Action::Ugv {
+        choice: u8::try_from(choice).map_err(|_| InferError::NonFiniteOutput)?,
+    })
 }
 
 /// One dense layer plus activation; `y.len()` is the layer's output width. f32 layers use
