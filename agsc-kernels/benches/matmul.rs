@@ -5,7 +5,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
-use agsc_kernels::{self as kernels, matmul, KernelSet, View};
+use agsc_kernels::{self as kernels, matmul, sparse_bwd, sparse_fwd, KernelSet, View};
 
 fn data(len: usize) -> Vec<f32> {
     (0..len)
@@ -47,6 +47,49 @@ fn bench(c: &mut Criterion) {
                     std::hint::black_box(&out);
                 })
             });
+        }
+    }
+    g.finish();
+    // The row-sparse first layer at the density of a Purdue observation (≈ 7 % of 316
+    // features nonzero): the actor (150 wide) and the four critics fused (600 wide).
+    let (rows, d, per_row) = (64, 316, 22);
+    let (mut start, mut idx, mut val) = (vec![0u32], Vec::new(), Vec::new());
+    for r in 0..rows {
+        for j in 0..per_row {
+            idx.push(((r * 13 + j * 14) % d) as u32);
+            val.push(0.25 + j as f32 / 64.0);
+        }
+        let row = &mut idx[r * per_row..];
+        row.sort_unstable();
+        start.push(idx.len() as u32);
+    }
+    let mut g = c.benchmark_group("sparse");
+    for set in KernelSet::all_supported() {
+        kernels::force(set).expect("supported");
+        for n in [150, 600] {
+            let w = data(d * n);
+            let dz = data(rows * n);
+            let mut out = vec![0.0f32; rows * n];
+            let mut dw = vec![0.0f32; d * n];
+            g.throughput(Throughput::Elements((rows * per_row * n) as u64));
+            g.bench_function(
+                BenchmarkId::new(set.name(), format!("fwd {rows}x{n}")),
+                |b| {
+                    b.iter(|| {
+                        sparse_fwd(&start, &idx, &val, &w, n, &mut out);
+                        std::hint::black_box(&out);
+                    })
+                },
+            );
+            g.bench_function(
+                BenchmarkId::new(set.name(), format!("bwd {rows}x{n}")),
+                |b| {
+                    b.iter(|| {
+                        sparse_bwd(&start, &idx, &val, &dz, n, &mut dw);
+                        std::hint::black_box(&dw);
+                    })
+                },
+            );
         }
     }
     g.finish();

@@ -916,7 +916,18 @@ mod tests {
     /// The sparse first layer equals the dense product (which multiplies the zeros too).
     #[test]
     fn sparse_layer_equals_dense_product() {
-        let (b, d, n) = (9, 40, 37);
+        let before = active();
+        // Widths with and without full register blocks (64, then 8, then single columns).
+        for set in KernelSet::all_supported() {
+            force(set).unwrap();
+            for n in [37, 150, 613] {
+                sparse_matches_dense(9, 40, n, set);
+            }
+        }
+        force(before).unwrap();
+    }
+
+    fn sparse_matches_dense(b: usize, d: usize, n: usize, set: KernelSet) {
         let x: Vec<f32> = data(b * d, 4)
             .into_iter()
             .enumerate()
@@ -947,7 +958,7 @@ mod tests {
         );
         let mut sparse = bias;
         sparse_fwd(&start, &idx, &val, &w, n, &mut sparse);
-        assert_eq!(dense, sparse);
+        assert_eq!(dense, sparse, "{set:?} forward, n = {n}");
         let dz = data(b * n, 7);
         let mut gd = vec![0.0; d * n];
         matmul(
@@ -962,7 +973,7 @@ mod tests {
         );
         let mut gs = vec![0.0; d * n];
         sparse_bwd(&start, &idx, &val, &dz, n, &mut gs);
-        assert_eq!(gd, gs);
+        assert_eq!(gd, gs, "{set:?} weight gradient, n = {n}");
     }
 
     #[test]
