@@ -193,6 +193,28 @@ fn side_legend<DB: DrawingBackend>(
     Ok(())
 }
 
+/// An x tick: whole numbers without a decimal point, thousands and millions shortened
+/// (`250k`, `1M`, `1.5M`), anything else with up to 3 significant decimals.
+fn tick_label(x: f64) -> String {
+    let whole = x.round();
+    if (x - whole).abs() > 1e-9 * x.abs().max(1.0) {
+        let t = format!("{x:.3}");
+        return t.trim_end_matches('0').trim_end_matches('.').to_string();
+    }
+    let a = whole.abs();
+    let short = |v: f64, unit: &str| {
+        let t = format!("{v:.2}");
+        format!("{}{unit}", t.trim_end_matches('0').trim_end_matches('.'))
+    };
+    if a >= 1e6 {
+        short(whole / 1e6, "M")
+    } else if a >= 1e4 {
+        short(whole / 1e3, "k")
+    } else {
+        format!("{whole:.0}")
+    }
+}
+
 fn draw_lines<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     fig: &LineFigure,
@@ -212,6 +234,7 @@ fn draw_lines<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc(&fig.x_label)
         .y_desc(&fig.y_label)
+        .x_label_formatter(&|x| tick_label(*x))
         .label_style(("sans-serif", 14))
         .axis_desc_style(("sans-serif", 16))
         .light_line_style(RGBColor(235, 235, 235))
@@ -702,4 +725,27 @@ pub fn lcf_figure(run: &Path, path: &Path) -> Result<(), StudyError> {
             draw_lines(&b, &bottom)
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick_label;
+
+    #[test]
+    fn ticks_read_as_people_write_them() {
+        for (x, want) in [
+            (0.0, "0"),
+            (3.0, "3"),
+            (10.0, "10"),
+            (9999.0, "9999"),
+            (200_000.0, "200k"),
+            (1_000_000.0, "1M"),
+            (1_500_000.0, "1.5M"),
+            (0.25, "0.25"),
+            (-7.0, "-7"),
+            (2.5, "2.5"),
+        ] {
+            assert_eq!(tick_label(x), want, "{x}");
+        }
+    }
 }
