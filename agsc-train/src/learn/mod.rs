@@ -57,11 +57,7 @@ pub mod rollout;
 pub mod special;
 pub mod train;
 
-use dfdx::tensor::{Cpu, NoneTape, Tensor};
-
-/// The tensor type used throughout the learner: f32 on the CPU, with tape `T`
-/// ([`NoneTape`] by default, `OwnedTape<f32, Cpu>` while recording gradients).
-pub type Tn<S, T = NoneTape> = Tensor<S, f32, Cpu, T>;
+pub use crate::baselines::edivert::tensor::Tn;
 
 /// Errors raised by the learner building blocks.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -22,14 +22,11 @@
 use dfdx::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Uniform};
 
 use super::dist::beta_params;
-use super::special::fan;
 use super::{check_len, LearnError, Tn};
-
-/// A batch of row vectors, `[B, features]`.
-pub type Batch<T = NoneTape> = Tn<(usize, usize), T>;
+use crate::baselines::edivert::tensor::fan;
+pub use crate::baselines::edivert::tensor::{Batch, Dense};
 
 /// Activation applied after a layer (recorded in exports for the embedded runtime).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,91 +39,13 @@ pub enum Activation {
     Identity,
 }
 
-/// A fully connected layer `y = x·Wᵀ + b`.
-#[derive(Debug, Clone)]
-pub struct Dense {
-    /// Weight, `[out, in]` (row-major: row `o` holds the weights into output `o`).
-    pub w: Tn<(usize, usize)>,
-    /// Bias, `[out]`.
-    pub b: Tn<(usize,)>,
-}
-
-impl Dense {
-    /// A layer initialised like PyTorch's `nn.Linear`: weight then bias, each element
-    /// U(−1/√inp, 1/√inp), drawn in row-major order from `rng`.
-    pub fn init(dev: &Cpu, inp: usize, out: usize, rng: &mut ChaCha8Rng) -> Self {
-        let bound = 1.0 / (inp as f32).sqrt();
-        let u = Uniform::new_inclusive(-bound, bound);
-        let w: Vec<f32> = (0..inp * out).map(|_| u.sample(rng)).collect();
-        let b: Vec<f32> = (0..out).map(|_| u.sample(rng)).collect();
-        Self {
-            w: dev.tensor_from_vec(w, (out, inp)),
-            b: dev.tensor_from_vec(b, (out,)),
-        }
-    }
-
-    /// A layer from explicit values.
-    ///
-    /// # Shapes
-    /// `w`: `[out][in]` row-major (`out·inp` values), `b`: `[out]`.
-    ///
-    /// # Errors
-    /// [`LearnError::Shape`] if a buffer has the wrong length.
-    pub fn from_row_major(
-        dev: &Cpu,
-        inp: usize,
-        out: usize,
-        w: &[f32],
-        b: &[f32],
-    ) -> Result<Self, LearnError> {
-        check_len("weight", inp * out, w.len())?;
-        check_len("bias", out, b.len())?;
-        Ok(Self {
-            w: dev.tensor_from_vec(w.to_vec(), (out, inp)),
-            b: dev.tensor_from_vec(b.to_vec(), (out,)),
-        })
-    }
-
-    /// Input width.
-    pub fn inp(&self) -> usize {
-        self.w.shape().1
-    }
-
-    /// Output width.
-    pub fn out(&self) -> usize {
-        self.w.shape().0
-    }
-
-    /// Number of parameters (`out·in + out`).
-    pub fn num_params(&self) -> usize {
-        self.inp() * self.out() + self.out()
-    }
-
-    /// Applies the layer (no activation).
-    ///
-    /// # Shapes
-    /// `x`: `[B, in]` → `[B, out]`. Panics (dfdx shape check) if the width differs.
-    pub fn forward<T: Tape<f32, Cpu>>(&self, x: Batch<T>) -> Batch<T> {
-        let batch = x.shape().0;
-        let wt = self
-            .w
-            .retaped::<T>()
-            .permute::<(usize, usize), Axes2<1, 0>>();
-        let bias = self
-            .b
-            .retaped::<T>()
-            .broadcast_like::<(usize, usize), Axis<0>>(&(batch, self.out()));
-        x.matmul(wt) + bias
-    }
-
-    /// A copy with freshly allocated tensors (new tensor ids), e.g. for the θ_old snapshot of the
-    /// meta-gradient, whose gradients must never mix with those of the live network.
-    pub fn snapshot(&self) -> Self {
-        let dev = self.w.device().clone();
-        Self {
-            w: dev.tensor_from_vec(self.w.as_vec(), *self.w.shape()),
-            b: dev.tensor_from_vec(self.b.as_vec(), *self.b.shape()),
-        }
+/// A copy of `l` with freshly allocated tensors (new tensor ids), e.g. for a θ_old snapshot,
+/// whose gradients must never mix with those of the live network.
+fn snapshot_dense(l: &Dense) -> Dense {
+    let dev = l.w.device().clone();
+    Dense {
+        w: dev.tensor_from_vec(l.w.as_vec(), *l.w.shape()),
+        b: dev.tensor_from_vec(l.b.as_vec(), *l.b.shape()),
     }
 }
 
@@ -255,8 +174,8 @@ impl Trunk {
 
     fn snapshot(&self) -> Self {
         Self {
-            l0: self.l0.snapshot(),
-            l1: self.l1.snapshot(),
+            l0: snapshot_dense(&self.l0),
+            l1: snapshot_dense(&self.l1),
             activation: self.activation,
         }
     }
@@ -295,12 +214,12 @@ impl UavActor {
         (a, b)
     }
 
-    /// Deep copy with new tensor ids (see [`Dense::snapshot`]).
+    /// Deep copy with new tensor ids (see [`snapshot_dense`]).
     pub fn snapshot(&self) -> Self {
         Self {
             trunk: self.trunk.snapshot(),
-            alpha: self.alpha.snapshot(),
-            beta: self.beta.snapshot(),
+            alpha: snapshot_dense(&self.alpha),
+            beta: snapshot_dense(&self.beta),
         }
     }
 }
@@ -372,11 +291,11 @@ impl HeadNet {
         y.reshape_like(&(n,))
     }
 
-    /// Deep copy with new tensor ids (see [`Dense::snapshot`]).
+    /// Deep copy with new tensor ids (see [`snapshot_dense`]).
     pub fn snapshot(&self) -> Self {
         Self {
             trunk: self.trunk.snapshot(),
-            head: self.head.snapshot(),
+            head: snapshot_dense(&self.head),
         }
     }
 }

@@ -33,12 +33,7 @@ const TENSOR_SHIFT: f32 = 6.0;
 /// Threshold the scalar versions shift up to.
 const SCALAR_THRESHOLD: f64 = 10.0;
 
-/// Splits the tape off `t`, returning the taped tensor for one use and a tape-less copy from
-/// which further uses are made with `retaped::<T>()` (gradients meet again through the tensor id).
-pub(crate) fn fan<S: Shape, T: Tape<f32, Cpu>>(t: Tn<S, T>) -> (Tn<S, T>, Tn<S>) {
-    let (plain, tape) = t.split_tape();
-    (plain.clone().put_tape(tape), plain)
-}
+pub(crate) use crate::baselines::edivert::tensor::fan;
 
 /// Softplus `ln(1 + eˣ)`, computed stably as `m + ln(exp(−m) + exp(x − m))` with the shift
 /// `m = relu(x)` taken as a constant, i.e. the value of `relu(x) + ln(1 + exp(−|x|))`.

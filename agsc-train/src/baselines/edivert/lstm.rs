@@ -21,8 +21,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Uniform};
 
-use crate::learn::nets::Batch;
-use crate::learn::Tn;
+use super::tensor::{Batch, Tn};
 
 /// Layer-norm ε.
 pub const LN_EPS: f64 = 1e-5;

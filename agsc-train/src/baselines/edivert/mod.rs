@@ -9,6 +9,7 @@
 //!   `|δ| + ε` after each update).
 //! * [`nstep`] — n-step returns (n = 5) that never cross an episode end.
 //! * [`lstm`] — the layer-normalised LSTM cell, gradient-checked.
+//! * [`tensor`] — the dfdx plumbing: tensor aliases, tape splitting, the dense layer.
 //! * [`nets`] — encoder + LSTM + MLP networks, per-tensor clipping, Adam, soft updates.
 //! * [`store`] — the episodes and the per-agent prioritized slots that point into them.
 //! * [`policy`] — squashed-Gaussian UAV and masked Gumbel-softmax UGV actions.
@@ -23,6 +24,7 @@ pub mod nstep;
 pub mod policy;
 pub mod replay;
 pub mod store;
+pub mod tensor;
 pub mod trainer;
 
 /// Whether `agsc train` means e-Divert: `--algo e-divert`, a `--config` file with

@@ -25,8 +25,7 @@ use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
 use super::lstm::LnLstmCell;
-use crate::learn::nets::{Batch, Dense};
-use crate::learn::Tn;
+use super::tensor::{Batch, Dense, Tn};
 
 /// Sizes of one recurrent network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -18,7 +18,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::learn::nets::Batch;
+use super::tensor::{fan, Batch};
 
 /// Lower clamp of the UAV log-standard deviation.
 pub const LOG_STD_MIN: f32 = -5.0;
@@ -105,7 +105,7 @@ pub fn mask_bias(masks: &[bool]) -> Vec<f32> {
 /// # Shapes
 /// `out`: `[B, 4]` (`μ₁, μ₂, ℓ₁, ℓ₂`), `eps`: `[B, 2]` → `[B, 2]`.
 pub fn uav_action_tensor<T: Tape<f32, Cpu>>(out: Batch<T>, eps: &Batch) -> Batch<T> {
-    let (o, plain) = crate::learn::special::fan(out);
+    let (o, plain) = fan(out);
     let mu: Batch<T> = o.slice((.., 0..2));
     let ls: Batch<T> = plain.retaped::<T>().slice((.., 2..4));
     let sd = ls.clamp(LOG_STD_MIN, LOG_STD_MAX).exp();

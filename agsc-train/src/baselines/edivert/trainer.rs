@@ -42,9 +42,9 @@ use super::nstep::{End, NStepBuilder, Step};
 use super::policy::{self, Kind};
 use super::replay::PrioritizedReplay;
 use super::store::{EpisodeRecord, Slot, Store};
+use super::tensor::{fan, Batch};
 use crate::learn::agent::mix_seed;
 use crate::learn::checkpoint::{self, CheckpointError};
-use crate::learn::nets::Batch;
 use crate::learn::rollout::RngState;
 use crate::learn::train::{process_cpu_seconds, EpisodeLog, TrainBench, TrainRequest};
 use crate::sim::replay::ActionRow;
@@ -1040,7 +1040,7 @@ impl EDivert {
     pub fn iterate(&mut self) -> Result<Option<EDivertLog>, EDivertError> {
         let pool = self.pool.clone();
         pool.install(|| {
-            crate::learn::bank::flush_denormals();
+            crate::learn::kernels::flush_denormals();
             let t0 = Instant::now();
             for _ in 0..self.cfg.worker_steps {
                 self.act()?;
@@ -1213,7 +1213,7 @@ fn update_agent(
         .map(|(v, &wd)| dev.tensor_from_vec(v.clone(), (b, wd)).retaped())
         .collect();
     let q = l.critic.forward(frames, extra);
-    let (q, qv) = crate::learn::special::fan(q);
+    let (q, qv) = fan(q);
     let qv = qv.as_vec();
     let loss = ((q - y).square() * w).mean();
     let critic_loss = loss.array() as f64;
@@ -1244,7 +1244,7 @@ fn update_agent(
         })
         .collect();
     let out = l.actor.forward(own, Vec::new());
-    let (out, plain) = crate::learn::special::fan(out);
+    let (out, plain) = fan(out);
     let reg = plain.retaped::<OwnedTape<f32, Cpu>>().square().mean() * cfg.actor_reg;
     let mine = match l.kind {
         Kind::Uav => {
