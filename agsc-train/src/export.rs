@@ -7,14 +7,12 @@
 //! node's top-K candidate list, and (format version 2) the scenario conditions it was trained for
 //! (SINR threshold, neighbour range, UAV speed and slot length). The byte format is documented in `docs/policy-format.md`.
 
-use agsc_core::blob::{
-    self, AgentId, AgentKind, BlobError, Conditions, Dims, ObsNormalisers, Precision,
-};
+use agsc_core::blob::{AgentId, AgentKind, BlobError, Conditions, Dims, ObsNormalisers, Precision};
 use agsc_core::Scenario;
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
 use agsc_infer::InferError;
 
-use crate::learn::nets::{Activation, LayerExport};
+use crate::learn::bank::LayerExport;
 use crate::run::{RunError, TrainedRun};
 use crate::sim::{CampusData, StepError};
 
@@ -72,19 +70,11 @@ pub enum ExportError {
     Mismatch(String),
 }
 
-fn wire_activation(a: Activation) -> blob::Activation {
-    match a {
-        Activation::Tanh => blob::Activation::Tanh,
-        Activation::Relu => blob::Activation::Relu,
-        Activation::Identity => blob::Activation::Identity,
-    }
-}
-
 fn dense(l: &LayerExport) -> DenseSpec {
     DenseSpec {
         in_dim: l.inp,
         out_dim: l.out,
-        activation: wire_activation(l.activation),
+        activation: l.activation,
         weights: l.weight.clone(),
         bias: l.bias.clone(),
     }

@@ -15,7 +15,7 @@ use agsc_train::learn::checkpoint::digest;
 use agsc_train::learn::config::{Algo, TrainConfig};
 use agsc_train::learn::eval::{episode, eval_run_dir};
 use agsc_train::learn::gae::{gae, GaeParams};
-use agsc_train::learn::ppo::explained_variance;
+use agsc_train::learn::heads::explained_variance;
 use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
 use agsc_train::learn::train::{critic_union_states, union_states, Trainer};
 use agsc_train::onboard::fly_episode;

@@ -9,7 +9,7 @@ use agsc_infer::ActionRule;
 use agsc_infer::{Action, Policy, Scratch};
 use agsc_train::bench::ActionRng;
 use agsc_train::export::policy_blob;
-use agsc_train::learn::nets::{ugv_actor, HeadNet, Network, UavActor};
+use agsc_train::learn::oracle::nets::{ugv_actor, HeadNet, Network, UavActor};
 use agsc_train::onboard::fly_episode;
 use agsc_train::scenario::load_campus;
 use agsc_train::sim::{CampusData, Env};

@@ -10,13 +10,12 @@ use serde::{Deserialize, Serialize};
 
 use super::bank::{clip_norm, BankScratch, FlatAdam, Hidden, MlpBank};
 use super::config::{Coop, TrainConfig};
+use super::dist::{uav_logp_entropy, ugv_logp_entropy};
 use super::gae::{gae, moments, normalize, GaeParams};
 use super::heads::{
-    mse, ppo_coefficients, uav_backprop, uav_logp_entropy, ugv_backprop, ugv_logp_entropy,
-    ActorStats,
+    explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
 };
 use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
-use super::ppo::explained_variance;
 use super::LearnError;
 
 /// Vehicle type of an agent: the policy blob's (UAV: Beta actor over heading and speed; UGV:

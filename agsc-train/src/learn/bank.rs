@@ -40,11 +40,14 @@ use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
 use super::kernels::{self, sparse_bwd, sparse_fwd, tanh_back, tanh_inplace, View};
-use super::nets::Activation;
 #[cfg(test)]
-use super::nets::{HeadNet, Network, UavActor};
+use super::oracle::nets::{HeadNet, Network, UavActor};
 #[cfg(test)]
 use super::{check_len, LearnError};
+
+/// Activation after a layer, as the policy blob records it (`Identity` on output heads: softplus
+/// and softmax belong to the distribution code).
+pub use agsc_core::blob::Activation;
 
 /// Hidden-layer nonlinearity of a bank.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -132,6 +135,23 @@ fn mm(
 }
 
 pub use agsc_kernels::flush_denormals;
+
+/// One layer's values for export to the embedded runtime.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayerExport {
+    /// Stable layer name (e.g. `"trunk.0"`, `"alpha"`).
+    pub name: &'static str,
+    /// Input width.
+    pub inp: usize,
+    /// Output width.
+    pub out: usize,
+    /// Activation that follows the layer.
+    pub activation: Activation,
+    /// Weights, row-major `[out][in]` (`out·inp` values).
+    pub weight: Vec<f32>,
+    /// Bias, `[out]`.
+    pub bias: Vec<f32>,
+}
 
 /// Inputs whose fraction of nonzeros is below this go through the row-sparse first layer
 /// (observations zero every entity outside the observation range: ≈ 7 % nonzero on Purdue,
@@ -404,9 +424,9 @@ impl MlpBank {
     fn import_layers(
         &mut self,
         k: usize,
-        l0: &super::nets::LayerExport,
-        l1: &super::nets::LayerExport,
-        heads: &[&super::nets::LayerExport],
+        l0: &LayerExport,
+        l1: &LayerExport,
+        heads: &[&LayerExport],
     ) -> Result<(), LearnError> {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         check_len("network index", c, c.max(k + 1))?;
@@ -442,7 +462,7 @@ impl MlpBank {
 
     /// Network `k` as exported layers (`[out][in]` row-major, like [`Network::export`]), for the
     /// embedded policy blob and for cross-checks with the dfdx networks.
-    pub fn export_layers(&self, k: usize) -> Vec<super::nets::LayerExport> {
+    pub fn export_layers(&self, k: usize) -> Vec<LayerExport> {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         let o = self.offsets();
         let ch = c * h;
@@ -468,7 +488,7 @@ impl MlpBank {
             }
         }
         vec![
-            super::nets::LayerExport {
+            LayerExport {
                 name: "trunk.0",
                 inp: d,
                 out: h,
@@ -476,7 +496,7 @@ impl MlpBank {
                 weight: w0,
                 bias: p[o.b0 + k * h..o.b0 + (k + 1) * h].to_vec(),
             },
-            super::nets::LayerExport {
+            LayerExport {
                 name: "trunk.1",
                 inp: h,
                 out: h,
@@ -484,7 +504,7 @@ impl MlpBank {
                 weight: w1,
                 bias: p[o.b1 + k * h..o.b1 + (k + 1) * h].to_vec(),
             },
-            super::nets::LayerExport {
+            LayerExport {
                 name: "head",
                 inp: h,
                 out,
@@ -613,7 +633,7 @@ pub fn clip_norm(grad: &mut [f32], max: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::nets::{critic, eoi_classifier, NetGrads};
+    use crate::learn::oracle::nets::{critic, eoi_classifier, NetGrads};
     use dfdx::prelude::*;
 
     fn batch(b: usize, d: usize) -> Vec<f32> {

@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::bank::{BankScratch, FlatAdam, Hidden, MlpBank};
 use super::config::EoiReward;
-use super::heads::{eoi_loss, softmax_row};
+use super::dist::softmax_row;
+use super::heads::eoi_loss;
 
 /// Logged EOI quantities of one update.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]

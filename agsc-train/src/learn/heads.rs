@@ -19,8 +19,10 @@
 //! (docs/algorithms.md §5.4); [`ppo_coefficients`] turns it into one coefficient per sample on
 //! `ln π(a_b)`, and the `*_backprop` functions take those coefficients.
 
-use super::dist::{beta_entropy_f64, beta_log_prob_f64};
-use super::special::{digamma_f64, softplus_f64, trigamma_f64};
+use super::dist::{entropy_of, log_softmax_row, uav_alpha_beta};
+use super::gae::moments;
+use super::special::{digamma_f64, sigmoid_f64, trigamma_f64};
+use super::{check_len, LearnError};
 
 /// Diagnostics of one actor minibatch.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -33,10 +35,6 @@ pub struct ActorStats {
     pub approx_kl: f64,
     /// Fraction of samples with `|ρ − 1| > ε`.
     pub clip_frac: f64,
-}
-
-fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 /// Per-sample coefficients of the PPO loss on the new log-probabilities:
@@ -72,36 +70,6 @@ pub fn ppo_coefficients(
     st
 }
 
-/// `(α, β)` of UAV action dim `j` from a bank output row (`2A` values).
-#[inline]
-pub fn uav_alpha_beta(row: &[f32], j: usize) -> (f64, f64) {
-    let a = row.len() / 2;
-    (
-        softplus_f64(row[j] as f64) + 1.0,
-        softplus_f64(row[a + j] as f64) + 1.0,
-    )
-}
-
-/// UAV joint log-probabilities `Σ_d ln Beta(x_d; α_d, β_d)` and entropies `Σ_d H_d` per row.
-///
-/// # Shapes
-/// `y`: `[B][2A]`, `actions`: `[B][A]` in (0, 1), `logp`, `ent`: `[B]`.
-pub fn uav_logp_entropy(y: &[f32], actions: &[f32], logp: &mut [f64], ent: &mut [f64]) {
-    let b = logp.len();
-    let a = actions.len() / b.max(1);
-    for r in 0..b {
-        let row = &y[r * 2 * a..(r + 1) * 2 * a];
-        let (mut lp, mut h) = (0.0, 0.0);
-        for j in 0..a {
-            let (al, be) = uav_alpha_beta(row, j);
-            lp += beta_log_prob_f64(al, be, actions[r * a + j] as f64);
-            h += beta_entropy_f64(al, be);
-        }
-        logp[r] = lp;
-        ent[r] = h;
-    }
-}
-
 /// Gradient w.r.t. the bank outputs of `Σ_b c_logp[b]·ln π(a_b) + c_ent·Σ_b H_b` (UAV).
 ///
 /// # Shapes
@@ -122,83 +90,9 @@ pub fn uav_backprop(y: &[f32], actions: &[f32], c_logp: &[f64], c_ent: f64, dy: 
             let dh_b = -(be - 1.0) * trigamma_f64(be) + (al + be - 2.0) * ts;
             let ga = c_logp[r] * dlp_a + c_ent * dh_a;
             let gb = c_logp[r] * dlp_b + c_ent * dh_b;
-            dy[r * 2 * a + j] = (ga * sigmoid(row[j] as f64)) as f32;
-            dy[r * 2 * a + a + j] = (gb * sigmoid(row[a + j] as f64)) as f32;
+            dy[r * 2 * a + j] = (ga * sigmoid_f64(row[j] as f64)) as f32;
+            dy[r * 2 * a + a + j] = (gb * sigmoid_f64(row[a + j] as f64)) as f32;
         }
-    }
-}
-
-/// Masked log-softmax of one row into `lp` (masked entries get `−∞`, probability 0).
-/// `mask = None` means every action is valid.
-fn log_softmax_row(logits: &[f32], mask: Option<&[bool]>, lp: &mut [f64]) {
-    let valid = |j: usize| mask.is_none_or(|m| m[j]);
-    let mut mx = f64::NEG_INFINITY;
-    for (j, &l) in logits.iter().enumerate() {
-        if valid(j) {
-            mx = mx.max(l as f64);
-        }
-    }
-    let mut s = 0.0;
-    for (j, &l) in logits.iter().enumerate() {
-        if valid(j) {
-            s += (l as f64 - mx).exp();
-        }
-    }
-    let lse = mx + s.ln();
-    for (j, (o, &l)) in lp.iter_mut().zip(logits).enumerate() {
-        *o = if valid(j) {
-            l as f64 - lse
-        } else {
-            f64::NEG_INFINITY
-        };
-    }
-}
-
-/// Entropy `−Σ p ln p` of a log-softmax row (masked entries contribute 0).
-fn entropy_of(lp: &[f64]) -> f64 {
-    lp.iter()
-        .filter(|v| v.is_finite())
-        .map(|&v| -v.exp() * v)
-        .sum()
-}
-
-/// Masked categorical probabilities of one row (for sampling / argmax at rollout time).
-///
-/// # Shapes
-/// `logits`, `mask`, `probs`: `[n]`.
-pub fn masked_probs(logits: &[f32], mask: &[bool], probs: &mut [f32]) {
-    let mut lp = [0.0f64; 64];
-    let n = logits.len();
-    assert!(n <= lp.len(), "at most 64 categorical actions");
-    log_softmax_row(logits, Some(mask), &mut lp[..n]);
-    for (p, v) in probs.iter_mut().zip(&lp[..n]) {
-        *p = v.exp() as f32;
-    }
-}
-
-/// UGV log-probabilities of the taken actions and entropies per row, under the mask
-/// (`mask = None`: unmasked, the reference's update, §11.A.6).
-///
-/// # Shapes
-/// `y`, `mask`: `[B][n]`, `actions`, `logp`, `ent`: `[B]`.
-pub fn ugv_logp_entropy(
-    y: &[f32],
-    mask: Option<&[bool]>,
-    actions: &[u8],
-    logp: &mut [f64],
-    ent: &mut [f64],
-) {
-    let b = logp.len();
-    let n = y.len() / b.max(1);
-    let mut lp = vec![0.0; n];
-    for r in 0..b {
-        log_softmax_row(
-            &y[r * n..(r + 1) * n],
-            mask.map(|m| &m[r * n..(r + 1) * n]),
-            &mut lp,
-        );
-        logp[r] = lp[actions[r] as usize];
-        ent[r] = entropy_of(&lp);
     }
 }
 
@@ -282,19 +176,31 @@ pub fn eoi_loss(logits: &[f32], labels: &[usize], eps: f64, dy: &mut [f32]) -> (
     (loss, correct as f64 / b.max(1) as f64)
 }
 
-/// Softmax over the `K` logits of one row (the EOI posterior `p(· | o)` over agents).
-pub fn softmax_row(logits: &[f32], out: &mut [f64]) {
-    log_softmax_row(logits, None, out);
-    out.iter_mut().for_each(|v| *v = v.exp());
+/// Explained variance `1 − Var(R − V) / Var(R)`; NaN if the targets are constant.
+///
+/// # Shapes
+/// `values`, `targets`: `[N]`.
+///
+/// # Errors
+/// [`LearnError::Shape`] if the lengths differ.
+pub fn explained_variance(values: &[f32], targets: &[f32]) -> Result<f64, LearnError> {
+    check_len("values", targets.len(), values.len())?;
+    let var_t = moments(targets).std.powi(2);
+    if var_t == 0.0 {
+        return Ok(f64::NAN);
+    }
+    let resid: Vec<f32> = targets.iter().zip(values).map(|(t, v)| t - v).collect();
+    Ok(1.0 - moments(&resid).std.powi(2) / var_t)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::learn::bank::{BankScratch, Hidden, MlpBank};
-    use crate::learn::dist::CategoricalMask;
-    use crate::learn::nets::{ugv_actor, NetGrads, Network, UavActor};
-    use crate::learn::ppo::{actor_loss, uav_log_prob_entropy, ugv_log_prob_entropy};
+    use crate::learn::dist::{uav_logp_entropy, ugv_logp_entropy};
+    use crate::learn::oracle::dist::CategoricalMask;
+    use crate::learn::oracle::nets::{ugv_actor, NetGrads, Network, UavActor};
+    use crate::learn::oracle::ppo::{actor_loss, uav_log_prob_entropy, ugv_log_prob_entropy};
     use dfdx::prelude::*;
 
     fn obs(b: usize, d: usize) -> Vec<f32> {
@@ -463,5 +369,17 @@ mod tests {
         assert!((st.clip_frac - 0.75).abs() < 1e-12);
         // −(2.2 + 1.2 − 0.8 − 3)/4.
         assert!((st.surrogate - 0.1).abs() < 1e-12);
+    }
+
+    /// V = [1, 2, 3], R = [1, 2, 4]: Var(R) = 7/3, Var(R − V) = Var([0, 0, 1]) = 1/3 (unbiased
+    /// both), EV = 1 − 1/7 = 6/7.
+    #[test]
+    fn explained_variance_hand_example() {
+        let ev = explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 4.0]).unwrap();
+        assert!((ev - 6.0 / 7.0).abs() < 1e-9);
+        assert!(explained_variance(&[1.0, 2.0], &[3.0, 3.0])
+            .unwrap()
+            .is_nan());
+        assert!(explained_variance(&[1.0], &[3.0, 3.0]).is_err());
     }
 }

@@ -31,6 +31,7 @@
 use std::f64::consts::{FRAC_PI_2, PI, SQRT_2};
 
 use super::gae::Moments;
+use super::special::sigmoid_f64;
 use super::{check_len, LearnError};
 
 /// LCF learning rate (`svo_lr`).
@@ -158,13 +159,9 @@ pub struct Lcf {
     adam_theta: ScalarAdam,
 }
 
-fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
-}
-
 /// `(clamped value, d value / d p)` of the clamped sigmoid.
 fn clamped_sigmoid(p: f64) -> (f64, f64) {
-    let s = sigmoid(p);
+    let s = sigmoid_f64(p);
     if s < CLAMP {
         (CLAMP, 0.0)
     } else if s > 1.0 - CLAMP {

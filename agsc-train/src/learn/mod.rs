@@ -23,21 +23,10 @@
 //! | [`heads`] | losses on bank outputs (PPO surrogate, Beta / categorical, MSE, EOI) with analytic gradients (§5.4, §6, §13) |
 //! | [`checkpoint`] | atomic, checksummed, resumable checkpoints (§11.A.10) |
 //! | [`eval`] | deterministic + stochastic evaluation, replayable action files (§9) |
-//! | [`nets`], [`dist`], [`ppo`], [`optim`], [`special`] | the same networks, distributions, losses and optimiser on dfdx 0.13 autodiff (softplus, lnΓ, ψ as tensor ops): the gradient oracle of the [`bank`] and [`heads`] tests (§13) |
+//! | [`dist`] | Beta and masked categorical distributions in f64: parameters, log-probs, entropies (§4, §13) |
+//! | [`special`] | lnΓ, ψ, ψ′, softplus, σ in f64 |
+//! | `oracle` | test support: the same networks, distributions and losses on dfdx autodiff, the gradient oracle of the tests (§13; feature `oracle`) |
 //!
-//! # The dfdx oracle
-//! * Parameters are plain runtime-shaped tensors (dfdx's `Linear` and optimisers want
-//!   compile-time shapes). A step traces the input batch with
-//!   [`Network::alloc_grads`](nets::Network::alloc_grads), builds the loss, calls `backward`,
-//!   reads the gradients into a reusable [`NetGrads`](nets::NetGrads), optionally clips, and
-//!   steps [`NetAdam`](optim::NetAdam).
-//! * A tensor used in several places is split with a private `fan` helper (tape on one use,
-//!   `retaped` copies elsewhere; gradients meet through the tensor id). Never combine a tensor
-//!   with itself in one binary op (`x * x` panics in backward): use `square()`.
-//! * The dfdx path records a tape and allocates per op; at batch 64, obs 316 and width 150 that
-//!   bookkeeping cost more than the matrix products, which is why training runs on [`bank`]
-//!   instead. Throughput of the production path: `BENCHMARKS-train.md`.
-
 pub mod agent;
 pub mod bank;
 pub mod checkpoint;
@@ -50,14 +39,11 @@ pub mod heads;
 /// The CPU-independent training kernels (the `agsc-kernels` crate).
 pub use agsc_kernels as kernels;
 pub mod lcf;
-pub mod nets;
-pub mod optim;
-pub mod ppo;
+#[cfg(any(test, feature = "oracle"))]
+pub mod oracle;
 pub mod rollout;
 pub mod special;
 pub mod train;
-
-pub use crate::baselines::edivert::tensor::Tn;
 
 /// Errors raised by the learner building blocks.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -23,8 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::agent::{Agent, AgentKind};
 use super::bank::BankScratch;
-use super::dist::BETA_SAMPLE_EPS;
-use super::heads::{masked_probs, uav_alpha_beta};
+use super::dist::{masked_probs, uav_alpha_beta, BETA_SAMPLE_EPS};
 use crate::sim::replay::ActionRow;
 use crate::sim::{Env, StepError};
 

@@ -1,14 +1,13 @@
 //! PPO pieces (docs/algorithms.md §5.4): clipped surrogate with entropy bonus, critic loss with L2 on
 //! the weight matrices, global-norm gradient clipping, and the logged diagnostics (approx-KL,
-//! clip fraction, explained variance). Also the batched policy evaluation of both actor kinds.
+//! clip fraction). Also the batched policy evaluation of both actor kinds.
 
 use dfdx::prelude::*;
 
 use super::dist::{beta_entropy, beta_log_prob, categorical_entropy, CategoricalMask};
-use super::gae::moments;
 use super::nets::{Batch, HeadNet, NetGrads, Network, UavActor};
-use super::special::fan;
-use super::{check_len, LearnError, Tn};
+use crate::baselines::edivert::tensor::{fan, Tn};
+use crate::learn::LearnError;
 
 /// PPO clip range ε (`clip_rate`, 0.2).
 pub const CLIP_EPS: f32 = 0.2;
@@ -149,23 +148,6 @@ pub fn clip_grad_norm(grads: &mut NetGrads, max_norm: f64) -> f64 {
     norm
 }
 
-/// Explained variance `1 − Var(R − V) / Var(R)`; NaN if the targets are constant.
-///
-/// # Shapes
-/// `values`, `targets`: `[N]`.
-///
-/// # Errors
-/// [`LearnError::Shape`] if the lengths differ.
-pub fn explained_variance(values: &[f32], targets: &[f32]) -> Result<f64, LearnError> {
-    check_len("values", targets.len(), values.len())?;
-    let var_t = moments(targets).std.powi(2);
-    if var_t == 0.0 {
-        return Ok(f64::NAN);
-    }
-    let resid: Vec<f32> = targets.iter().zip(values).map(|(t, v)| t - v).collect();
-    Ok(1.0 - moments(&resid).std.powi(2) / var_t)
-}
-
 /// Per-sample log-probabilities and entropies `([B], [B])` from one forward pass.
 pub type LogProbEntropy<T> = (Tn<(usize,), T>, Tn<(usize,), T>);
 
@@ -209,7 +191,7 @@ pub fn ugv_log_prob_entropy<T: Tape<f32, Cpu>>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::nets::{critic, ugv_actor, Activation, Dense, Trunk};
+    use crate::learn::oracle::nets::{critic, ugv_actor, Activation, Dense, Trunk};
 
     fn t1(dev: &Cpu, v: &[f32]) -> Tn<(usize,)> {
         dev.tensor_from_vec(v.to_vec(), (v.len(),))
@@ -337,18 +319,6 @@ mod tests {
         let mut g = NetGrads::collect(&net, &loss.backward());
         assert!(clip_grad_norm(&mut g, 40.0) > 40.0);
         assert!((g.l2_norm() / 40.0 - 1.0).abs() < 1e-6);
-    }
-
-    /// V = [1, 2, 3], R = [1, 2, 4]: Var(R) = 7/3, Var(R − V) = Var([0, 0, 1]) = 1/3 (unbiased
-    /// both), EV = 1 − 1/7 = 6/7.
-    #[test]
-    fn explained_variance_hand_example() {
-        let ev = explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 4.0]).unwrap();
-        assert!((ev - 6.0 / 7.0).abs() < 1e-9);
-        assert!(explained_variance(&[1.0, 2.0], &[3.0, 3.0])
-            .unwrap()
-            .is_nan());
-        assert!(explained_variance(&[1.0], &[3.0, 3.0]).is_err());
     }
 
     /// UAV joint log-prob and entropy are the per-dimension sums of the Beta quantities

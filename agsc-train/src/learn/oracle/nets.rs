@@ -24,20 +24,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::dist::beta_params;
-use super::{check_len, LearnError, Tn};
-use crate::baselines::edivert::tensor::fan;
+use crate::baselines::edivert::tensor::{fan, Tn};
 pub use crate::baselines::edivert::tensor::{Batch, Dense};
-
-/// Activation applied after a layer (recorded in exports for the embedded runtime).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Activation {
-    /// `tanh`.
-    Tanh,
-    /// `max(0, x)`.
-    Relu,
-    /// No activation (output heads; softplus / softmax are applied by the distribution code).
-    Identity,
-}
+pub use crate::learn::bank::{Activation, LayerExport};
+use crate::learn::{check_len, LearnError};
 
 /// A copy of `l` with freshly allocated tensors (new tensor ids), e.g. for a θ_old snapshot,
 /// whose gradients must never mix with those of the live network.
@@ -63,23 +53,6 @@ fn act<T: Tape<f32, Cpu>>(x: Batch<T>, a: Activation) -> Batch<T> {
         Activation::Relu => x.relu(),
         Activation::Identity => x,
     }
-}
-
-/// One layer's values for export to the embedded runtime.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LayerExport {
-    /// Stable layer name (e.g. `"trunk.0"`, `"alpha"`).
-    pub name: &'static str,
-    /// Input width.
-    pub inp: usize,
-    /// Output width.
-    pub out: usize,
-    /// Activation that follows the layer.
-    pub activation: Activation,
-    /// Weights, row-major `[out][in]` (`out·inp` values).
-    pub weight: Vec<f32>,
-    /// Bias, `[out]`.
-    pub bias: Vec<f32>,
 }
 
 /// What every network offers: its layers in a fixed order (the order of [`NetGrads`] and of

@@ -108,8 +108,8 @@ impl NetAdam {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::nets::Activation;
-    use crate::learn::nets::{Dense, HeadNet, Network, Trunk};
+    use crate::learn::oracle::nets::Activation;
+    use crate::learn::oracle::nets::{Dense, HeadNet, Network, Trunk};
     use dfdx::prelude::*;
 
     /// 1-1-1-1 network with all weights 0 except the ones written below.
@@ -165,7 +165,7 @@ mod tests {
     #[test]
     fn adam_descends_a_regression_loss() {
         let dev = Cpu::default();
-        let mut net = crate::learn::nets::critic(&dev, 3, 8, 5);
+        let mut net = crate::learn::oracle::nets::critic(&dev, 3, 8, 5);
         let mut opt = NetAdam::new(
             &net,
             AdamSettings {
@@ -192,6 +192,6 @@ mod tests {
         assert!(last < 0.01 * first, "{first} → {last}");
     }
 
-    type Tn2 = crate::learn::Tn<(usize, usize)>;
-    type Tn1 = crate::learn::Tn<(usize,)>;
+    type Tn2 = crate::baselines::edivert::tensor::Tn<(usize, usize)>;
+    type Tn1 = crate::baselines::edivert::tensor::Tn<(usize,)>;
 }
