@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::bank::{clip_norm, BankScratch, FlatAdam, Hidden, MlpBank};
+use super::bank::{BankScratch, Hidden, MlpBank};
 use super::config::{Coop, TrainConfig};
 use super::dist::{uav_logp_entropy, ugv_logp_entropy};
 use super::gae::{gae, moments, normalize, GaeParams};
@@ -16,6 +16,7 @@ use super::heads::{
     explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
 };
 use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
+use super::optim::{clip_norm, Adam};
 use super::LearnError;
 
 /// Vehicle type of an agent: the policy blob's (UAV: Beta actor over heading and speed; UGV:
@@ -116,11 +117,11 @@ pub struct Agent {
     /// Actor bank (one network; UAV head `[α…, β…]`, UGV head = logits).
     pub actor: MlpBank,
     /// Actor Adam.
-    pub actor_opt: FlatAdam,
+    pub actor_opt: Adam,
     /// Critic bank in stream order: `[V]`, `[V, V_nei, V_global]` or `[V, V_uav, V_car, V_global]`.
     pub critics: MlpBank,
     /// Critic Adam.
-    pub critic_opt: FlatAdam,
+    pub critic_opt: Adam,
     /// LCF (CoPO / h-CoPO).
     pub lcf: Option<Lcf>,
     /// Value normaliser of V (MAPPO).
@@ -184,8 +185,8 @@ impl Agent {
         }
         Ok(Self {
             kind,
-            actor_opt: FlatAdam::new(actor.num_params(), cfg.actor_lr),
-            critic_opt: FlatAdam::new(critics.num_params(), cfg.critic_lr),
+            actor_opt: Adam::new(actor.num_params(), cfg.actor_lr),
+            critic_opt: Adam::new(critics.num_params(), cfg.critic_lr),
             actor,
             critics,
             lcf,
@@ -519,6 +520,7 @@ impl Agent {
         let (masked, n_act) = (cfg.mask_in_update, self.actor.out);
         let mut agrad = vec![0.0f32; self.actor.num_params()];
         let mut cgrad = vec![0.0f32; self.critics.num_params()];
+        let weights = self.critics.weight_ranges();
         let mut closs = vec![0.0f64; c];
         let mut cdy = Vec::new();
         let mut steps = 0usize;
@@ -554,8 +556,12 @@ impl Agent {
                     );
                 }
                 self.critics.backward(&mb.cx, &cdy, s, &mut cgrad);
-                self.critic_opt
-                    .step_with_l2(&mut self.critics, &cgrad, cfg.critic_l2);
+                self.critic_opt.step_with_l2(
+                    &mut self.critics.params,
+                    &cgrad,
+                    &weights,
+                    cfg.critic_l2,
+                );
                 steps += 1;
             }
         }

@@ -11,10 +11,11 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::bank::{BankScratch, FlatAdam, Hidden, MlpBank};
+use super::bank::{BankScratch, Hidden, MlpBank};
 use super::config::EoiReward;
 use super::dist::softmax_row;
 use super::heads::eoi_loss;
+use super::optim::Adam;
 
 /// Logged EOI quantities of one update.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -33,7 +34,7 @@ pub struct Eoi {
     /// `obs → w ReLU → w ReLU → K` logits.
     pub net: MlpBank,
     /// Its Adam.
-    pub opt: FlatAdam,
+    pub opt: Adam,
 }
 
 impl Eoi {
@@ -41,7 +42,7 @@ impl Eoi {
     pub fn new(obs_dim: usize, width: usize, k: usize, lr: f32, seed: u64) -> Self {
         let net = MlpBank::new(1, obs_dim, width, k, Hidden::Relu, seed);
         Self {
-            opt: FlatAdam::new(net.num_params(), lr),
+            opt: Adam::new(net.num_params(), lr),
             net,
         }
     }

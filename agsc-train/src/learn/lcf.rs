@@ -1,7 +1,7 @@
 //! Local coordination factors (LCFs) of CoPO (copo_kind 1) and h-CoPO (copo_kind 2),
 //! docs/algorithms.md §7.2–7.4: parameterisation, the cooperation-aware advantage A_CO (eqn 27), the
-//! analytic gradient of the LCF objective `L3` w.r.t. the unconstrained parameters, and the
-//! hand-written scalar Adam that steps them (lr `svo_lr` = 1e-4).
+//! analytic gradient of the LCF objective `L3` w.r.t. the unconstrained parameters, stepped by
+//! the learners' Adam ([`optim::Adam`](super::optim::Adam) in f64, lr `svo_lr` = 1e-4).
 //!
 //! # Parameterisation (default mapping of the reference code)
 //! * h-CoPO: `s_φ = clamp(σ(p_φ), 1e-6, 1−1e-6)`, `φ = s_φ·π/2 ∈ (0°, 90°)`;
@@ -31,6 +31,7 @@
 use std::f64::consts::{FRAC_PI_2, PI, SQRT_2};
 
 use super::gae::Moments;
+use super::optim::Adam;
 use super::special::sigmoid_f64;
 use super::{check_len, LearnError};
 
@@ -39,47 +40,6 @@ pub const SVO_LR: f64 = 1e-4;
 
 /// Clamp margin of the σ / tanh mappings.
 const CLAMP: f64 = 1e-6;
-
-/// Hand-written scalar Adam (PyTorch semantics; defaults lr 1e-4, betas 0.9 / 0.999, eps 1e-8).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ScalarAdam {
-    /// Learning rate.
-    pub lr: f64,
-    /// β₁.
-    pub beta1: f64,
-    /// β₂.
-    pub beta2: f64,
-    /// Denominator epsilon.
-    pub eps: f64,
-    m: f64,
-    v: f64,
-    t: i32,
-}
-
-impl ScalarAdam {
-    /// Fresh state with learning rate `lr`.
-    pub fn new(lr: f64) -> Self {
-        Self {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            m: 0.0,
-            v: 0.0,
-            t: 0,
-        }
-    }
-
-    /// One minimisation step on `p` with gradient `grad`.
-    pub fn step(&mut self, p: &mut f64, grad: f64) {
-        self.t += 1;
-        self.m = self.beta1 * self.m + (1.0 - self.beta1) * grad;
-        self.v = self.beta2 * self.v + (1.0 - self.beta2) * grad * grad;
-        let bc1 = 1.0 - self.beta1.powi(self.t);
-        let bc2 = 1.0 - self.beta2.powi(self.t);
-        *p -= self.lr / bc1 * self.m / (self.v.sqrt() / bc2.sqrt() + self.eps);
-    }
-}
 
 /// Which coordination scheme.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -155,8 +115,59 @@ pub struct Lcf {
     pub p_phi: f64,
     /// Unconstrained θ parameter (unused for CoPO).
     pub p_theta: f64,
-    adam_phi: ScalarAdam,
-    adam_theta: ScalarAdam,
+    #[serde(with = "scalar_adam")]
+    adam_phi: Adam<f64>,
+    #[serde(with = "scalar_adam")]
+    adam_theta: Adam<f64>,
+}
+
+/// The stored form of one LCF parameter's Adam state, as checkpoints have always held it
+/// (`lr, β₁, β₂, ε, m, v, t`, from when the LCF had a scalar Adam of its own): a one-parameter
+/// [`Adam<f64>`](Adam) written with scalar moments.
+mod scalar_adam {
+    use serde::{ser::Error as _, Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::Adam;
+
+    #[derive(Serialize, Deserialize)]
+    struct ScalarAdam {
+        lr: f64,
+        beta1: f64,
+        beta2: f64,
+        eps: f64,
+        m: f64,
+        v: f64,
+        t: i32,
+    }
+
+    pub(super) fn serialize<S: Serializer>(a: &Adam<f64>, s: S) -> Result<S::Ok, S::Error> {
+        let (&[m], &[v]) = a.moments() else {
+            return Err(S::Error::custom("an LCF Adam state holds one parameter"));
+        };
+        ScalarAdam {
+            lr: a.lr,
+            beta1: a.beta1,
+            beta2: a.beta2,
+            eps: a.eps,
+            m,
+            v,
+            t: a.t,
+        }
+        .serialize(s)
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Adam<f64>, D::Error> {
+        let a = ScalarAdam::deserialize(d)?;
+        Ok(Adam::from_parts(
+            a.lr,
+            a.beta1,
+            a.beta2,
+            a.eps,
+            a.t,
+            vec![a.m],
+            vec![a.v],
+        ))
+    }
 }
 
 /// `(clamped value, d value / d p)` of the clamped sigmoid.
@@ -238,8 +249,8 @@ impl Lcf {
             kind,
             p_phi,
             p_theta,
-            adam_phi: ScalarAdam::new(SVO_LR),
-            adam_theta: ScalarAdam::new(SVO_LR),
+            adam_phi: Adam::new(1, SVO_LR),
+            adam_theta: Adam::new(1, SVO_LR),
         }
     }
 
@@ -404,9 +415,12 @@ impl Lcf {
 
     /// LCF step (§7.4 step 5): Adam on `−c·∂L3/∂p` for each parameter (ascending `c·L3`).
     pub fn meta_step(&mut self, c: f64, grad: LcfGrad) {
-        self.adam_phi.step(&mut self.p_phi, -c * grad.d_phi);
+        let step = |adam: &mut Adam<f64>, p: &mut f64, g: f64| {
+            adam.step(std::slice::from_mut(p), &[g]);
+        };
+        step(&mut self.adam_phi, &mut self.p_phi, -c * grad.d_phi);
         if matches!(self.kind, LcfKind::Hcopo { .. }) {
-            self.adam_theta.step(&mut self.p_theta, -c * grad.d_theta);
+            step(&mut self.adam_theta, &mut self.p_theta, -c * grad.d_theta);
         }
     }
 }
@@ -574,18 +588,6 @@ mod tests {
         assert!(Lcf::from_params(LcfKind::Copo, -1.0, 0.0).phi_deg() < -60.0);
         assert!(Lcf::copo().l3_grad(&st, &[], 1.0).is_err());
         assert!(Lcf::copo().l3_grad(&st, &[n], 1.0).is_err());
-    }
-
-    /// g = 1 then 0.5 with lr 0.01: step 1 moves by exactly lr·g/(|g| + 1e-8); step 2 by
-    /// 0.01·(0.14/0.19)/√(0.001249/0.001999) = 0.0093218 (same numbers as the network Adam).
-    #[test]
-    fn scalar_adam_matches_hand_computation() {
-        let mut a = ScalarAdam::new(0.01);
-        let mut p = 1.0;
-        a.step(&mut p, 1.0);
-        assert!((p - (1.0 - 0.01 / (1.0 + 1e-8))).abs() < 1e-12);
-        a.step(&mut p, 0.5);
-        assert!((p - (0.99 - 0.009_321_8)).abs() < 1e-7, "{p}");
     }
 
     #[test]

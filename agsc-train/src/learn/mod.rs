@@ -39,6 +39,7 @@ pub mod heads;
 /// The CPU-independent training kernels (the `agsc-kernels` crate).
 pub use agsc_kernels as kernels;
 pub mod lcf;
+pub mod optim;
 #[cfg(any(test, feature = "oracle"))]
 pub mod oracle;
 pub mod rollout;

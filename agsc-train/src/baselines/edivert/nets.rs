@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use super::lstm::LnLstmCell;
 use super::tensor::{Batch, Dense, Tn};
+use crate::learn::optim::{grad_norm, AdamStep};
 
 /// Sizes of one recurrent network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -321,7 +322,7 @@ impl NextSeed for ChaCha8Rng {
 pub fn clip_by_norm(grads: &mut [Vec<f32>], max_norm: f64) -> f64 {
     let mut largest = 0.0f64;
     for g in grads.iter_mut() {
-        let n = g.iter().map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
+        let n = grad_norm(g);
         largest = largest.max(n);
         if max_norm > 0.0 && n > max_norm {
             let s = (max_norm / n) as f32;
@@ -332,7 +333,8 @@ pub fn clip_by_norm(grads: &mut [Vec<f32>], max_norm: f64) -> f64 {
 }
 
 /// Adam (β₁ 0.9, β₂ 0.999, ε 1e-8, TensorFlow's default placement of ε: `lr_t·m/(√v + ε)`
-/// with `lr_t = lr·√(1−β₂ᵗ)/(1−β₁ᵗ)`) on the flat parameter list of a [`RecNet`].
+/// with `lr_t = lr·√(1−β₂ᵗ)/(1−β₁ᵗ)`, [`AdamStep::tensorflow`]) on the flat parameter list of
+/// a [`RecNet`]: the learners' Adam rule with e-Divert's per-tensor state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FlatAdam {
     /// Learning rate.
@@ -359,18 +361,11 @@ impl FlatAdam {
 
     /// One step on `net` with gradients `g` (the order of [`RecNet::values`]).
     pub fn step(&mut self, net: &mut RecNet, g: &[Vec<f32>]) {
-        const B1: f32 = 0.9;
-        const B2: f32 = 0.999;
-        const EPS: f32 = 1e-8;
         self.t += 1;
-        let lr_t = self.lr * (1.0 - B2.powi(self.t)).sqrt() / (1.0 - B1.powi(self.t));
+        let k = AdamStep::tensorflow(self.lr, 0.9, 0.999, 1e-8, self.t);
         let mut p = net.values();
         for (((p, g), m), v) in p.iter_mut().zip(g).zip(&mut self.m).zip(&mut self.v) {
-            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                *m = B1 * *m + (1.0 - B1) * g;
-                *v = B2 * *v + (1.0 - B2) * g * g;
-                *p -= lr_t * *m / (v.sqrt() + EPS);
-            }
+            k.apply(p, g, m, v);
         }
         // The moments were made from this network.
         net.set_values(&p).expect("Adam state fits its network");

@@ -11,7 +11,6 @@
 //! | [`dist`] | Beta log-density, entropy and mean, masked categorical, as tensor ops (§4) |
 //! | [`ppo`] | clipped surrogate with entropy bonus, critic loss with in-graph L2 (§5.4), batched policy evaluation |
 //! | [`special`] | softplus, lnΓ and ψ as tensor ops built from dfdx primitives |
-//! | [`optim`] | Adam on dfdx networks |
 //!
 //! # Conventions
 //! * Parameters are plain runtime-shaped tensors (dfdx's `Linear` and optimisers want
@@ -29,6 +28,5 @@
 
 pub mod dist;
 pub mod nets;
-pub mod optim;
 pub mod ppo;
 pub mod special;

@@ -1,19 +1,17 @@
-//! PPO pieces (docs/algorithms.md §5.4): clipped surrogate with entropy bonus, critic loss with L2 on
-//! the weight matrices, global-norm gradient clipping, and the logged diagnostics (approx-KL,
-//! clip fraction). Also the batched policy evaluation of both actor kinds.
+//! The PPO losses of docs/algorithms.md §5.4 on dfdx autodiff, for the gradient oracle (the
+//! learners' hand-differentiated versions are [`crate::learn::losses`]): clipped surrogate with
+//! entropy bonus and its diagnostics (approx-KL, clip fraction), critic loss with the L2 penalty
+//! on the weight matrices in the graph, and the batched policy evaluation of both actor kinds.
 
 use dfdx::prelude::*;
 
 use super::dist::{beta_entropy, beta_log_prob, categorical_entropy, CategoricalMask};
-use super::nets::{Batch, HeadNet, NetGrads, Network, UavActor};
+use super::nets::{Batch, HeadNet, Network, UavActor};
 use crate::baselines::edivert::tensor::{fan, Tn};
 use crate::learn::LearnError;
 
 /// PPO clip range ε (`clip_rate`, 0.2).
 pub const CLIP_EPS: f32 = 0.2;
-
-/// Actor gradient clip: global L2 norm 40 (separate-network trainer).
-pub const ACTOR_GRAD_CLIP: f64 = 40.0;
 
 /// L2 coefficient on critic weight matrices (`l2_reg`, 1e-3).
 pub const CRITIC_L2: f32 = 1e-3;
@@ -99,53 +97,13 @@ pub fn critic_loss<T: Tape<f32, Cpu>>(
     loss
 }
 
-/// Mean squared error `mean_b (V − R)²` alone; pair it with [`add_l2_grad`] for the L2 term
-/// (the fast path: the in-graph penalty of [`critic_loss`] costs ≈ 115 µs of a ≈ 700 µs
-/// 64-sample critic step, the analytic gradient ≈ 20 µs).
+/// Mean squared error `mean_b (V − R)²` alone (the learners add the L2 term's analytic
+/// gradient, `optim::add_l2`; a test there checks the sum against [`critic_loss`]).
 ///
 /// # Shapes
 /// `values`, `targets`: `[B]` → `[]`.
 pub fn value_mse<T: Tape<f32, Cpu>>(values: Tn<(usize,), T>, targets: &Tn<(usize,)>) -> Tn<(), T> {
     (values - targets.clone()).square().mean()
-}
-
-/// Adds the gradient of `l2·Σ_W ‖W‖²` (weight matrices only) to `grads`: `dW += 2·l2·W`.
-/// Together with [`value_mse`] this equals the gradient of [`critic_loss`].
-///
-/// Panics if `grads` is not shaped like `net`.
-pub fn add_l2_grad(grads: &mut NetGrads, net: &impl Network, l2: f32) {
-    let layers = net.layers();
-    assert_eq!(layers.len(), grads.layers.len(), "layer count");
-    for (l, (gw, _)) in layers.iter().zip(&mut grads.layers) {
-        let w = l.w.as_vec();
-        assert_eq!(w.len(), gw.len(), "layer size");
-        for (g, w) in gw.iter_mut().zip(w) {
-            *g += 2.0 * l2 * w;
-        }
-    }
-}
-
-/// The value of `l2·Σ_W ‖W‖²` (for logging the full critic loss on the fast path).
-pub fn l2_penalty(net: &impl Network, l2: f32) -> f64 {
-    let ss: f64 = net
-        .layers()
-        .iter()
-        .flat_map(|l| l.w.as_vec())
-        .map(|w| w as f64 * w as f64)
-        .sum();
-    l2 as f64 * ss
-}
-
-/// Scales `grads` so their global L2 norm is at most `max_norm` and returns the norm before
-/// clipping. Above the limit the result has norm `max_norm` (up to f32 rounding; unlike
-/// PyTorch's `clip_grad_norm_` no 1e-6 is added to the denominator); at or below it nothing
-/// changes.
-pub fn clip_grad_norm(grads: &mut NetGrads, max_norm: f64) -> f64 {
-    let norm = grads.l2_norm();
-    if norm > max_norm && norm.is_finite() {
-        grads.scale((max_norm / norm) as f32);
-    }
-    norm
 }
 
 /// Per-sample log-probabilities and entropies `([B], [B])` from one forward pass.
@@ -191,7 +149,7 @@ pub fn ugv_log_prob_entropy<T: Tape<f32, Cpu>>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::oracle::nets::{critic, ugv_actor, Activation, Dense, Trunk};
+    use crate::learn::oracle::nets::{ugv_actor, Activation, Dense, NetGrads, Trunk};
 
     fn t1(dev: &Cpu, v: &[f32]) -> Tn<(usize,)> {
         dev.tensor_from_vec(v.to_vec(), (v.len(),))
@@ -270,55 +228,6 @@ mod tests {
         assert!((g.layers[2].0[0] - 0.006).abs() < 1e-6);
         // l0.w: dV/dw0 = 3·(1 − tanh²(0))·2·(1 − tanh²(0))·x = 0 at x = 0, plus 2·1e-3·1.
         assert!((g.layers[0].0[0] - 0.002).abs() < 1e-7);
-    }
-
-    #[test]
-    fn analytic_l2_path_equals_in_graph_critic_loss() {
-        let dev = Cpu::default();
-        let net = critic(&dev, 6, 5, 4);
-        let x: Batch =
-            dev.tensor_from_vec((0..18).map(|i| (i as f32 * 0.37).sin()).collect(), (3, 6));
-        let r = t1(&dev, &[0.5, -1.0, 2.0]);
-        let full = critic_loss(net.forward_flat(x.trace(net.alloc_grads())), &r, &net, 0.01);
-        let full_v = full.array() as f64;
-        let g_full = NetGrads::collect(&net, &full.backward());
-        let mse = value_mse(net.forward_flat(x.trace(net.alloc_grads())), &r);
-        let mse_v = mse.array() as f64;
-        let mut g = NetGrads::collect(&net, &mse.backward());
-        add_l2_grad(&mut g, &net, 0.01);
-        assert!((mse_v + l2_penalty(&net, 0.01) - full_v).abs() < 1e-5);
-        for (a, b) in g.values().zip(g_full.values()) {
-            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
-        }
-        // The penalty touches weights only: bias gradients are the plain MSE ones.
-        let mut g0 = g.clone();
-        add_l2_grad(&mut g0, &net, -0.01);
-        assert_eq!(g0.layers[2].1, g.layers[2].1);
-        assert_ne!(g0.layers[2].0, g.layers[2].0);
-    }
-
-    #[test]
-    fn grad_clipping_scales_to_exactly_the_limit() {
-        let mut g = NetGrads {
-            layers: vec![(vec![30.0, 0.0], vec![-40.0]), (vec![0.0], vec![0.0])],
-        };
-        let before = clip_grad_norm(&mut g, ACTOR_GRAD_CLIP);
-        assert!((before - 50.0).abs() < 1e-9);
-        assert!((g.l2_norm() - 40.0).abs() < 1e-5, "{}", g.l2_norm());
-        assert_eq!(g.layers[0], (vec![24.0, 0.0], vec![-32.0]));
-        let mut small = NetGrads {
-            layers: vec![(vec![3.0], vec![4.0])],
-        };
-        assert!((clip_grad_norm(&mut small, ACTOR_GRAD_CLIP) - 5.0).abs() < 1e-9);
-        assert_eq!(small.layers[0], (vec![3.0], vec![4.0]));
-        // A real network gradient far above the limit lands on 40.
-        let dev = Cpu::default();
-        let net = critic(&dev, 8, 16, 3);
-        let x: Batch = dev.tensor_from_vec(vec![1.0; 16], (2, 8));
-        let loss = (net.forward_flat(x.trace(net.alloc_grads())) * 1e4).sum::<(), _>();
-        let mut g = NetGrads::collect(&net, &loss.backward());
-        assert!(clip_grad_norm(&mut g, 40.0) > 40.0);
-        assert!((g.l2_norm() / 40.0 - 1.0).abs() < 1e-6);
     }
 
     /// UAV joint log-prob and entropy are the per-dimension sums of the Beta quantities
