@@ -12,7 +12,7 @@ use agsc_core::Scenario;
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
 use agsc_infer::InferError;
 
-use crate::learn::bank::LayerExport;
+use crate::learn::mlp::LayerExport;
 use crate::run::{RunError, TrainedRun};
 use crate::sim::{CampusData, StepError};
 

@@ -8,14 +8,14 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::bank::{BankScratch, Hidden, MlpBank};
 use super::config::{Coop, TrainConfig};
 use super::dist::{uav_logp_entropy, ugv_logp_entropy};
 use super::gae::{gae, moments, normalize, GaeParams};
-use super::heads::{
+use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
+use super::losses::{
     explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
 };
-use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
+use super::mlp::{BankScratch, Hidden, MlpBank};
 use super::optim::{clip_norm, Adam};
 use super::LearnError;
 
@@ -371,7 +371,7 @@ impl Agent {
         cfg: &TrainConfig,
         inp: &UpdateInputs,
     ) -> Result<AgentStats, LearnError> {
-        super::bank::flush_denormals();
+        super::mlp::flush_denormals();
         let n = inp.t_len * inp.n_envs;
         let c = self.critics.c;
         super::check_len("reward streams", c, inp.rewards.len())?;

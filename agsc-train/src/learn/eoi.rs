@@ -11,10 +11,10 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::bank::{BankScratch, Hidden, MlpBank};
 use super::config::EoiReward;
 use super::dist::softmax_row;
-use super::heads::eoi_loss;
+use super::losses::eoi_loss;
+use super::mlp::{BankScratch, Hidden, MlpBank};
 use super::optim::Adam;
 
 /// Logged EOI quantities of one update.

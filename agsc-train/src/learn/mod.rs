@@ -5,9 +5,13 @@
 //! a run leaves on disk (policy snapshots, the directory lock, loading a trained run) is
 //! [`crate::run`].
 //!
-//! Training runs in f32 through one production path: the fused, hand-differentiated MLP banks
-//! of [`bank`] on the CPU-independent kernels of [`kernels`], with the losses and their
-//! analytic gradients in [`heads`].
+//! Training runs in f32 through one implementation of each piece, every one of them written by
+//! hand on the CPU-independent kernels of [`kernels`]: the networks are the fused MLP banks of
+//! [`mlp`] (forward and backward), their action distributions are [`dist`], the losses and
+//! their gradients w.r.t. the network outputs are [`losses`], and [`optim`] steps them (Adam,
+//! gradient clipping, L2). The same networks, distributions and losses written on dfdx autodiff
+//! are test support (`oracle`), the gradient oracle every hand-derived gradient is checked
+//! against (docs/algorithms.md §13).
 //!
 //! | module | contents (docs/algorithms.md section) |
 //! |---|---|
@@ -17,28 +21,29 @@
 //! | [`agent`] | one agent's update: GAE, A / A_CO, PPO epochs, critic bank, LCF meta-gradient; MAPPO's value normaliser (§5, §7, §14) |
 //! | [`gae`] | GAE(γ, λ) over `[T, E]` fragments with done cuts; normalisation (§5.2, §5.3) |
 //! | [`eoi`] | i-EOI classifier training and intrinsic reward (§6) |
-//! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3, scalar Adam (§7.2–§7.4) |
-//! | [`bank`] | the training hot path: fused hand-differentiated MLP banks, flat Adam (§3, §13) |
+//! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3 (§7.2–§7.4) |
+//! | [`mlp`] | the networks: fused, hand-differentiated MLP banks (1–4 hidden layers), their layers for export (§3, §13) |
+//! | [`dist`] | Beta and masked categorical distributions in f64: parameters, log-probs, entropies, sampling probabilities (§4, §13) |
+//! | [`losses`] | PPO surrogate, actor-loss gradients through the Beta / categorical, MSE, explained variance, EOI loss (§5.4, §6, §13) |
+//! | [`optim`] | Adam (networks, LCFs, e-Divert), global-norm gradient clipping, L2 penalty (§5.4, §7.4) |
+//! | [`special`] | lnΓ, ψ, ψ′, softplus, σ in f64 |
 //! | [`kernels`] | CPU-independent matmul, sparse-layer, tanh and Adam kernels (AVX-512 / AVX2 / portable, same bits) |
-//! | [`heads`] | losses on bank outputs (PPO surrogate, Beta / categorical, MSE, EOI) with analytic gradients (§5.4, §6, §13) |
 //! | [`checkpoint`] | atomic, checksummed, resumable checkpoints (§11.A.10) |
 //! | [`eval`] | deterministic + stochastic evaluation, replayable action files (§9) |
-//! | [`dist`] | Beta and masked categorical distributions in f64: parameters, log-probs, entropies (§4, §13) |
-//! | [`special`] | lnΓ, ψ, ψ′, softplus, σ in f64 |
-//! | `oracle` | test support: the same networks, distributions and losses on dfdx autodiff, the gradient oracle of the tests (§13; feature `oracle`) |
-//!
+//! | `oracle` | test support (unit tests; feature `oracle` for other crates' tests): the networks, distributions and losses on dfdx autodiff, the gradient oracle (§13) |
+
 pub mod agent;
-pub mod bank;
 pub mod checkpoint;
 pub mod config;
 pub mod dist;
 pub mod eoi;
 pub mod eval;
 pub mod gae;
-pub mod heads;
 /// The CPU-independent training kernels (the `agsc-kernels` crate).
 pub use agsc_kernels as kernels;
 pub mod lcf;
+pub mod losses;
+pub mod mlp;
 pub mod optim;
 #[cfg(any(test, feature = "oracle"))]
 pub mod oracle;

@@ -2,7 +2,7 @@
 //! weight matrices (docs/algorithms.md §3.1, §5.4, §7.4).
 //!
 //! One Adam rule serves all of them: the networks of h/i-MADRL ([`Adam<f32>`](Adam) over an
-//! [`MlpBank`](super::bank::MlpBank)'s flat parameters, on the SIMD kernel of
+//! [`MlpBank`](super::mlp::MlpBank)'s flat parameters, on the SIMD kernel of
 //! [`kernels::adam`]), the LCF angles ([`Adam<f64>`](Adam), one state per parameter), and
 //! e-Divert (`baselines::edivert::nets::FlatAdam`, which keeps its own per-tensor state and
 //! steps it with [`AdamStep::tensorflow`]). Per element, with the step constants of
@@ -153,7 +153,7 @@ pub fn adam_rule<F: Real>(p: &mut [F], g: &[F], m: &mut [F], v: &mut [F], k: Ada
 }
 
 /// Adam with PyTorch's semantics (no weight decay) over a flat parameter vector: one state per
-/// [`MlpBank`](super::bank::MlpBank) (`f32`), or per LCF parameter (`f64`, length 1).
+/// [`MlpBank`](super::mlp::MlpBank) (`f32`), or per LCF parameter (`f64`, length 1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Adam<F = f32> {
     /// Learning rate.
@@ -281,8 +281,8 @@ pub fn clip_norm(grad: &mut [f32], max: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::bank::{BankScratch, Hidden, MlpBank};
-    use crate::learn::heads::mse;
+    use crate::learn::losses::mse;
+    use crate::learn::mlp::{BankScratch, Hidden, MlpBank};
     use crate::learn::oracle::nets::{
         critic, Activation, Batch, Dense, HeadNet, NetGrads, Network, Trunk,
     };

@@ -22,8 +22,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::agent::{Agent, AgentKind};
-use super::bank::BankScratch;
 use super::dist::{masked_probs, uav_alpha_beta, BETA_SAMPLE_EPS};
+use super::mlp::BankScratch;
 use crate::sim::replay::ActionRow;
 use crate::sim::{Env, StepError};
 
@@ -105,7 +105,7 @@ pub fn choose(
     mut rng: Option<&mut ChaCha8Rng>,
     out: &mut EnvActions,
 ) {
-    super::bank::flush_denormals();
+    super::mlp::flush_denormals();
     let sc = env.scenario();
     out.uav.clear();
     out.ugv.clear();

@@ -439,7 +439,7 @@ impl Trainer {
     /// # Errors
     /// Inconsistent buffers (a bug) surface as [`LearnError`].
     pub fn update(&mut self) -> Result<(Option<EoiStats>, Vec<AgentStats>), TrainError> {
-        super::bank::flush_denormals();
+        super::mlp::flush_denormals();
         let cfg = &self.cfg;
         self.entropy_coef *= cfg.entropy_decay;
         if cfg.lr_schedule != super::config::LrSchedule::Constant {

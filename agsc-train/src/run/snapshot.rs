@@ -17,10 +17,10 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::learn::agent::{Agent, AgentKind};
-use crate::learn::bank::MlpBank;
 use crate::learn::checkpoint::{self, CheckpointError, CHECKPOINT_FILE};
 use crate::learn::config::TrainConfig;
 use crate::learn::lcf::LcfKind;
+use crate::learn::mlp::MlpBank;
 
 const MAGIC: &[u8; 8] = b"AGSCPLCY";
 const VERSION: u32 = 1;

@@ -11,7 +11,7 @@
 //!   binary op (`x * x` panics in backward): use `square()`.
 //!
 //! The h/i-MADRL learners do not use dfdx (they run on the hand-differentiated
-//! [`MlpBank`](crate::learn::bank::MlpBank)); their test-only gradient oracle borrows these
+//! [`MlpBank`](crate::learn::mlp::MlpBank)); their test-only gradient oracle borrows these
 //! layers.
 
 use dfdx::prelude::*;

@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use super::dist::beta_params;
 use crate::baselines::edivert::tensor::{fan, Tn};
 pub use crate::baselines::edivert::tensor::{Batch, Dense};
-pub use crate::learn::bank::{Activation, LayerExport};
+pub use crate::learn::mlp::{Activation, LayerExport};
 use crate::learn::{check_len, LearnError};
 
 /// A copy of `l` with freshly allocated tensors (new tensor ids), e.g. for a θ_old snapshot,

@@ -1,19 +1,20 @@
-//! Losses on the outputs of an [`MlpBank`](super::bank::MlpBank) and their hand-derived
-//! gradients w.r.t. those outputs (the bank then back-propagates them).
+//! The losses of the learners on the outputs of their [`MlpBank`](super::mlp::MlpBank)s, with
+//! hand-derived gradients w.r.t. those outputs (the bank then back-propagates them), and the
+//! logged critic diagnostic.
 //!
-//! | head | bank output per row | distribution / loss |
+//! | head | bank output per row | loss |
 //! |---|---|---|
-//! | UAV actor | `[h_α1, …, h_αA, h_β1, …, h_βA]` | `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1`, independent Beta per dim |
-//! | UGV actor | `n` logits | categorical, masked by `−∞` logits (decision on §11.A.6: the mask is used in the update too) |
-//! | critic | `1` value | `mean_b (V − R)²` |
+//! | UAV actor | `[h_α1, …, h_αA, h_β1, …, h_βA]` | PPO surrogate and entropy bonus through independent Betas ([`dist`](super::dist)) |
+//! | UGV actor | `n` logits | the same through the categorical, masked unless `mask_in_update = false` (§11.A.6) |
+//! | critic | `1` value | `mean_b (V − R)²` ([`mse`]; the L2 penalty is [`optim`](super::optim)'s) |
 //! | EOI classifier | `K` logits | `(CE(one-hot, p) + ε·H(p)) / K` (docs/algorithms.md §6) |
 //!
 //! Gradients of the Beta terms (α, β ≥ 1):
 //! `∂ln p/∂α = ln x − ψ(α) + ψ(α+β)`, `∂ln p/∂β = ln(1−x) − ψ(β) + ψ(α+β)`,
 //! `∂H/∂α = −(α−1)ψ′(α) + (α+β−2)ψ′(α+β)`, `∂H/∂β = −(β−1)ψ′(β) + (α+β−2)ψ′(α+β)`,
 //! and `∂α/∂h_α = σ(h_α)`. Categorical: `∂ln p_a/∂l_j = 1[j=a] − p_j`,
-//! `∂H/∂l_j = −p_j·(ln p_j + H)`. All of it is computed in f64 and checked against the dfdx
-//! implementations ([`dist`](super::dist), [`ppo`](super::ppo)) in the tests.
+//! `∂H/∂l_j = −p_j·(ln p_j + H)`. All of it is computed in f64; the tests check it against the
+//! dfdx autodiff of the gradient oracle (docs/algorithms.md §13).
 //!
 //! The PPO loss of a minibatch is `mean_b[−min(ρÂ, clip(ρ, 1−ε, 1+ε)Â)] − c_ent·mean_b H`
 //! (docs/algorithms.md §5.4); [`ppo_coefficients`] turns it into one coefficient per sample on
@@ -196,8 +197,8 @@ pub fn explained_variance(values: &[f32], targets: &[f32]) -> Result<f64, LearnE
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::bank::{BankScratch, Hidden, MlpBank};
     use crate::learn::dist::{uav_logp_entropy, ugv_logp_entropy};
+    use crate::learn::mlp::{BankScratch, Hidden, MlpBank};
     use crate::learn::oracle::dist::CategoricalMask;
     use crate::learn::oracle::nets::{ugv_actor, NetGrads, Network, UavActor};
     use crate::learn::oracle::ppo::{actor_loss, uav_log_prob_entropy, ugv_log_prob_entropy};

@@ -2,9 +2,9 @@
 //! networks that read the same input, with one wide first layer (`d → C·h`), `C` independent
 //! second layers (`h → h`) and `C` heads (`h → out`).
 //!
-//! The dfdx networks of [`nets`](super::nets) record a tape and allocate per op; at the sizes of
-//! docs/algorithms.md (batch 64, obs 316, width 150) that bookkeeping costs more than the matmuls. The
-//! bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the
+//! Autodiff (the dfdx networks of the test-only gradient oracle) records a tape and allocates per
+//! op; at the sizes of docs/algorithms.md (batch 64, obs 316, width 150) that bookkeeping costs
+//! more than the matmuls. The bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the
 //! CPU-independent kernels of [`kernels`] into reusable scratch buffers, and
 //! computes the backward pass by hand. It is used for all learner networks:
 //!
@@ -14,7 +14,8 @@
 //!   (`out` = number of actions) and the EOI classifier (ReLU, `out = K`).
 //!
 //! The losses that drive these (PPO surrogate, Beta / categorical terms, MSE, EOI) are in
-//! [`heads`](super::heads); tests there check every gradient against the dfdx building blocks.
+//! [`losses`](super::losses); tests there and here check every output and gradient against the
+//! dfdx autodiff of the gradient oracle.
 //!
 //! # Parameter layout (flat, in this order)
 //! | block | shape | meaning |
@@ -27,8 +28,8 @@
 //! | `b2` | `C × [out]` | |
 //!
 //! Initialisation is PyTorch's `nn.Linear` default (U(−1/√fan_in, 1/√fan_in) for weights and
-//! biases). Network c of a bank is exactly the function of a [`HeadNet`]
-//! with the same weights (the tests load dfdx networks into a bank to check this).
+//! biases). Network c of a bank is exactly the function of the oracle's dfdx `HeadNet` with the
+//! same weights (the tests load dfdx networks into a bank to check this).
 //!
 //! # Shapes
 //! Batches are row-major `[B][features]`. Outputs and output gradients are network-major
@@ -460,7 +461,7 @@ impl MlpBank {
         Ok(())
     }
 
-    /// Network `k` as exported layers (`[out][in]` row-major, like [`Network::export`]), for the
+    /// Network `k` as exported layers (`[out][in]` row-major, as the policy blob stores them), for the
     /// embedded policy blob and for cross-checks with the dfdx networks.
     pub fn export_layers(&self, k: usize) -> Vec<LayerExport> {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
