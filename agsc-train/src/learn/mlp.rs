@@ -1,11 +1,12 @@
-//! Fused, hand-differentiated MLPs for the training hot path: a *bank* of `C` two-hidden-layer
-//! networks that read the same input, with one wide first layer (`d → C·h`), `C` independent
-//! second layers (`h → h`) and `C` heads (`h → out`).
+//! The learners' networks: fused, hand-differentiated MLPs. A *bank* is `C` networks of `L`
+//! hidden layers (1 ≤ L ≤ 4, the trunk depths a policy blob can hold) that read the same input:
+//! one wide first layer (`d → C·h`), then per network `L − 1` hidden layers (`h → h`) and a
+//! head (`h → out`). The learners use `L = 2` (docs/algorithms.md §3.1).
 //!
 //! Autodiff (the dfdx networks of the test-only gradient oracle) records a tape and allocates per
 //! op; at the sizes of docs/algorithms.md (batch 64, obs 316, width 150) that bookkeeping costs
-//! more than the matmuls. The bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls through the
-//! CPU-independent kernels of [`kernels`] into reusable scratch buffers, and
+//! more than the matmuls. The bank keeps every parameter in one flat `Vec<f32>`, runs the matmuls
+//! through the CPU-independent kernels of [`kernels`] into reusable scratch buffers, and
 //! computes the backward pass by hand. It is used for all learner networks:
 //!
 //! * the critics of one agent (`C` = 1, 3 or 4, `out = 1`): one forward and one backward for
@@ -14,27 +15,37 @@
 //!   (`out` = number of actions) and the EOI classifier (ReLU, `out = K`).
 //!
 //! The losses that drive these (PPO surrogate, Beta / categorical terms, MSE, EOI) are in
-//! [`losses`](super::losses); tests there and here check every output and gradient against the
-//! dfdx autodiff of the gradient oracle.
+//! [`losses`](super::losses), the optimiser in [`optim`](super::optim); tests there and here
+//! check every output and gradient against the dfdx autodiff of the gradient oracle. A network
+//! leaves the learner as [`LayerExport`]s ([`MlpBank::export_layers`]), the layer description
+//! the policy blob is built from (`crate::export`).
 //!
 //! # Parameter layout (flat, in this order)
 //! | block | shape | meaning |
 //! |---|---|---|
 //! | `w0` | `[d][C·h]` | first layer, input-major: column `c·h + j` is hidden unit j of network c |
 //! | `b0` | `[C·h]` | |
-//! | `w1` | `C × [h][h]` | second layers, `[in][out]` |
-//! | `b1` | `C × [h]` | |
-//! | `w2` | `C × [h][out]` | heads, `[in][out]` |
-//! | `b2` | `C × [out]` | |
+//! | `w_l`, l = 1 … L−1 | `C × [h][h]` | later hidden layers, `[in][out]` |
+//! | `b_l` | `C × [h]` | (`w_1, b_1, w_2, b_2, …`) |
+//! | `w_head` | `C × [h][out]` | heads, `[in][out]` |
+//! | `b_head` | `C × [out]` | |
+//!
+//! The serialised form (checkpoints, policy files) is the fields of [`MlpBank`]; L is not stored
+//! but follows from the parameter count ([`MlpBank::depth`]), so the files of two-layer banks
+//! read the same as before banks had a depth.
 //!
 //! Initialisation is PyTorch's `nn.Linear` default (U(−1/√fan_in, 1/√fan_in) for weights and
-//! biases). Network c of a bank is exactly the function of the oracle's dfdx `HeadNet` with the
-//! same weights (the tests load dfdx networks into a bank to check this).
+//! biases), block by block in layout order from one seeded stream. Network c of a two-layer bank
+//! is exactly the function of the oracle's dfdx `HeadNet` with the same weights (the tests load
+//! dfdx networks into a bank to check this).
 //!
 //! # Shapes
 //! Batches are row-major `[B][features]`. Outputs and output gradients are network-major
 //! `[C][B][out]`.
 
+use std::ops::Range;
+
+use agsc_core::blob::MAX_TRUNK_LAYERS;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Uniform};
@@ -59,7 +70,7 @@ pub enum Hidden {
     Relu,
 }
 
-/// `C` MLPs `d → h → h → out` sharing their input; see the module docs for the layout.
+/// `C` MLPs `d → h → … → h → out` sharing their input; see the module docs for the layout.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MlpBank {
     /// Number of networks C.
@@ -79,12 +90,29 @@ pub struct MlpBank {
 /// Offsets of the parameter blocks in the flat vector.
 #[derive(Debug, Clone, Copy)]
 struct Offsets {
+    /// Hidden layers L.
+    depth: usize,
+    /// Start of `b0`.
     b0: usize,
-    w1: usize,
-    b1: usize,
-    w2: usize,
-    b2: usize,
+    /// Start of `w_1`.
+    mid: usize,
+    /// Values of one later hidden layer's weights (all networks), `C·h·h`.
+    mid_w: usize,
+    /// Values of one later hidden layer (all networks), `C·h·h + C·h`.
+    mid_len: usize,
+    /// Start of `w_head`.
+    head_w: usize,
+    /// Start of `b_head`.
+    head_b: usize,
+    /// Number of parameters.
     end: usize,
+}
+
+impl Offsets {
+    /// Start of `w_l`, later hidden layer `l` (1 ≤ l < L); its `b_l` follows at `+ mid_w`.
+    fn w(&self, l: usize) -> usize {
+        self.mid + (l - 1) * self.mid_len
+    }
 }
 
 /// Reusable forward / backward buffers for batches of up to a given size.
@@ -92,11 +120,12 @@ struct Offsets {
 pub struct BankScratch {
     /// First hidden activations `[B][C·h]`.
     pub a0: Vec<f32>,
-    /// Second hidden activations `[C][B][h]`.
-    pub a1: Vec<f32>,
+    /// Later hidden activations `[L−1][C][B][h]` (layer 1 first).
+    pub a: Vec<f32>,
     /// Outputs `[C][B][out]`.
     pub y: Vec<f32>,
-    dz1: Vec<f32>,
+    dz: Vec<f32>,
+    da: Vec<f32>,
     da0: Vec<f32>,
     batch: usize,
     sparse: bool,
@@ -194,9 +223,54 @@ fn col_sums(m: &[f32], rows: usize, n: usize, out: &mut [f32]) {
     }
 }
 
+/// The activations network `k`'s head reads, with their row stride: the last hidden layer of a
+/// forward pass (`a0` and `a` of [`BankScratch`], `dims = [C, B, h]`).
+fn last_hidden<'s>(
+    a0: &'s [f32],
+    a: &'s [f32],
+    depth: usize,
+    dims: [usize; 3],
+    k: usize,
+) -> (&'s [f32], usize) {
+    let [c, b, h] = dims;
+    if depth == 1 {
+        (&a0[k * h..], c * h)
+    } else {
+        let start = (depth - 2) * c * b * h + k * b * h;
+        (&a[start..start + b * h], h)
+    }
+}
+
+/// Names of the exported trunk layers, by position.
+const TRUNK_NAMES: [&str; MAX_TRUNK_LAYERS] = ["trunk.0", "trunk.1", "trunk.2", "trunk.3"];
+
 impl MlpBank {
-    /// A bank initialised like PyTorch's `nn.Linear` from `seed` (deterministic).
+    /// A two-hidden-layer bank (the learners' networks, docs/algorithms.md §3.1) initialised
+    /// like PyTorch's `nn.Linear` from `seed` (deterministic); [`Self::with_depth`] with
+    /// `depth = 2`.
     pub fn new(c: usize, d: usize, h: usize, out: usize, hidden: Hidden, seed: u64) -> Self {
+        Self::with_depth(c, d, h, 2, out, hidden, seed)
+    }
+
+    /// A bank of `depth` hidden layers initialised like PyTorch's `nn.Linear` from `seed`
+    /// (deterministic): every block in layout order, weights and biases U(−1/√fan_in,
+    /// 1/√fan_in), from one ChaCha8 stream.
+    ///
+    /// Panics unless `1 ≤ depth ≤ 4` (the trunk depths of a policy blob) and `h ≥ 1`.
+    pub fn with_depth(
+        c: usize,
+        d: usize,
+        h: usize,
+        depth: usize,
+        out: usize,
+        hidden: Hidden,
+        seed: u64,
+    ) -> Self {
+        assert!(
+            (1..=MAX_TRUNK_LAYERS).contains(&depth),
+            "a bank has 1 to {MAX_TRUNK_LAYERS} hidden layers, not {depth}"
+        );
+        assert!(h >= 1, "hidden width 0");
         let mut bank = Self {
             c,
             d,
@@ -205,39 +279,59 @@ impl MlpBank {
             hidden,
             params: Vec::new(),
         };
-        let o = bank.offsets();
+        let o = bank.layout(depth);
         bank.params = vec![0.0; o.end];
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut fill = |range: std::ops::Range<usize>, fan_in: usize, p: &mut [f32]| {
+        let mut fill = |range: Range<usize>, fan_in: usize, p: &mut [f32]| {
             let bound = 1.0 / (fan_in as f32).sqrt();
             let u = Uniform::new_inclusive(-bound, bound);
             p[range].iter_mut().for_each(|x| *x = u.sample(&mut rng));
         };
         let p = &mut bank.params;
         fill(0..o.b0, d, p);
-        fill(o.b0..o.w1, d, p);
-        fill(o.w1..o.b1, h, p);
-        fill(o.b1..o.w2, h, p);
-        fill(o.w2..o.b2, h, p);
-        fill(o.b2..o.end, h, p);
+        fill(o.b0..o.mid, d, p);
+        for l in 1..depth {
+            let w = o.w(l);
+            fill(w..w + o.mid_w, h, p);
+            fill(w + o.mid_w..w + o.mid_len, h, p);
+        }
+        fill(o.head_w..o.head_b, h, p);
+        fill(o.head_b..o.end, h, p);
         bank
     }
 
-    fn offsets(&self) -> Offsets {
+    /// The block offsets of a bank of this shape with `depth` hidden layers.
+    fn layout(&self, depth: usize) -> Offsets {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         let b0 = d * c * h;
-        let w1 = b0 + c * h;
-        let b1 = w1 + c * h * h;
-        let w2 = b1 + c * h;
-        let b2 = w2 + c * h * out;
+        let mid = b0 + c * h;
+        let mid_w = c * h * h;
+        let mid_len = mid_w + c * h;
+        let head_w = mid + (depth - 1) * mid_len;
+        let head_b = head_w + c * h * out;
         Offsets {
+            depth,
             b0,
-            w1,
-            b1,
-            w2,
-            b2,
-            end: b2 + c * out,
+            mid,
+            mid_w,
+            mid_len,
+            head_w,
+            head_b,
+            end: head_b + c * out,
         }
+    }
+
+    fn offsets(&self) -> Offsets {
+        self.layout(self.depth())
+    }
+
+    /// Number of hidden layers L, from the parameter count (the module docs' layout; the count
+    /// of a bank with L hidden layers is `C·h·(d + 1) + (L − 1)·C·h·(h + 1) + C·out·(h + 1)`).
+    pub fn depth(&self) -> usize {
+        let (c, d, h, out) = (self.c, self.d, self.h, self.out);
+        let fixed = c * h * (d + 1) + c * out * (h + 1);
+        let per_layer = (c * h * (h + 1)).max(1);
+        1 + self.params.len().saturating_sub(fixed) / per_layer
     }
 
     /// Number of parameters.
@@ -245,14 +339,17 @@ impl MlpBank {
         self.params.len()
     }
 
-    /// Index ranges of the weight matrices (the blocks an L2 penalty applies to; biases are
-    /// excluded).
-    pub fn weight_ranges(&self) -> [std::ops::Range<usize>; 3] {
+    /// Index ranges of the weight matrices, first layer to head (the blocks an L2 penalty
+    /// applies to; biases are excluded).
+    pub fn weight_ranges(&self) -> Vec<Range<usize>> {
         let o = self.offsets();
-        [0..o.b0, o.w1..o.b1, o.w2..o.b2]
+        std::iter::once(0..o.b0)
+            .chain((1..o.depth).map(|l| o.w(l)..o.w(l) + o.mid_w))
+            .chain(std::iter::once(o.head_w..o.head_b))
+            .collect()
     }
 
-    /// Forward pass for a batch of `b` rows; fills `s.a0`, `s.a1` and `s.y` (`[C][B][out]`).
+    /// Forward pass for a batch of `b` rows; fills `s.a0`, `s.a` and `s.y` (`[C][B][out]`).
     ///
     /// # Shapes
     /// `x`: `[b][d]`.
@@ -264,12 +361,13 @@ impl MlpBank {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         let ch = c * h;
         let o = self.offsets();
+        let layer = c * b * h;
         let p = &self.params;
         s.batch = b;
         s.a0.resize(b * ch, 0.0);
-        s.a1.resize(c * b * h, 0.0);
+        s.a.resize((o.depth - 1) * layer, 0.0);
         s.y.resize(c * b * out, 0.0);
-        fill_rows(&mut s.a0, b, &p[o.b0..o.w1]);
+        fill_rows(&mut s.a0, b, &p[o.b0..o.mid]);
         let nnz = x.iter().filter(|&&v| v != 0.0).count();
         s.sparse = (nnz as f64) < SPARSE_MAX_DENSITY * (b * d) as f64;
         if s.sparse {
@@ -292,15 +390,26 @@ impl MlpBank {
         }
         activate(&mut s.a0, self.hidden);
         for k in 0..c {
-            let a1 = &mut s.a1[k * b * h..(k + 1) * b * h];
-            fill_rows(a1, b, &p[o.b1 + k * h..o.b1 + (k + 1) * h]);
-            let w1 = &p[o.w1 + k * h * h..o.w1 + (k + 1) * h * h];
-            mm(b, h, h, a1, h, true, &s.a0[k * h..], ch, 1, w1, h, 1);
-            activate(a1, self.hidden);
+            for l in 1..o.depth {
+                // Layer l of network k reads layer l − 1: a0's column block k, or a block of a.
+                let (prev, cur) = s.a.split_at_mut((l - 1) * layer);
+                let (inp, inp_rs): (&[f32], usize) = if l == 1 {
+                    (&s.a0[k * h..], ch)
+                } else {
+                    let start = (l - 2) * layer + k * b * h;
+                    (&prev[start..start + b * h], h)
+                };
+                let a = &mut cur[k * b * h..(k + 1) * b * h];
+                let (w, bias) = (o.w(l) + k * h * h, o.w(l) + o.mid_w + k * h);
+                fill_rows(a, b, &p[bias..bias + h]);
+                mm(b, h, h, a, h, true, inp, inp_rs, 1, &p[w..w + h * h], h, 1);
+                activate(a, self.hidden);
+            }
+            let (last, last_rs) = last_hidden(&s.a0, &s.a, o.depth, [c, b, h], k);
             let y = &mut s.y[k * b * out..(k + 1) * b * out];
-            fill_rows(y, b, &p[o.b2 + k * out..o.b2 + (k + 1) * out]);
-            let w2 = &p[o.w2 + k * h * out..o.w2 + (k + 1) * h * out];
-            mm(b, out, h, y, out, true, a1, h, 1, w2, out, 1);
+            fill_rows(y, b, &p[o.head_b + k * out..o.head_b + (k + 1) * out]);
+            let w = &p[o.head_w + k * h * out..o.head_w + (k + 1) * h * out];
+            mm(b, out, h, y, out, true, last, last_rs, 1, w, out, 1);
         }
     }
 
@@ -319,52 +428,75 @@ impl MlpBank {
         assert_eq!(dy.len(), c * b * out, "bank output gradient");
         assert_eq!(grad.len(), self.params.len(), "bank gradient");
         let o = self.offsets();
+        let layer = c * b * h;
         let p = &self.params;
-        s.dz1.resize(b * h, 0.0);
+        s.dz.resize(b * h, 0.0);
+        s.da.resize(b * h, 0.0);
         s.da0.resize(b * ch, 0.0);
         for k in 0..c {
-            let a1 = &s.a1[k * b * h..(k + 1) * b * h];
             let dyk = &dy[k * b * out..(k + 1) * b * out];
-            // Head: dW2 = A1ᵀ·dY, db2 = Σ_b dY.
-            let gw2 = &mut grad[o.w2 + k * h * out..o.w2 + (k + 1) * h * out];
-            mm(h, out, b, gw2, out, false, a1, 1, h, dyk, out, 1);
-            col_sums(dyk, b, out, &mut grad[o.b2 + k * out..o.b2 + (k + 1) * out]);
-            // dA1 = dY·W2ᵀ, dZ1 = dA1 ⊙ act'.
-            let w2 = &p[o.w2 + k * h * out..o.w2 + (k + 1) * h * out];
-            mm(b, h, out, &mut s.dz1, h, false, dyk, out, 1, w2, 1, out);
-            activate_back(&mut s.dz1, a1, self.hidden);
-            // dW1 = A0_kᵀ·dZ1, db1 = Σ_b dZ1.
-            mm(
-                h,
-                h,
-                b,
-                &mut grad[o.w1 + k * h * h..o.w1 + (k + 1) * h * h],
-                h,
-                false,
-                &s.a0[k * h..],
-                1,
-                ch,
-                &s.dz1,
-                h,
-                1,
-            );
-            col_sums(&s.dz1, b, h, &mut grad[o.b1 + k * h..o.b1 + (k + 1) * h]);
-            // dA0_k = dZ1·W1ᵀ into the k-th column block of dA0.
-            let w1 = &p[o.w1 + k * h * h..o.w1 + (k + 1) * h * h];
-            mm(
-                b,
-                h,
-                h,
-                &mut s.da0[k * h..],
-                ch,
-                false,
-                &s.dz1,
-                h,
-                1,
-                w1,
-                1,
-                h,
-            );
+            // Head: dW = Aᵀ·dY, db = Σ_b dY of the last hidden activations A.
+            let (last, last_rs) = last_hidden(&s.a0, &s.a, o.depth, [c, b, h], k);
+            let gw = &mut grad[o.head_w + k * h * out..o.head_w + (k + 1) * h * out];
+            mm(h, out, b, gw, out, false, last, 1, last_rs, dyk, out, 1);
+            let gb = &mut grad[o.head_b + k * out..o.head_b + (k + 1) * out];
+            col_sums(dyk, b, out, gb);
+            // dA = dY·Wᵀ: into a0's gradient (one hidden layer) or the last layer's.
+            let w = &p[o.head_w + k * h * out..o.head_w + (k + 1) * h * out];
+            if o.depth == 1 {
+                mm(
+                    b,
+                    h,
+                    out,
+                    &mut s.da0[k * h..],
+                    ch,
+                    false,
+                    dyk,
+                    out,
+                    1,
+                    w,
+                    1,
+                    out,
+                );
+                continue;
+            }
+            mm(b, h, out, &mut s.dz, h, false, dyk, out, 1, w, 1, out);
+            for l in (1..o.depth).rev() {
+                // dZ_l = dA_l ⊙ act'; dW_l = A_{l−1}ᵀ·dZ_l, db_l = Σ_b dZ_l.
+                let a = &s.a[(l - 1) * layer + k * b * h..(l - 1) * layer + (k + 1) * b * h];
+                activate_back(&mut s.dz, a, self.hidden);
+                let (inp, inp_rs): (&[f32], usize) = if l == 1 {
+                    (&s.a0[k * h..], ch)
+                } else {
+                    let start = (l - 2) * layer + k * b * h;
+                    (&s.a[start..start + b * h], h)
+                };
+                let (wl, bl) = (o.w(l) + k * h * h, o.w(l) + o.mid_w + k * h);
+                let gw = &mut grad[wl..wl + h * h];
+                mm(h, h, b, gw, h, false, inp, 1, inp_rs, &s.dz, h, 1);
+                col_sums(&s.dz, b, h, &mut grad[bl..bl + h]);
+                // dA_{l−1} = dZ_l·W_lᵀ: into the k-th column block of dA0, or the next dZ.
+                let w = &p[wl..wl + h * h];
+                if l == 1 {
+                    mm(
+                        b,
+                        h,
+                        h,
+                        &mut s.da0[k * h..],
+                        ch,
+                        false,
+                        &s.dz,
+                        h,
+                        1,
+                        w,
+                        1,
+                        h,
+                    );
+                } else {
+                    mm(b, h, h, &mut s.da, h, false, &s.dz, h, 1, w, 1, h);
+                    std::mem::swap(&mut s.dz, &mut s.da);
+                }
+            }
         }
         activate_back(&mut s.da0, &s.a0, self.hidden);
         // dW0 = Xᵀ·dZ0, db0 = Σ_b dZ0.
@@ -394,75 +526,81 @@ impl MlpBank {
                 1,
             );
         }
-        col_sums(&s.da0, b, ch, &mut grad[o.b0..o.w1]);
+        col_sums(&s.da0, b, ch, &mut grad[o.b0..o.mid]);
     }
 
     // Test-only: the dfdx networks are the gradient oracle of the tests.
     #[cfg(test)]
-    /// Loads network `k` of the bank from a dfdx [`HeadNet`] (`in → h → h → out`).
+    /// Loads network `k` of a two-layer bank from a dfdx [`HeadNet`] (`in → h → h → out`).
     ///
     /// # Errors
     /// [`LearnError::Shape`] if the sizes differ or `k ≥ C`.
     pub fn import_headnet(&mut self, k: usize, net: &HeadNet) -> Result<(), LearnError> {
         let layers = net.export();
-        self.import_layers(k, &layers[0], &layers[1], &[&layers[2]])
+        self.import_layers(k, &[&layers[0], &layers[1]], &[&layers[2]])
     }
 
     // Test-only: the dfdx networks are the gradient oracle of the tests.
     #[cfg(test)]
-    /// Loads a one-network bank (`out = 2·A`) from a dfdx [`UavActor`]: head outputs are the α
-    /// head's then the β head's.
+    /// Loads a one-network two-layer bank (`out = 2·A`) from a dfdx [`UavActor`]: head
+    /// outputs are the α head's then the β head's.
     ///
     /// # Errors
     /// [`LearnError::Shape`] if the sizes differ.
     pub fn import_uav_actor(&mut self, actor: &UavActor) -> Result<(), LearnError> {
         let l = actor.export();
-        self.import_layers(0, &l[0], &l[1], &[&l[2], &l[3]])
+        self.import_layers(0, &[&l[0], &l[1]], &[&l[2], &l[3]])
     }
 
-    // Test-only: the dfdx networks are the gradient oracle of the tests.
+    // Test-only: the inverse of `export_layers` (heads may come split, as the UAV actor's).
     #[cfg(test)]
     fn import_layers(
         &mut self,
         k: usize,
-        l0: &LayerExport,
-        l1: &LayerExport,
+        trunk: &[&LayerExport],
         heads: &[&LayerExport],
     ) -> Result<(), LearnError> {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
-        check_len("network index", c, c.max(k + 1))?;
-        check_len("input width", d, l0.inp)?;
-        check_len("hidden width", h, l0.out)?;
-        check_len("hidden width", h, l1.out)?;
-        check_len("head width", out, heads.iter().map(|l| l.out).sum())?;
         let o = self.offsets();
+        check_len("network index", c, c.max(k + 1))?;
+        check_len("hidden layers", o.depth, trunk.len())?;
+        check_len("input width", d, trunk[0].inp)?;
+        for l in trunk {
+            check_len("hidden width", h, l.out)?;
+        }
+        check_len("head width", out, heads.iter().map(|l| l.out).sum())?;
         let ch = c * h;
         let p = &mut self.params;
         for j in 0..h {
             for i in 0..d {
-                p[i * ch + k * h + j] = l0.weight[j * d + i];
+                p[i * ch + k * h + j] = trunk[0].weight[j * d + i];
             }
-            p[o.b0 + k * h + j] = l0.bias[j];
-            for i in 0..h {
-                p[o.w1 + k * h * h + i * h + j] = l1.weight[j * h + i];
+            p[o.b0 + k * h + j] = trunk[0].bias[j];
+            for (l, t) in trunk.iter().enumerate().skip(1) {
+                let (wl, bl) = (o.w(l) + k * h * h, o.w(l) + o.mid_w + k * h);
+                for i in 0..h {
+                    p[wl + i * h + j] = t.weight[j * h + i];
+                }
+                p[bl + j] = t.bias[j];
             }
-            p[o.b1 + k * h + j] = l1.bias[j];
         }
         let mut col = 0;
         for l in heads {
             for q in 0..l.out {
                 for i in 0..h {
-                    p[o.w2 + k * h * out + i * out + col + q] = l.weight[q * h + i];
+                    p[o.head_w + k * h * out + i * out + col + q] = l.weight[q * h + i];
                 }
-                p[o.b2 + k * out + col + q] = l.bias[q];
+                p[o.head_b + k * out + col + q] = l.bias[q];
             }
             col += l.out;
         }
         Ok(())
     }
 
-    /// Network `k` as exported layers (`[out][in]` row-major, as the policy blob stores them), for the
-    /// embedded policy blob and for cross-checks with the dfdx networks.
+    /// Network `k` as exported layers, `[out][in]` row-major as the policy blob stores them:
+    /// the hidden layers `trunk.0`, `trunk.1`, … with the bank's activation, then the linear
+    /// `head` (the embedded policy blob's layer description, and the form the tests compare
+    /// with the dfdx networks).
     pub fn export_layers(&self, k: usize) -> Vec<LayerExport> {
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         let o = self.offsets();
@@ -472,48 +610,53 @@ impl MlpBank {
             Hidden::Tanh => Activation::Tanh,
             Hidden::Relu => Activation::Relu,
         };
+        let mut layers = Vec::with_capacity(o.depth + 1);
         let mut w0 = vec![0.0; h * d];
-        let mut w1 = vec![0.0; h * h];
-        let mut w2 = vec![0.0; out * h];
         for j in 0..h {
             for i in 0..d {
                 w0[j * d + i] = p[i * ch + k * h + j];
             }
-            for i in 0..h {
-                w1[j * h + i] = p[o.w1 + k * h * h + i * h + j];
-            }
         }
+        layers.push(LayerExport {
+            name: TRUNK_NAMES[0],
+            inp: d,
+            out: h,
+            activation: act,
+            weight: w0,
+            bias: p[o.b0 + k * h..o.b0 + (k + 1) * h].to_vec(),
+        });
+        for (l, &name) in TRUNK_NAMES.iter().enumerate().take(o.depth).skip(1) {
+            let (wl, bl) = (o.w(l) + k * h * h, o.w(l) + o.mid_w + k * h);
+            let mut w = vec![0.0; h * h];
+            for j in 0..h {
+                for i in 0..h {
+                    w[j * h + i] = p[wl + i * h + j];
+                }
+            }
+            layers.push(LayerExport {
+                name,
+                inp: h,
+                out: h,
+                activation: act,
+                weight: w,
+                bias: p[bl..bl + h].to_vec(),
+            });
+        }
+        let mut w = vec![0.0; out * h];
         for q in 0..out {
             for i in 0..h {
-                w2[q * h + i] = p[o.w2 + k * h * out + i * out + q];
+                w[q * h + i] = p[o.head_w + k * h * out + i * out + q];
             }
         }
-        vec![
-            LayerExport {
-                name: "trunk.0",
-                inp: d,
-                out: h,
-                activation: act,
-                weight: w0,
-                bias: p[o.b0 + k * h..o.b0 + (k + 1) * h].to_vec(),
-            },
-            LayerExport {
-                name: "trunk.1",
-                inp: h,
-                out: h,
-                activation: act,
-                weight: w1,
-                bias: p[o.b1 + k * h..o.b1 + (k + 1) * h].to_vec(),
-            },
-            LayerExport {
-                name: "head",
-                inp: h,
-                out,
-                activation: Activation::Identity,
-                weight: w2,
-                bias: p[o.b2 + k * out..o.b2 + (k + 1) * out].to_vec(),
-            },
-        ]
+        layers.push(LayerExport {
+            name: "head",
+            inp: h,
+            out,
+            activation: Activation::Identity,
+            weight: w,
+            bias: p[o.head_b + k * out..o.head_b + (k + 1) * out].to_vec(),
+        });
+        layers
     }
 }
 
@@ -595,5 +738,151 @@ mod tests {
         bank.forward(&batch(b, d), b, &mut s);
         assert!(!s.sparse);
         x
+    }
+
+    /// The default depth is 2, a bank's depth follows from its parameter count (also after a
+    /// serialisation round trip, whose form has no depth field), and the count is the layout's.
+    #[test]
+    fn depth_follows_the_parameter_count() {
+        let (c, d, h, out) = (3, 7, 5, 2);
+        assert_eq!(
+            MlpBank::new(c, d, h, out, Hidden::Tanh, 4),
+            MlpBank::with_depth(c, d, h, 2, out, Hidden::Tanh, 4)
+        );
+        for depth in 1..=MAX_TRUNK_LAYERS {
+            let bank = MlpBank::with_depth(c, d, h, depth, out, Hidden::Relu, 9);
+            assert_eq!(bank.depth(), depth);
+            let want = c * h * (d + 1) + (depth - 1) * c * h * (h + 1) + c * out * (h + 1);
+            assert_eq!(bank.num_params(), want);
+            let bytes = postcard::to_stdvec(&bank).unwrap();
+            let back: MlpBank = postcard::from_bytes(&bytes).unwrap();
+            assert_eq!(back, bank);
+            assert_eq!(back.depth(), depth);
+            let w = bank.weight_ranges();
+            assert_eq!(w.len(), depth + 1);
+            let weights: usize = w.iter().map(|r| r.len()).sum();
+            assert_eq!(weights, c * h * d + (depth - 1) * c * h * h + c * h * out);
+        }
+        // Banks of one depth share their first layers' initial values with the default's
+        // stream order (w0, b0 first), whatever comes after.
+        let two = MlpBank::new(c, d, h, out, Hidden::Tanh, 4);
+        let three = MlpBank::with_depth(c, d, h, 3, out, Hidden::Tanh, 4);
+        let first = c * h * (d + 1);
+        assert_eq!(two.params[..first], three.params[..first]);
+    }
+
+    #[test]
+    #[should_panic(expected = "hidden layers")]
+    fn depth_beyond_the_blob_format_is_refused() {
+        MlpBank::with_depth(1, 3, 2, MAX_TRUNK_LAYERS + 1, 1, Hidden::Tanh, 0);
+    }
+
+    /// A plain f64 forward of exported layers (exact tanh).
+    fn reference_forward(layers: &[LayerExport], x: &[f32]) -> Vec<f64> {
+        let mut v: Vec<f64> = x.iter().map(|&x| x as f64).collect();
+        for l in layers {
+            v = (0..l.out)
+                .map(|o| {
+                    let z = l.bias[o] as f64
+                        + (0..l.inp)
+                            .map(|i| l.weight[o * l.inp + i] as f64 * v[i])
+                            .sum::<f64>();
+                    match l.activation {
+                        Activation::Tanh => z.tanh(),
+                        Activation::Relu => z.max(0.0),
+                        Activation::Identity => z,
+                    }
+                })
+                .collect();
+        }
+        v
+    }
+
+    /// `Σ_k Σ_r Σ_j wts[k][r][j]·y_k[r][j]` of the reference forward.
+    fn reference_loss(bank: &MlpBank, x: &[f32], b: usize, wts: &[f32]) -> f64 {
+        let mut loss = 0.0;
+        for k in 0..bank.c {
+            let layers = bank.export_layers(k);
+            for r in 0..b {
+                let y = reference_forward(&layers, &x[r * bank.d..(r + 1) * bank.d]);
+                for (j, v) in y.iter().enumerate() {
+                    loss += wts[(k * b + r) * bank.out + j] as f64 * v;
+                }
+            }
+        }
+        loss
+    }
+
+    /// At every depth and for both nonlinearities, on dense and row-sparse batches: the outputs
+    /// are those of the exported layers, and the gradient of `Σ y·w` matches central
+    /// differences of the reference at indices in every weight and bias block.
+    #[test]
+    fn every_depth_matches_a_reference_forward_and_finite_differences() {
+        let (c, b, d, h, out) = (2, 4, 6, 5, 3);
+        for depth in 1..=MAX_TRUNK_LAYERS {
+            for hidden in [Hidden::Tanh, Hidden::Relu] {
+                let bank = MlpBank::with_depth(c, d, h, depth, out, hidden, 17 + depth as u64);
+                for x in [batch(b, d), sparse_batch(b, d)] {
+                    let mut s = BankScratch::default();
+                    bank.forward(&x, b, &mut s);
+                    for k in 0..c {
+                        let layers = bank.export_layers(k);
+                        assert_eq!(layers.len(), depth + 1);
+                        for r in 0..b {
+                            let want = reference_forward(&layers, &x[r * d..(r + 1) * d]);
+                            for (j, w) in want.iter().enumerate() {
+                                let got = s.y[(k * b + r) * out + j] as f64;
+                                assert!((got - w).abs() < 1e-5, "depth {depth} {hidden:?}");
+                            }
+                        }
+                    }
+                    let wts: Vec<f32> = (0..c * b * out).map(|i| 0.2 + 0.05 * i as f32).collect();
+                    let mut grad = vec![0.0; bank.num_params()];
+                    bank.backward(&x, &wts, &mut s, &mut grad);
+                    let mut blocks = bank.weight_ranges();
+                    let ends: Vec<usize> = blocks.iter().skip(1).map(|r| r.start).collect();
+                    // The bias block after each weight block (b0 ends where w_1 or w_head starts).
+                    for (i, r) in blocks.clone().iter().enumerate() {
+                        let end = ends.get(i).copied().unwrap_or(bank.num_params());
+                        blocks.push(r.end..end);
+                    }
+                    for r in blocks {
+                        for i in [r.start, (r.start + r.end) / 2, r.end - 1] {
+                            let (mut plus, mut minus) = (bank.clone(), bank.clone());
+                            plus.params[i] += 1e-4;
+                            minus.params[i] -= 1e-4;
+                            let dp = plus.params[i] as f64 - minus.params[i] as f64;
+                            let fd = (reference_loss(&plus, &x, b, &wts)
+                                - reference_loss(&minus, &x, b, &wts))
+                                / dp;
+                            let got = grad[i] as f64;
+                            assert!(
+                                (got - fd).abs() < 2e-3 * fd.abs().max(0.1),
+                                "depth {depth} {hidden:?} param {i}: {got} vs {fd}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Importing a network's exported layers reproduces its parameters, at every depth.
+    #[test]
+    fn export_import_round_trip_at_every_depth() {
+        for depth in 1..=MAX_TRUNK_LAYERS {
+            let src = MlpBank::with_depth(3, 4, 3, depth, 2, Hidden::Tanh, 5);
+            let mut dst = MlpBank::with_depth(3, 4, 3, depth, 2, Hidden::Tanh, 6);
+            assert_ne!(src.params, dst.params);
+            for k in 0..3 {
+                let l = src.export_layers(k);
+                let trunk: Vec<&LayerExport> = l[..depth].iter().collect();
+                dst.import_layers(k, &trunk, &[&l[depth]]).unwrap();
+                let names: Vec<&str> = l.iter().map(|l| l.name).collect();
+                assert_eq!(names[depth], "head");
+                assert_eq!(names[..depth], TRUNK_NAMES[..depth]);
+            }
+            assert_eq!(src.params, dst.params);
+        }
     }
 }
