@@ -182,9 +182,10 @@ pub fn policy_blob(
     Ok(blob_spec(sc, campus, agent, layers)?.encode(precision)?)
 }
 
-/// A trained agent's actor as exported layers in the order [`blob_spec`] expects: the trunk, then
-/// for a UAV the α and β heads (the learner keeps them stacked as one `[α…, β…]` head), for a UGV
-/// the logits head.
+/// A trained agent's actor as exported layers in the order [`blob_spec`] expects, read straight
+/// from its fused MLP ([`MlpBank::export_layers`](crate::learn::mlp::MlpBank::export_layers)):
+/// the trunk, then for a UAV the α and β heads (the learner keeps them stacked as one
+/// `[α…, β…]` head), for a UGV the logits head.
 pub fn actor_layers(agent: &crate::learn::agent::Agent) -> Vec<LayerExport> {
     let mut layers = agent.actor.export_layers(0);
     if agent.kind == crate::learn::agent::AgentKind::Uav {

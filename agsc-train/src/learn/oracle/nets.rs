@@ -1,11 +1,13 @@
-//! The networks of docs/algorithms.md §3: UAV Beta actor, UGV categorical actor, critic and the
-//! i-EOI identity classifier, with runtime input size, width and output size.
+//! The networks of docs/algorithms.md §3 on dfdx, for the gradient oracle (the learners' are the
+//! fused banks of [`crate::learn::mlp`]): UAV Beta actor, UGV categorical actor, critic and the
+//! i-EOI identity classifier, with runtime input size, width and output size, two hidden layers.
 //!
-//! All layers are [`Dense`] (fully connected, weight stored row-major `[out][in]` as in PyTorch,
-//! initialised U(−1/√fan_in, 1/√fan_in) for weight and bias from a seed). dfdx 0.13's `Linear`
-//! fixes its sizes at compile time and its optimisers need compile-time shapes, so this module
-//! keeps runtime-shaped tensors and pairs them with the flat gradient container [`NetGrads`]
-//! (the optimiser lives in [`optim`](super::optim)). Hidden `tanh` layers use [`fast_tanh`].
+//! All layers are e-Divert's [`Dense`] (fully connected, weight stored row-major `[out][in]` as
+//! in PyTorch, initialised U(−1/√fan_in, 1/√fan_in) for weight and bias from a seed). dfdx
+//! 0.13's `Linear` fixes its sizes at compile time, so this module keeps runtime-shaped tensors
+//! and pairs them with the flat gradient container [`NetGrads`]. Hidden `tanh` layers use
+//! [`fast_tanh`]. Exports are the learners' [`LayerExport`]s, so a dfdx network can be loaded
+//! into a bank or written as a policy blob.
 //!
 //! Default sizes (U = G = 2, I = 100 PoIs → obs dim `4U + 4G + 3I` = 316, width 150, 10 UGV
 //! actions, K = 4 agents): 70,804 / 71,710 / 70,351 / 57,604 parameters.
@@ -187,7 +189,7 @@ impl UavActor {
         (a, b)
     }
 
-    /// Deep copy with new tensor ids (see [`snapshot_dense`]).
+    /// Deep copy with new tensor ids (every layer copied into fresh tensors).
     pub fn snapshot(&self) -> Self {
         Self {
             trunk: self.trunk.snapshot(),
@@ -264,7 +266,7 @@ impl HeadNet {
         y.reshape_like(&(n,))
     }
 
-    /// Deep copy with new tensor ids (see [`snapshot_dense`]).
+    /// Deep copy with new tensor ids (every layer copied into fresh tensors).
     pub fn snapshot(&self) -> Self {
         Self {
             trunk: self.trunk.snapshot(),
