@@ -7,14 +7,12 @@
 //! node's top-K candidate list, and (format version 2) the scenario conditions it was trained for
 //! (SINR threshold, neighbour range, UAV speed and slot length). The byte format is documented in `docs/policy-format.md`.
 
-use agsc_core::blob::{
-    self, AgentId, AgentKind, BlobError, Conditions, Dims, ObsNormalisers, Precision,
-};
+use agsc_core::blob::{AgentId, AgentKind, BlobError, Conditions, Dims, ObsNormalisers, Precision};
 use agsc_core::Scenario;
 use agsc_infer::host::{ActorSpec, BlobSpec, DenseSpec, HeadSpec, RoadSpec};
 use agsc_infer::InferError;
 
-use crate::learn::nets::{Activation, LayerExport};
+use crate::learn::mlp::LayerExport;
 use crate::run::{RunError, TrainedRun};
 use crate::sim::{CampusData, StepError};
 
@@ -72,19 +70,11 @@ pub enum ExportError {
     Mismatch(String),
 }
 
-fn wire_activation(a: Activation) -> blob::Activation {
-    match a {
-        Activation::Tanh => blob::Activation::Tanh,
-        Activation::Relu => blob::Activation::Relu,
-        Activation::Identity => blob::Activation::Identity,
-    }
-}
-
 fn dense(l: &LayerExport) -> DenseSpec {
     DenseSpec {
         in_dim: l.inp,
         out_dim: l.out,
-        activation: wire_activation(l.activation),
+        activation: l.activation,
         weights: l.weight.clone(),
         bias: l.bias.clone(),
     }
@@ -192,9 +182,10 @@ pub fn policy_blob(
     Ok(blob_spec(sc, campus, agent, layers)?.encode(precision)?)
 }
 
-/// A trained agent's actor as exported layers in the order [`blob_spec`] expects: the trunk, then
-/// for a UAV the α and β heads (the learner keeps them stacked as one `[α…, β…]` head), for a UGV
-/// the logits head.
+/// A trained agent's actor as exported layers in the order [`blob_spec`] expects, read straight
+/// from its fused MLP ([`MlpBank::export_layers`](crate::learn::mlp::MlpBank::export_layers)):
+/// the trunk, then for a UAV the α and β heads (the learner keeps them stacked as one
+/// `[α…, β…]` head), for a UGV the logits head.
 pub fn actor_layers(agent: &crate::learn::agent::Agent) -> Vec<LayerExport> {
     let mut layers = agent.actor.export_layers(0);
     if agent.kind == crate::learn::agent::AgentKind::Uav {

@@ -8,15 +8,15 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::bank::{clip_norm, BankScratch, FlatAdam, Hidden, MlpBank};
 use super::config::{Coop, TrainConfig};
+use super::dist::{uav_logp_entropy, ugv_logp_entropy};
 use super::gae::{gae, moments, normalize, GaeParams};
-use super::heads::{
-    mse, ppo_coefficients, uav_backprop, uav_logp_entropy, ugv_backprop, ugv_logp_entropy,
-    ActorStats,
-};
 use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
-use super::ppo::explained_variance;
+use super::losses::{
+    explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
+};
+use super::mlp::{BankScratch, Hidden, MlpBank};
+use super::optim::{clip_norm, Adam};
 use super::LearnError;
 
 /// Vehicle type of an agent: the policy blob's (UAV: Beta actor over heading and speed; UGV:
@@ -117,11 +117,11 @@ pub struct Agent {
     /// Actor bank (one network; UAV head `[α…, β…]`, UGV head = logits).
     pub actor: MlpBank,
     /// Actor Adam.
-    pub actor_opt: FlatAdam,
+    pub actor_opt: Adam,
     /// Critic bank in stream order: `[V]`, `[V, V_nei, V_global]` or `[V, V_uav, V_car, V_global]`.
     pub critics: MlpBank,
     /// Critic Adam.
-    pub critic_opt: FlatAdam,
+    pub critic_opt: Adam,
     /// LCF (CoPO / h-CoPO).
     pub lcf: Option<Lcf>,
     /// Value normaliser of V (MAPPO).
@@ -185,8 +185,8 @@ impl Agent {
         }
         Ok(Self {
             kind,
-            actor_opt: FlatAdam::new(actor.num_params(), cfg.actor_lr),
-            critic_opt: FlatAdam::new(critics.num_params(), cfg.critic_lr),
+            actor_opt: Adam::new(actor.num_params(), cfg.actor_lr),
+            critic_opt: Adam::new(critics.num_params(), cfg.critic_lr),
             actor,
             critics,
             lcf,
@@ -371,7 +371,7 @@ impl Agent {
         cfg: &TrainConfig,
         inp: &UpdateInputs,
     ) -> Result<AgentStats, LearnError> {
-        super::bank::flush_denormals();
+        super::mlp::flush_denormals();
         let n = inp.t_len * inp.n_envs;
         let c = self.critics.c;
         super::check_len("reward streams", c, inp.rewards.len())?;
@@ -520,6 +520,7 @@ impl Agent {
         let (masked, n_act) = (cfg.mask_in_update, self.actor.out);
         let mut agrad = vec![0.0f32; self.actor.num_params()];
         let mut cgrad = vec![0.0f32; self.critics.num_params()];
+        let weights = self.critics.weight_ranges();
         let mut closs = vec![0.0f64; c];
         let mut cdy = Vec::new();
         let mut steps = 0usize;
@@ -555,8 +556,12 @@ impl Agent {
                     );
                 }
                 self.critics.backward(&mb.cx, &cdy, s, &mut cgrad);
-                self.critic_opt
-                    .step_with_l2(&mut self.critics, &cgrad, cfg.critic_l2);
+                self.critic_opt.step_with_l2(
+                    &mut self.critics.params,
+                    &cgrad,
+                    &weights,
+                    cfg.critic_l2,
+                );
                 steps += 1;
             }
         }

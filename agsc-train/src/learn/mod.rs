@@ -5,9 +5,13 @@
 //! a run leaves on disk (policy snapshots, the directory lock, loading a trained run) is
 //! [`crate::run`].
 //!
-//! Training runs in f32 through one production path: the fused, hand-differentiated MLP banks
-//! of [`bank`] on the CPU-independent kernels of [`kernels`], with the losses and their
-//! analytic gradients in [`heads`].
+//! Training runs in f32 through one implementation of each piece, every one of them written by
+//! hand on the CPU-independent kernels of [`kernels`]: the networks are the fused MLP banks of
+//! [`mlp`] (forward and backward), their action distributions are [`dist`], the losses and
+//! their gradients w.r.t. the network outputs are [`losses`], and [`optim`] steps them (Adam,
+//! gradient clipping, L2). The same networks, distributions and losses written on dfdx autodiff
+//! are test support (`oracle`), the gradient oracle every hand-derived gradient is checked
+//! against (docs/algorithms.md §13).
 //!
 //! | module | contents (docs/algorithms.md section) |
 //! |---|---|
@@ -17,51 +21,35 @@
 //! | [`agent`] | one agent's update: GAE, A / A_CO, PPO epochs, critic bank, LCF meta-gradient; MAPPO's value normaliser (§5, §7, §14) |
 //! | [`gae`] | GAE(γ, λ) over `[T, E]` fragments with done cuts; normalisation (§5.2, §5.3) |
 //! | [`eoi`] | i-EOI classifier training and intrinsic reward (§6) |
-//! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3, scalar Adam (§7.2–§7.4) |
-//! | [`bank`] | the training hot path: fused hand-differentiated MLP banks, flat Adam (§3, §13) |
+//! | [`lcf`] | LCF parameterisation, A_CO, analytic meta-gradient of L3 (§7.2–§7.4) |
+//! | [`mlp`] | the networks: fused, hand-differentiated MLP banks (1–4 hidden layers), their layers for export (§3, §13) |
+//! | [`dist`] | Beta and masked categorical distributions in f64: parameters, log-probs, entropies, sampling probabilities (§4, §13) |
+//! | [`losses`] | PPO surrogate, actor-loss gradients through the Beta / categorical, MSE, explained variance, EOI loss (§5.4, §6, §13) |
+//! | [`optim`] | Adam (networks, LCFs, e-Divert), global-norm gradient clipping, L2 penalty (§5.4, §7.4) |
+//! | [`special`] | lnΓ, ψ, ψ′, softplus, σ in f64 |
 //! | [`kernels`] | CPU-independent matmul, sparse-layer, tanh and Adam kernels (AVX-512 / AVX2 / portable, same bits) |
-//! | [`heads`] | losses on bank outputs (PPO surrogate, Beta / categorical, MSE, EOI) with analytic gradients (§5.4, §6, §13) |
 //! | [`checkpoint`] | atomic, checksummed, resumable checkpoints (§11.A.10) |
 //! | [`eval`] | deterministic + stochastic evaluation, replayable action files (§9) |
-//! | [`nets`], [`dist`], [`ppo`], [`optim`], [`special`] | the same networks, distributions, losses and optimiser on dfdx 0.13 autodiff (softplus, lnΓ, ψ as tensor ops): the gradient oracle of the [`bank`] and [`heads`] tests (§13) |
-//!
-//! # The dfdx oracle
-//! * Parameters are plain runtime-shaped tensors (dfdx's `Linear` and optimisers want
-//!   compile-time shapes). A step traces the input batch with
-//!   [`Network::alloc_grads`](nets::Network::alloc_grads), builds the loss, calls `backward`,
-//!   reads the gradients into a reusable [`NetGrads`](nets::NetGrads), optionally clips, and
-//!   steps [`NetAdam`](optim::NetAdam).
-//! * A tensor used in several places is split with a private `fan` helper (tape on one use,
-//!   `retaped` copies elsewhere; gradients meet through the tensor id). Never combine a tensor
-//!   with itself in one binary op (`x * x` panics in backward): use `square()`.
-//! * The dfdx path records a tape and allocates per op; at batch 64, obs 316 and width 150 that
-//!   bookkeeping cost more than the matrix products, which is why training runs on [`bank`]
-//!   instead. Throughput of the production path: `BENCHMARKS-train.md`.
+//! | `oracle` | test support (unit tests; feature `oracle` for other crates' tests): the networks, distributions and losses on dfdx autodiff, the gradient oracle (§13) |
 
 pub mod agent;
-pub mod bank;
 pub mod checkpoint;
 pub mod config;
 pub mod dist;
 pub mod eoi;
 pub mod eval;
 pub mod gae;
-pub mod heads;
 /// The CPU-independent training kernels (the `agsc-kernels` crate).
 pub use agsc_kernels as kernels;
 pub mod lcf;
-pub mod nets;
+pub mod losses;
+pub mod mlp;
 pub mod optim;
-pub mod ppo;
+#[cfg(any(test, feature = "oracle"))]
+pub mod oracle;
 pub mod rollout;
 pub mod special;
 pub mod train;
-
-use dfdx::tensor::{Cpu, NoneTape, Tensor};
-
-/// The tensor type used throughout the learner: f32 on the CPU, with tape `T`
-/// ([`NoneTape`] by default, `OwnedTape<f32, Cpu>` while recording gradients).
-pub type Tn<S, T = NoneTape> = Tensor<S, f32, Cpu, T>;
 
 /// Errors raised by the learner building blocks.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,11 +1,13 @@
-//! The networks of docs/algorithms.md §3: UAV Beta actor, UGV categorical actor, critic and the
-//! i-EOI identity classifier, with runtime input size, width and output size.
+//! The networks of docs/algorithms.md §3 on dfdx, for the gradient oracle (the learners' are the
+//! fused banks of [`crate::learn::mlp`]): UAV Beta actor, UGV categorical actor, critic and the
+//! i-EOI identity classifier, with runtime input size, width and output size, two hidden layers.
 //!
-//! All layers are [`Dense`] (fully connected, weight stored row-major `[out][in]` as in PyTorch,
-//! initialised U(−1/√fan_in, 1/√fan_in) for weight and bias from a seed). dfdx 0.13's `Linear`
-//! fixes its sizes at compile time and its optimisers need compile-time shapes, so this module
-//! keeps runtime-shaped tensors and pairs them with the flat gradient container [`NetGrads`]
-//! (the optimiser lives in [`optim`](super::optim)). Hidden `tanh` layers use [`fast_tanh`].
+//! All layers are e-Divert's [`Dense`] (fully connected, weight stored row-major `[out][in]` as
+//! in PyTorch, initialised U(−1/√fan_in, 1/√fan_in) for weight and bias from a seed). dfdx
+//! 0.13's `Linear` fixes its sizes at compile time, so this module keeps runtime-shaped tensors
+//! and pairs them with the flat gradient container [`NetGrads`]. Hidden `tanh` layers use
+//! [`fast_tanh`]. Exports are the learners' [`LayerExport`]s, so a dfdx network can be loaded
+//! into a bank or written as a policy blob.
 //!
 //! Default sizes (U = G = 2, I = 100 PoIs → obs dim `4U + 4G + 3I` = 316, width 150, 10 UGV
 //! actions, K = 4 agents): 70,804 / 71,710 / 70,351 / 57,604 parameters.
@@ -22,111 +24,20 @@
 use dfdx::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Uniform};
 
 use super::dist::beta_params;
-use super::special::fan;
-use super::{check_len, LearnError, Tn};
+use crate::baselines::edivert::tensor::{fan, Tn};
+pub use crate::baselines::edivert::tensor::{Batch, Dense};
+pub use crate::learn::mlp::{Activation, LayerExport};
+use crate::learn::{check_len, LearnError};
 
-/// A batch of row vectors, `[B, features]`.
-pub type Batch<T = NoneTape> = Tn<(usize, usize), T>;
-
-/// Activation applied after a layer (recorded in exports for the embedded runtime).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Activation {
-    /// `tanh`.
-    Tanh,
-    /// `max(0, x)`.
-    Relu,
-    /// No activation (output heads; softplus / softmax are applied by the distribution code).
-    Identity,
-}
-
-/// A fully connected layer `y = x·Wᵀ + b`.
-#[derive(Debug, Clone)]
-pub struct Dense {
-    /// Weight, `[out, in]` (row-major: row `o` holds the weights into output `o`).
-    pub w: Tn<(usize, usize)>,
-    /// Bias, `[out]`.
-    pub b: Tn<(usize,)>,
-}
-
-impl Dense {
-    /// A layer initialised like PyTorch's `nn.Linear`: weight then bias, each element
-    /// U(−1/√inp, 1/√inp), drawn in row-major order from `rng`.
-    pub fn init(dev: &Cpu, inp: usize, out: usize, rng: &mut ChaCha8Rng) -> Self {
-        let bound = 1.0 / (inp as f32).sqrt();
-        let u = Uniform::new_inclusive(-bound, bound);
-        let w: Vec<f32> = (0..inp * out).map(|_| u.sample(rng)).collect();
-        let b: Vec<f32> = (0..out).map(|_| u.sample(rng)).collect();
-        Self {
-            w: dev.tensor_from_vec(w, (out, inp)),
-            b: dev.tensor_from_vec(b, (out,)),
-        }
-    }
-
-    /// A layer from explicit values.
-    ///
-    /// # Shapes
-    /// `w`: `[out][in]` row-major (`out·inp` values), `b`: `[out]`.
-    ///
-    /// # Errors
-    /// [`LearnError::Shape`] if a buffer has the wrong length.
-    pub fn from_row_major(
-        dev: &Cpu,
-        inp: usize,
-        out: usize,
-        w: &[f32],
-        b: &[f32],
-    ) -> Result<Self, LearnError> {
-        check_len("weight", inp * out, w.len())?;
-        check_len("bias", out, b.len())?;
-        Ok(Self {
-            w: dev.tensor_from_vec(w.to_vec(), (out, inp)),
-            b: dev.tensor_from_vec(b.to_vec(), (out,)),
-        })
-    }
-
-    /// Input width.
-    pub fn inp(&self) -> usize {
-        self.w.shape().1
-    }
-
-    /// Output width.
-    pub fn out(&self) -> usize {
-        self.w.shape().0
-    }
-
-    /// Number of parameters (`out·in + out`).
-    pub fn num_params(&self) -> usize {
-        self.inp() * self.out() + self.out()
-    }
-
-    /// Applies the layer (no activation).
-    ///
-    /// # Shapes
-    /// `x`: `[B, in]` → `[B, out]`. Panics (dfdx shape check) if the width differs.
-    pub fn forward<T: Tape<f32, Cpu>>(&self, x: Batch<T>) -> Batch<T> {
-        let batch = x.shape().0;
-        let wt = self
-            .w
-            .retaped::<T>()
-            .permute::<(usize, usize), Axes2<1, 0>>();
-        let bias = self
-            .b
-            .retaped::<T>()
-            .broadcast_like::<(usize, usize), Axis<0>>(&(batch, self.out()));
-        x.matmul(wt) + bias
-    }
-
-    /// A copy with freshly allocated tensors (new tensor ids), e.g. for the θ_old snapshot of the
-    /// meta-gradient, whose gradients must never mix with those of the live network.
-    pub fn snapshot(&self) -> Self {
-        let dev = self.w.device().clone();
-        Self {
-            w: dev.tensor_from_vec(self.w.as_vec(), *self.w.shape()),
-            b: dev.tensor_from_vec(self.b.as_vec(), *self.b.shape()),
-        }
+/// A copy of `l` with freshly allocated tensors (new tensor ids), e.g. for a θ_old snapshot,
+/// whose gradients must never mix with those of the live network.
+fn snapshot_dense(l: &Dense) -> Dense {
+    let dev = l.w.device().clone();
+    Dense {
+        w: dev.tensor_from_vec(l.w.as_vec(), *l.w.shape()),
+        b: dev.tensor_from_vec(l.b.as_vec(), *l.b.shape()),
     }
 }
 
@@ -144,23 +55,6 @@ fn act<T: Tape<f32, Cpu>>(x: Batch<T>, a: Activation) -> Batch<T> {
         Activation::Relu => x.relu(),
         Activation::Identity => x,
     }
-}
-
-/// One layer's values for export to the embedded runtime.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LayerExport {
-    /// Stable layer name (e.g. `"trunk.0"`, `"alpha"`).
-    pub name: &'static str,
-    /// Input width.
-    pub inp: usize,
-    /// Output width.
-    pub out: usize,
-    /// Activation that follows the layer.
-    pub activation: Activation,
-    /// Weights, row-major `[out][in]` (`out·inp` values).
-    pub weight: Vec<f32>,
-    /// Bias, `[out]`.
-    pub bias: Vec<f32>,
 }
 
 /// What every network offers: its layers in a fixed order (the order of [`NetGrads`] and of
@@ -255,8 +149,8 @@ impl Trunk {
 
     fn snapshot(&self) -> Self {
         Self {
-            l0: self.l0.snapshot(),
-            l1: self.l1.snapshot(),
+            l0: snapshot_dense(&self.l0),
+            l1: snapshot_dense(&self.l1),
             activation: self.activation,
         }
     }
@@ -295,12 +189,12 @@ impl UavActor {
         (a, b)
     }
 
-    /// Deep copy with new tensor ids (see [`Dense::snapshot`]).
+    /// Deep copy with new tensor ids (every layer copied into fresh tensors).
     pub fn snapshot(&self) -> Self {
         Self {
             trunk: self.trunk.snapshot(),
-            alpha: self.alpha.snapshot(),
-            beta: self.beta.snapshot(),
+            alpha: snapshot_dense(&self.alpha),
+            beta: snapshot_dense(&self.beta),
         }
     }
 }
@@ -372,11 +266,11 @@ impl HeadNet {
         y.reshape_like(&(n,))
     }
 
-    /// Deep copy with new tensor ids (see [`Dense::snapshot`]).
+    /// Deep copy with new tensor ids (every layer copied into fresh tensors).
     pub fn snapshot(&self) -> Self {
         Self {
             trunk: self.trunk.snapshot(),
-            head: self.head.snapshot(),
+            head: snapshot_dense(&self.head),
         }
     }
 }
