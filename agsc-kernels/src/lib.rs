@@ -699,7 +699,9 @@ fn sparse_bwd_body(start: &[u32], idx: &[u32], val: &[f32], dz: &[f32], n: usize
 }
 
 elementwise!(
-    /// See [`sparse_fwd_body`].
+    /// Row-sparse first layer: `out[r] ← fma(val_j, w0[idx_j], out[r])` over row r's nonzeros
+    /// `start[r]..start[r+1]` in increasing column order (rows of `w0` and `out` have width
+    /// `n`): bit-identical to the dense product that includes the zeros.
     pub fn sparse_fwd(
         start: &[u32],
         idx: &[u32],
@@ -710,7 +712,8 @@ elementwise!(
     ) = sparse_fwd_body
 );
 elementwise!(
-    /// See [`sparse_bwd_body`].
+    /// Row-sparse weight gradient `dw0[idx_j] ← fma(val_j, dz[r], dw0[idx_j])`, rows in order:
+    /// bit-identical to `Xᵀ·dZ` including the zeros.
     pub fn sparse_bwd(
         start: &[u32],
         idx: &[u32],
@@ -819,11 +822,13 @@ fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32;
 }
 
 elementwise!(
-    /// One Adam step over flat slices; see [`adam_body`].
+    /// One Adam step over flat slices: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+    /// `p ← p − step·m / (√v / √(1−β₂ᵗ) + eps)` with `k = [β₁, β₂, eps, step, √(1−β₂ᵗ)]`.
     pub fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 5]) = adam_body
 );
 elementwise!(
-    /// One Adam step with a fused L2 gradient; see [`adam_l2_body`].
+    /// [`adam`] on the gradient `g + 2·l2·p` (an L2 penalty on these parameters, fused);
+    /// `k = [β₁, β₂, eps, step, √(1−β₂ᵗ), l2]`.
     pub fn adam_l2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 6]) =
         adam_l2_body
 );
