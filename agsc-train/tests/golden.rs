@@ -58,20 +58,20 @@ const GOLDEN: [(Campus, Algo, u64, u64); 3] = [
     (
         Campus::Purdue,
         Algo::HiMadrl,
-        0x6b43_73c4_5584_2bfe,
-        0xe01b_3d98_87a8_9586,
+        0x1e6e_5c57_2afd_e507,
+        0x1603_1647_7d4d_565a,
     ),
     (
         Campus::Ncsu,
         Algo::HiMadrl,
-        0x5253_51b7_10d8_77ef,
-        0x76ca_9ab0_6530_2ce3,
+        0xd361_66a7_a050_555d,
+        0xa624_97da_21b2_e826,
     ),
     (
         Campus::Purdue,
         Algo::Mappo,
-        0x15b4_8be2_596c_1fcf,
-        0xbdfe_c1f5_9d1d_45bd,
+        0xdb98_c80c_b678_720b,
+        0xfa38_8ec2_a5f8_6018,
     ),
 ];
 

@@ -21,8 +21,9 @@
 
 use super::special::{ln_gamma_f64, softplus_f64};
 
-/// Beta samples are clamped to `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (§11.A.8).
-pub const BETA_SAMPLE_EPS: f32 = 1e-6;
+/// Beta samples are clamped to `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (§11.A.8): the onboard
+/// sampler's constant, which draws them (`agsc_infer::sample::beta`).
+pub const BETA_SAMPLE_EPS: f32 = agsc_infer::sample::SAMPLE_EPS;
 
 /// `(α, β)` of UAV action dim `j` from a bank output row (`2A` values).
 #[inline]

@@ -15,9 +15,8 @@
 //! `[N]`; shared: `global` and `dones` `[N]`. `next_obs` of a done transition is the terminal
 //! observation (the reset happens afterwards, explicitly).
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::Distribution;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -122,12 +121,10 @@ pub fn choose(
                 for (j, aj) in act.iter_mut().enumerate() {
                     let (al, be) = uav_alpha_beta(row, j);
                     let x = match rng.as_deref_mut() {
-                        Some(r) => {
-                            let d = rand_distr::Beta::new(al as f32, be as f32)
-                                .expect("α, β ≥ 1 are valid Beta parameters");
-                            let v: f32 = d.sample(r);
-                            v.clamp(BETA_SAMPLE_EPS, 1.0 - BETA_SAMPLE_EPS)
-                        }
+                        // The onboard runtime's sampler (`agsc_infer::sample`): one
+                        // implementation of the Beta draw for training, evaluation and flight;
+                        // it clamps to [SAMPLE_EPS, 1 − SAMPLE_EPS] = the BETA_SAMPLE_EPS range.
+                        Some(r) => agsc_infer::sample::beta(al as f32, be as f32, r),
                         // The rule the exported blobs fly (`Head::BetaCircularMean`): the
                         // heading's circular mean, the speed's Beta mean; one implementation.
                         None if j == 0 => {
@@ -150,24 +147,9 @@ pub fn choose(
                 probs.resize(w, 0.0f32);
                 masked_probs(row, mask, &mut probs);
                 let choice = match rng.as_deref_mut() {
-                    Some(r) => {
-                        let u: f64 = r.gen::<f64>();
-                        let mut acc = 0.0f64;
-                        let mut pick = None;
-                        let mut last = 0;
-                        for (j, (&p, &ok)) in probs.iter().zip(mask).enumerate() {
-                            if !ok {
-                                continue;
-                            }
-                            last = j;
-                            acc += p as f64;
-                            if u < acc {
-                                pick = Some(j);
-                                break;
-                            }
-                        }
-                        pick.unwrap_or(last)
-                    }
+                    // The onboard runtime's masked categorical (one uniform against the
+                    // cumulative softmax weights); a non-finite logit (a diverged actor) stays.
+                    Some(r) => agsc_infer::sample::masked_categorical(row, mask, r).unwrap_or(0),
                     None => {
                         let mut best = None::<(usize, f32)>;
                         for (j, (&p, &ok)) in probs.iter().zip(mask).enumerate() {

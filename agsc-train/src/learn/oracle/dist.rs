@@ -5,11 +5,10 @@
 //! # Beta
 //! Parameters `α = softplus(h_α) + 1`, `β = softplus(h_β) + 1` ([`beta_params`]), so α, β ≥ 1 and
 //! the lnΓ / ψ tensor ops of [`special`](super::special) are inside their tested domain.
-//! Samples are drawn outside the graph ([`sample_beta`]) and clamped to
-//! `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (decision on docs/algorithms.md §11.A.8: the reference
-//! clamps to [0, 1], where a sample at exactly 0 or 1 scores −∞). [`sample_beta`],
-//! [`CategoricalMask::sample`] and [`CategoricalMask::argmax`] are slice-based reference
-//! samplers; the trainer's own sampler is `rollout::choose`.
+//! Samples are drawn outside the graph, by the one sampler the trainer, the evaluation and the
+//! vehicles share (`agsc_infer::sample`, called from `rollout::choose`), clamped to
+//! `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (decision on docs/algorithms.md §11.A.8: the
+//! reference clamps to [0, 1], where a sample at exactly 0 or 1 scores −∞).
 //!
 //! # Masked categorical
 //! The reference multiplies the softmax probabilities by the 0/1 mask and renormalises. This is
@@ -25,12 +24,9 @@
 //! scoring with [`CategoricalMask::all_valid`].
 
 use dfdx::prelude::*;
-use rand::Rng;
-use rand_distr::Distribution;
 
 use super::special::{digamma, ln_gamma, softplus};
 use crate::baselines::edivert::tensor::{fan, Tn};
-use crate::learn::dist::BETA_SAMPLE_EPS;
 use crate::learn::{check_len, LearnError};
 
 /// The logit given to masked categorical entries (exp underflows to exactly 0 in f32).
@@ -91,34 +87,6 @@ pub fn beta_entropy<S: Shape, T: Tape<f32, Cpu>>(alpha: Tn<S, T>, beta: Tn<S, T>
 pub fn beta_mean<S: Shape, T: Tape<f32, Cpu>>(alpha: Tn<S, T>, beta: Tn<S, T>) -> Tn<S, T> {
     let (a, ap) = fan(alpha);
     a / (ap.retaped::<T>() + beta)
-}
-
-/// Draws one Beta(α_i, β_i) sample per element, clamped to
-/// `[BETA_SAMPLE_EPS, 1 − BETA_SAMPLE_EPS]` (§11.A.8), writing into `out`.
-///
-/// # Shapes
-/// `alpha`, `beta`, `out`: flat buffers of the same length (e.g. `B·2`, row-major).
-///
-/// # Errors
-/// [`LearnError::Shape`] on a length mismatch, [`LearnError::Domain`] if a parameter is not a
-/// positive finite number.
-pub fn sample_beta<R: Rng + ?Sized>(
-    alpha: &[f32],
-    beta: &[f32],
-    rng: &mut R,
-    out: &mut [f32],
-) -> Result<(), LearnError> {
-    check_len("beta", alpha.len(), beta.len())?;
-    check_len("out", alpha.len(), out.len())?;
-    for ((&a, &b), o) in alpha.iter().zip(beta).zip(out.iter_mut()) {
-        let d = rand_distr::Beta::new(a, b).map_err(|_| LearnError::Domain {
-            what: "Beta(α, β)",
-            value: if a.is_finite() && a > 0.0 { b } else { a } as f64,
-        })?;
-        let x: f32 = d.sample(rng);
-        *o = x.clamp(BETA_SAMPLE_EPS, 1.0 - BETA_SAMPLE_EPS);
-    }
-    Ok(())
 }
 
 /// A batch of UGV action masks (1 = the option is reachable), validated so that every row has
@@ -234,76 +202,6 @@ impl CategoricalMask {
             .tensor_from_vec(actions.to_vec(), (self.rows,));
         Ok(log_probs.select(idx))
     }
-
-    /// Draws one action per row from masked probabilities (the output of `softmax` of the masked
-    /// logits, e.g. `log_probs(..).exp()`), considering valid entries only, and returns the
-    /// action and its log-probability `ln p[a]`.
-    ///
-    /// Masked entries are never drawn, whatever their probability value.
-    ///
-    /// # Shapes
-    /// `probs`: `[rows, n]` row-major; `out`: `[rows]`.
-    ///
-    /// # Errors
-    /// [`LearnError::Shape`] on a length mismatch.
-    pub fn sample<R: Rng + ?Sized>(
-        &self,
-        probs: &[f32],
-        rng: &mut R,
-        out: &mut [(usize, f32)],
-    ) -> Result<(), LearnError> {
-        check_len("probs", self.rows * self.n, probs.len())?;
-        check_len("out", self.rows, out.len())?;
-        for (row, o) in out.iter_mut().enumerate() {
-            let p = &probs[row * self.n..(row + 1) * self.n];
-            let v = &self.valid[row * self.n..(row + 1) * self.n];
-            let total: f32 = p.iter().zip(v).filter(|(_, &ok)| ok).map(|(x, _)| *x).sum();
-            let u = rng.gen::<f32>() * total;
-            let mut acc = 0.0;
-            let mut chosen = None;
-            let mut last_valid = 0;
-            for (a, (&pa, &ok)) in p.iter().zip(v).enumerate() {
-                if !ok {
-                    continue;
-                }
-                last_valid = a;
-                acc += pa;
-                if u < acc {
-                    chosen = Some(a);
-                    break;
-                }
-            }
-            // Rounding can leave u ≥ acc at the end: fall back to the last valid entry.
-            let a = chosen.unwrap_or(last_valid);
-            *o = (a, (p[a] / total).ln());
-        }
-        Ok(())
-    }
-
-    /// The most probable valid action per row (eval mode, §4); ties go to the lowest index.
-    ///
-    /// # Shapes
-    /// `probs`: `[rows, n]` row-major; `out`: `[rows]`.
-    ///
-    /// # Errors
-    /// [`LearnError::Shape`] on a length mismatch.
-    pub fn argmax(&self, probs: &[f32], out: &mut [usize]) -> Result<(), LearnError> {
-        check_len("probs", self.rows * self.n, probs.len())?;
-        check_len("out", self.rows, out.len())?;
-        for (row, o) in out.iter_mut().enumerate() {
-            let p = &probs[row * self.n..(row + 1) * self.n];
-            let v = &self.valid[row * self.n..(row + 1) * self.n];
-            let mut best = None::<(usize, f32)>;
-            for (a, (&pa, &ok)) in p.iter().zip(v).enumerate() {
-                if ok && best.is_none_or(|(_, bp)| pa > bp) {
-                    best = Some((a, pa));
-                }
-            }
-            // A validated row always has a valid entry.
-            *o = best.map_or(0, |(a, _)| a);
-        }
-        Ok(())
-    }
 }
 
 /// Categorical entropy `−Σ_a p_a·ln p_a` per row from log-probabilities; masked entries
@@ -323,8 +221,6 @@ mod tests {
     use super::*;
     use crate::learn::dist::{beta_entropy_f64, beta_log_prob_f64};
     use crate::learn::special::{digamma_f64, EULER_GAMMA};
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
 
     fn t1(dev: &Cpu, v: &[f32]) -> Tn<(usize,)> {
         dev.tensor_from_vec(v.to_vec(), (v.len(),))
@@ -449,42 +345,6 @@ mod tests {
         }
     }
 
-    #[test]
-    fn beta_samples_are_clamped_and_have_the_right_mean() {
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let n = 20_000;
-        let alpha = vec![2.0f32; n];
-        let beta = vec![5.0f32; n];
-        let mut out = vec![0.0; n];
-        sample_beta(&alpha, &beta, &mut rng, &mut out).unwrap();
-        assert!(out
-            .iter()
-            .all(|&x| (BETA_SAMPLE_EPS..=1.0 - BETA_SAMPLE_EPS).contains(&x)));
-        let mean = out.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
-        // Mean 2/7, sd √(αβ/((α+β)²(α+β+1))) = 0.16; 5 standard errors = 0.0057.
-        assert!((mean - 2.0 / 7.0).abs() < 0.0057, "mean {mean}");
-        // Near-degenerate parameters still stay strictly inside (0, 1).
-        let mut few = [0.0f32; 4];
-        sample_beta(
-            &[1.0, 1.0, 1e4, 1.0],
-            &[1e4, 1e4, 1.0, 1.0],
-            &mut rng,
-            &mut few,
-        )
-        .unwrap();
-        assert!(few
-            .iter()
-            .all(|x| (BETA_SAMPLE_EPS..=1.0 - BETA_SAMPLE_EPS).contains(x)));
-        assert!(matches!(
-            sample_beta(&[0.0], &[1.0], &mut rng, &mut [0.0]),
-            Err(LearnError::Domain { .. })
-        ));
-        assert!(matches!(
-            sample_beta(&[1.0], &[1.0, 2.0], &mut rng, &mut [0.0]),
-            Err(LearnError::Shape { .. })
-        ));
-    }
-
     fn logits(dev: &Cpu, v: &[f32], rows: usize, n: usize) -> Tn<(usize, usize)> {
         dev.tensor_from_vec(v.to_vec(), (rows, n))
     }
@@ -556,76 +416,6 @@ mod tests {
             CategoricalMask::new(&dev, &[1., 0., 0.], 2, 2),
             Err(LearnError::Shape { .. })
         ));
-    }
-
-    #[test]
-    fn masked_entries_are_never_sampled() {
-        let dev = Cpu::default();
-        let n = 10;
-        // Row r masks every action a with (a + r) % 3 == 0, except that action 0 stays valid.
-        let rows = 6;
-        let mut m = vec![1.0f32; rows * n];
-        for r in 0..rows {
-            for a in 1..n {
-                if (a + r) % 3 == 0 {
-                    m[r * n + a] = 0.0;
-                }
-            }
-        }
-        let mask = CategoricalMask::new(&dev, &m, rows, n).unwrap();
-        // Masked entries get large logits, so an implementation that ignored the mask would pick them.
-        let lg: Vec<f32> = (0..rows * n)
-            .map(|i| {
-                if m[i] == 0.0 {
-                    4.0
-                } else {
-                    (i % 7) as f32 * 0.3
-                }
-            })
-            .collect();
-        let probs = mask.log_probs(logits(&dev, &lg, rows, n)).exp().as_vec();
-        let mut counts = vec![0usize; rows * n];
-        let mut out = vec![(0, 0.0); rows];
-        for seed in 0..300u64 {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            for _ in 0..10 {
-                mask.sample(&probs, &mut rng, &mut out).unwrap();
-                for (r, &(a, lp)) in out.iter().enumerate() {
-                    assert!(mask.is_valid(r, a), "seed {seed}: row {r} drew masked {a}");
-                    assert!((lp - probs[r * n + a].ln()).abs() < 1e-5);
-                    counts[r * n + a] += 1;
-                }
-            }
-        }
-        // Frequencies follow the masked probabilities (3000 draws per row, 5 binomial sd).
-        for i in 0..rows * n {
-            let p = probs[i] as f64;
-            let f = counts[i] as f64 / 3000.0;
-            assert!(
-                (f - p).abs() <= 5.0 * (p * (1.0 - p) / 3000.0).sqrt() + 1e-9,
-                "{i}: {f} vs {p}"
-            );
-        }
-        // Even a probability vector that puts mass on masked entries never yields them.
-        let bad = vec![0.1f32; rows * n];
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        for _ in 0..200 {
-            mask.sample(&bad, &mut rng, &mut out).unwrap();
-            assert!(out
-                .iter()
-                .enumerate()
-                .all(|(r, &(a, _))| mask.is_valid(r, a)));
-        }
-    }
-
-    #[test]
-    fn argmax_respects_the_mask() {
-        let dev = Cpu::default();
-        let mask = CategoricalMask::new(&dev, &[1., 0., 1., 1., 1., 0.], 2, 3).unwrap();
-        let probs = [0.2, 0.7, 0.1, 0.3, 0.3, 0.4];
-        let mut out = [9; 2];
-        mask.argmax(&probs, &mut out).unwrap();
-        assert_eq!(out, [0, 0]);
     }
 
     #[test]
