@@ -683,15 +683,21 @@ impl Env {
         -u.ln()
     }
 
+    /// AG-NOMA collection on the post-move positions. The steps are numbered as in
+    /// docs/environment.md §5; the neighbour matrix (3) does not depend on the access lists (2).
     fn collect(&mut self) {
-        let sc = self.sc;
-        let (nu, ng, z_n) = (sc.num_uav, sc.num_ugv, sc.num_subchannel);
-        let stride = z_n + 1;
-        let total0 = sc.total_data0();
-        let secs = sc.collect_seconds();
-        let distinct = sc.switches.distinct_pois_per_subchannel;
+        self.pair_relays();
+        self.mark_neighbours();
+        self.rank_all_access();
+        let (uav, ugv) = self.collection_events();
+        // Step 5: the per-step mean throughput histories.
+        self.uav_hist_sum += uav.mean();
+        self.ugv_hist_sum += ugv.mean();
+    }
 
-        // 1. Relay pairing: nearest UGV (3-D), ties to the lower index.
+    /// Step 1, relay pairing: each UAV's nearest UGV (3-D), ties to the lower index.
+    fn pair_relays(&mut self) {
+        let (nu, ng) = (self.sc.num_uav, self.sc.num_ugv);
         for u in 0..nu {
             let pu = self.vehicle_pos(u);
             let mut best = (f64::INFINITY, 0usize);
@@ -703,8 +709,13 @@ impl Env {
             }
             self.relay[u] = best.1;
         }
-        // 3. Neighbour matrix.
-        let k_n = nu + ng;
+    }
+
+    /// Step 3, the neighbour matrix: each UAV and its relay UGV, and same-kind pairs closer
+    /// than the neighbour radius.
+    fn mark_neighbours(&mut self) {
+        let nu = self.sc.num_uav;
+        let k_n = self.sc.num_agents();
         for u in 0..nu {
             let g = nu + self.relay[u];
             self.nei[u * k_n + g] = true;
@@ -714,75 +725,52 @@ impl Env {
             for b in (a + 1)..k_n {
                 let same_kind = (a < nu) == (b < nu);
                 if same_kind
-                    && channel::dist3(self.vehicle_pos(a), self.vehicle_pos(b)) < sc.nei_range
+                    && channel::dist3(self.vehicle_pos(a), self.vehicle_pos(b)) < self.sc.nei_range
                 {
                     self.nei[a * k_n + b] = true;
                     self.nei[b * k_n + a] = true;
                 }
             }
         }
-        // 2. Access lists, once, before any data changes.
+    }
+
+    /// Step 2, the access lists of every vehicle, once, before any data changes: Z PoIs per
+    /// vehicle, or Z + 1 (at most I) per UGV when a subchannel's UGV PoI must differ from the
+    /// UAV's and from the earlier subchannels' (`distinct_pois_per_subchannel`).
+    fn rank_all_access(&mut self) {
+        let (nu, z_n, np) = (self.sc.num_uav, self.sc.num_subchannel, self.sc.num_poi);
+        let distinct = self.sc.switches.distinct_pois_per_subchannel;
         self.vehicle_poi_distances();
-        for k in 0..k_n {
+        for k in 0..self.sc.num_agents() {
             let n = if distinct && k >= nu {
-                stride.min(sc.num_poi)
+                (z_n + 1).min(np)
             } else {
                 z_n
             };
             self.rank_access(k, n);
         }
+    }
 
-        // 4. Events.
-        let (mut uav_sum, mut uav_n, mut ugv_sum, mut ugv_n) = (0.0, 0usize, 0.0, 0usize);
-        let np = sc.num_poi;
+    /// Step 4, the events: per UAV u (relaying to g) and subchannel z in order, the UAV event on
+    /// PoI i, then the UGV event on PoI j. Returns the successful UAV and UGV amounts.
+    fn collection_events(&mut self) -> (Throughput, Throughput) {
+        let (nu, z_n) = (self.sc.num_uav, self.sc.num_subchannel);
+        let (mut uav, mut ugv) = (Throughput::default(), Throughput::default());
         for u in 0..nu {
             let g = self.relay[u];
-            let kg = nu + g;
-            let pu = self.vehicle_pos(u);
-            let pg = self.vehicle_pos(kg);
-            let d_ug = channel::dist3(pu, pg);
+            let d_ug = channel::dist3(self.vehicle_pos(u), self.vehicle_pos(nu + g));
             for z in 0..z_n {
-                let i = self.access[u * stride + z];
-                let j = if distinct {
-                    let cand = &self.access[kg * stride..kg * stride + stride.min(np)];
-                    let used = &self.used_j[..z];
-                    cand.iter()
-                        .copied()
-                        .find(|&c| c != i && !used.contains(&c))
-                        .unwrap_or(usize::MAX)
-                } else {
-                    self.access[kg * stride + z]
-                };
+                let i = self.access[u * (z_n + 1) + z];
+                let j = self.ugv_poi(g, z, i);
                 self.used_j[z] = j;
-                let jj = if j == usize::MAX { i } else { j };
-                let geo = LinkGeometry {
-                    d_iu: self.poi_dist(u, i),
-                    d_ju: self.poi_dist(u, jj),
-                    d_ug,
-                    d_jg: self.poi_dist(kg, jj),
-                    d_ig: self.poi_dist(kg, i),
-                    fading_jg: self.fading(jj, g, z),
-                    fading_ig: self.fading(i, g, z),
-                };
-                let link = channel::noma_link(&sc.channel, &geo, sc.switches.relay_direct_term);
-                // UAV event on PoI i.
-                let ti = (link.uav_rate() * secs).min(self.pois[i].data);
-                let ok_i = link.uav_sinr() >= sc.sinr_threshold;
-                self.apply_event(u, i, ti, ok_i, total0);
+                let link = self.link(u, g, z, i, j, d_ug);
+                let (ti, ok_i) = self.uav_event(u, i, &link);
                 if ok_i {
-                    uav_sum += ti;
-                    uav_n += 1;
+                    uav.add(ti);
                 }
-                // UGV event on PoI j, after the UAV event (sees the updated D_j when i = j).
-                let (mut tj, mut ok_j) = (0.0, false);
-                if j != usize::MAX {
-                    tj = (link.rate_g2g * secs).min(self.pois[j].data);
-                    ok_j = link.sinr_g2g >= sc.sinr_threshold;
-                    self.apply_event(kg, j, tj, ok_j, total0);
-                    if ok_j {
-                        ugv_sum += tj;
-                        ugv_n += 1;
-                    }
+                let (tj, ok_j) = self.ugv_event(g, j, &link);
+                if ok_j {
+                    ugv.add(tj);
                 }
                 if let Some(tr) = &mut self.trace {
                     tr.push(CollectEvent {
@@ -800,17 +788,62 @@ impl Env {
                 }
             }
         }
-        // 5. Per-step mean throughput histories.
-        self.uav_hist_sum += if uav_n > 0 {
-            uav_sum / uav_n as f64
+        (uav, ugv)
+    }
+
+    /// UGV g's PoI on subchannel z, where its relayed UAV takes PoI i: the z-th of its access
+    /// list, or (distinct PoIs per subchannel) the first of its list that is neither i nor
+    /// taken on an earlier subchannel, `usize::MAX` if none is left.
+    fn ugv_poi(&self, g: usize, z: usize, i: usize) -> usize {
+        let stride = self.sc.num_subchannel + 1;
+        let kg = self.sc.num_uav + g;
+        if self.sc.switches.distinct_pois_per_subchannel {
+            let cand = &self.access[kg * stride..kg * stride + stride.min(self.sc.num_poi)];
+            let used = &self.used_j[..z];
+            cand.iter()
+                .copied()
+                .find(|&c| c != i && !used.contains(&c))
+                .unwrap_or(usize::MAX)
         } else {
-            0.0
+            self.access[kg * stride + z]
+        }
+    }
+
+    /// The AG-NOMA link of UAV u (PoI i) relaying to UGV g (PoI j; i when g has none) on
+    /// subchannel z, `d_ug` apart.
+    fn link(&self, u: usize, g: usize, z: usize, i: usize, j: usize, d_ug: f64) -> NomaLink {
+        let kg = self.sc.num_uav + g;
+        let jj = if j == usize::MAX { i } else { j };
+        let geo = LinkGeometry {
+            d_iu: self.poi_dist(u, i),
+            d_ju: self.poi_dist(u, jj),
+            d_ug,
+            d_jg: self.poi_dist(kg, jj),
+            d_ig: self.poi_dist(kg, i),
+            fading_jg: self.fading(jj, g, z),
+            fading_ig: self.fading(i, g, z),
         };
-        self.ugv_hist_sum += if ugv_n > 0 {
-            ugv_sum / ugv_n as f64
-        } else {
-            0.0
-        };
+        channel::noma_link(&self.sc.channel, &geo, self.sc.switches.relay_direct_term)
+    }
+
+    /// UAV u's event on PoI i: the amount it would collect and whether it succeeds (applied).
+    fn uav_event(&mut self, u: usize, i: usize, link: &NomaLink) -> (f64, bool) {
+        let ti = (link.uav_rate() * self.sc.collect_seconds()).min(self.pois[i].data);
+        let ok_i = link.uav_sinr() >= self.sc.sinr_threshold;
+        self.apply_event(u, i, ti, ok_i, self.sc.total_data0());
+        (ti, ok_i)
+    }
+
+    /// UGV g's event on PoI j, after the UAV event (so it sees the updated D_j when i = j);
+    /// none (0, false) when g has no PoI on this subchannel.
+    fn ugv_event(&mut self, g: usize, j: usize, link: &NomaLink) -> (f64, bool) {
+        if j == usize::MAX {
+            return (0.0, false);
+        }
+        let tj = (link.rate_g2g * self.sc.collect_seconds()).min(self.pois[j].data);
+        let ok_j = link.sinr_g2g >= self.sc.sinr_threshold;
+        self.apply_event(self.sc.num_uav + g, j, tj, ok_j, self.sc.total_data0());
+        (tj, ok_j)
     }
 
     #[inline]
@@ -905,4 +938,27 @@ fn splitmix64(mut x: u64) -> u64 {
     x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     x ^ (x >> 31)
+}
+
+/// Sum and count of one vehicle kind's successful collection amounts in a step.
+#[derive(Clone, Copy, Debug, Default)]
+struct Throughput {
+    sum: f64,
+    n: usize,
+}
+
+impl Throughput {
+    fn add(&mut self, amount: f64) {
+        self.sum += amount;
+        self.n += 1;
+    }
+
+    /// The mean amount, 0 without a success.
+    fn mean(self) -> f64 {
+        if self.n > 0 {
+            self.sum / self.n as f64
+        } else {
+            0.0
+        }
+    }
 }
