@@ -62,134 +62,51 @@ pub fn parse_graphml(text: &str, path: &Path) -> Result<RoadGraph, DataError> {
             path: path.to_path_buf(),
         });
     }
-    let doc = Document::parse(text).map_err(|e| {
-        // roxmltree reports a truncated document at 1:1; the problem is at its end.
-        let (line, column) = if matches!(e, roxmltree::Error::UnexpectedEndOfStream) {
-            let line = text.lines().count().max(1);
-            let last = if text.ends_with('\n') {
-                ""
-            } else {
-                text.lines().last().unwrap_or("")
-            };
-            let line = if text.ends_with('\n') { line + 1 } else { line };
-            (line, last.chars().count() + 1)
-        } else {
-            (e.pos().row as usize, e.pos().col as usize)
-        };
-        DataError::Xml {
-            path: path.to_path_buf(),
-            line: u32::try_from(line).unwrap_or(u32::MAX),
-            column: u32::try_from(column).unwrap_or(u32::MAX),
-            message: e.to_string(),
-        }
-    })?;
+    let doc = Document::parse(text).map_err(|e| xml_error(text, path, &e))?;
     let cx = Cx { doc: &doc, path };
-
-    let root = doc.root_element();
-    if !cx.is(root, "graphml") {
-        return Err(cx.structure(
-            root,
-            format!(
-                "root element is <{}> (namespace {:?}), expected <graphml> in namespace {GRAPHML_NS}",
-                root.tag_name().name(),
-                root.tag_name().namespace().unwrap_or("")
-            ),
-        ));
-    }
-
-    let x_key = cx.find_key(root, "x", "node")?;
-    let y_key = cx.find_key(root, "y", "node")?;
-    let length_key = cx.find_key(root, "length", "edge")?;
-    let x_key = x_key.ok_or_else(|| cx.missing_key("x", "node"))?;
-    let y_key = y_key.ok_or_else(|| cx.missing_key("y", "node"))?;
-
-    let mut graphs = root.children().filter(|n| cx.is(*n, "graph"));
-    let graph = graphs
-        .next()
-        .ok_or_else(|| cx.structure(root, "no <graph> element".to_string()))?;
-    if let Some(second) = graphs.next() {
-        return Err(cx.structure(second, "more than one <graph> element".to_string()));
-    }
-    if graph.attribute("edgedefault") == Some("undirected") {
-        return Err(cx.structure(
-            graph,
-            "edgedefault=\"undirected\": expected a directed graph".to_string(),
-        ));
-    }
-
-    // Nodes first (GraphML allows edges to precede the nodes they reference).
-    let mut nodes = Vec::new();
-    let mut index = HashMap::new();
-    // The XML element of each accepted node, to report the first occurrence of a duplicate id. Line
-    // numbers are computed only on error (`text_pos_at` scans from the start of the text).
-    let mut elements = Vec::new();
-    for node in graph.children().filter(|n| cx.is(*n, "node")) {
-        let id_text = node
-            .attribute("id")
-            .ok_or_else(|| cx.missing_attribute(node, "node", "id"))?;
-        let osm_id = parse_osm_id(id_text).ok_or_else(|| DataError::GraphmlBadNodeId {
-            path: path.to_path_buf(),
-            line: cx.line(node),
-            id: id_text.to_string(),
-        })?;
-        if let Some(&first) = index.get(&osm_id) {
-            return Err(DataError::GraphmlDuplicateNode {
-                path: path.to_path_buf(),
-                line: cx.line(node),
-                osm_id,
-                first_line: cx.line(elements[first]),
-            });
-        }
-        let what = osm_id.to_string();
-        let lon = cx.data_value(node, "node", &what, x_key, "x", (-180.0, 180.0))?;
-        let lat = cx.data_value(node, "node", &what, y_key, "y", (-90.0, 90.0))?;
-        index.insert(osm_id, nodes.len());
-        nodes.push(RoadNode { osm_id, lon, lat });
-        elements.push(node);
-    }
-
-    let mut edges = Vec::new();
-    for edge in graph.children().filter(|n| cx.is(*n, "edge")) {
-        let source = edge
-            .attribute("source")
-            .ok_or_else(|| cx.missing_attribute(edge, "edge", "source"))?;
-        let target = edge
-            .attribute("target")
-            .ok_or_else(|| cx.missing_attribute(edge, "edge", "target"))?;
-        let what = match edge.attribute("id") {
-            Some(key) => format!("{source}->{target} (key {key})"),
-            None => format!("{source}->{target}"),
-        };
-        let endpoint = |end: &'static str, text: &str| {
-            parse_osm_id(text)
-                .and_then(|id| index.get(&id).copied())
-                .ok_or_else(|| DataError::GraphmlUnknownEndpoint {
-                    path: path.to_path_buf(),
-                    line: cx.line(edge),
-                    edge: what.clone(),
-                    end,
-                    node: text.to_string(),
-                })
-        };
-        let from = endpoint("source", source)?;
-        let to = endpoint("target", target)?;
-        let length_key = length_key.ok_or_else(|| cx.missing_key("length", "edge"))?;
-        let length = cx.data_value(
-            edge,
-            "edge",
-            &what,
-            length_key,
-            "length",
-            (0.0, f64::INFINITY),
-        )?;
-        edges.push(RoadEdge { from, to, length });
-    }
-
+    let root = cx.graphml_root()?;
+    let keys = cx.data_keys(root)?;
+    let graph = cx.single_graph(root)?;
+    let (nodes, index) = cx.nodes(graph, &keys)?;
+    let edges = cx.edges(graph, &index, &keys)?;
     Ok(RoadGraph {
         nodes,
         edges,
         index,
     })
+}
+
+/// roxmltree's error as [`DataError::Xml`], at the line and column where the problem is.
+fn xml_error(text: &str, path: &Path, e: &roxmltree::Error) -> DataError {
+    // roxmltree reports a truncated document at 1:1; the problem is at its end.
+    let (line, column) = if matches!(e, roxmltree::Error::UnexpectedEndOfStream) {
+        let line = text.lines().count().max(1);
+        let last = if text.ends_with('\n') {
+            ""
+        } else {
+            text.lines().last().unwrap_or("")
+        };
+        let line = if text.ends_with('\n') { line + 1 } else { line };
+        (line, last.chars().count() + 1)
+    } else {
+        (e.pos().row as usize, e.pos().col as usize)
+    };
+    DataError::Xml {
+        path: path.to_path_buf(),
+        line: u32::try_from(line).unwrap_or(u32::MAX),
+        column: u32::try_from(column).unwrap_or(u32::MAX),
+        message: e.to_string(),
+    }
+}
+
+/// The `<key>` ids of the data the parser reads.
+struct DataKeys<'d> {
+    /// Node longitude (`attr.name="x"`).
+    x: &'d str,
+    /// Node latitude (`attr.name="y"`).
+    y: &'d str,
+    /// Edge length (`attr.name="length"`); only an error when there is an edge to read it for.
+    length: Option<&'d str>,
 }
 
 /// Shared context for error construction.
@@ -199,6 +116,151 @@ struct Cx<'d, 'i, 'p> {
 }
 
 impl<'d, 'i> Cx<'d, 'i, '_> {
+    /// The root element, which must be `<graphml>` in the GraphML namespace.
+    fn graphml_root(&self) -> Result<Node<'d, 'i>, DataError> {
+        let root = self.doc.root_element();
+        if !self.is(root, "graphml") {
+            return Err(self.structure(
+                root,
+                format!(
+                    "root element is <{}> (namespace {:?}), expected <graphml> in namespace {GRAPHML_NS}",
+                    root.tag_name().name(),
+                    root.tag_name().namespace().unwrap_or("")
+                ),
+            ));
+        }
+        Ok(root)
+    }
+
+    /// The keys of node `x`, `y` and edge `length`, each declared at most once; `x` and `y` are
+    /// required.
+    fn data_keys(&self, root: Node<'d, 'i>) -> Result<DataKeys<'d>, DataError> {
+        let x = self.find_key(root, "x", "node")?;
+        let y = self.find_key(root, "y", "node")?;
+        let length = self.find_key(root, "length", "edge")?;
+        Ok(DataKeys {
+            x: x.ok_or_else(|| self.missing_key("x", "node"))?,
+            y: y.ok_or_else(|| self.missing_key("y", "node"))?,
+            length,
+        })
+    }
+
+    /// The one `<graph>` element, which must not be undirected.
+    fn single_graph(&self, root: Node<'d, 'i>) -> Result<Node<'d, 'i>, DataError> {
+        let mut graphs = root.children().filter(|n| self.is(*n, "graph"));
+        let graph = graphs
+            .next()
+            .ok_or_else(|| self.structure(root, "no <graph> element".to_string()))?;
+        if let Some(second) = graphs.next() {
+            return Err(self.structure(second, "more than one <graph> element".to_string()));
+        }
+        if graph.attribute("edgedefault") == Some("undirected") {
+            return Err(self.structure(
+                graph,
+                "edgedefault=\"undirected\": expected a directed graph".to_string(),
+            ));
+        }
+        Ok(graph)
+    }
+
+    /// Every `<node>` of `graph` in file order, and the index of each OSM id. Nodes are read
+    /// before the edges: GraphML allows edges to precede the nodes they reference.
+    fn nodes(
+        &self,
+        graph: Node<'d, 'i>,
+        keys: &DataKeys<'_>,
+    ) -> Result<(Vec<RoadNode>, HashMap<u64, usize>), DataError> {
+        let mut nodes = Vec::new();
+        let mut index = HashMap::new();
+        // The XML element of each accepted node, to report the first occurrence of a duplicate
+        // id. Line numbers are computed only on error (`text_pos_at` scans from the start of
+        // the text).
+        let mut elements = Vec::new();
+        for node in graph.children().filter(|n| self.is(*n, "node")) {
+            let id_text = node
+                .attribute("id")
+                .ok_or_else(|| self.missing_attribute(node, "node", "id"))?;
+            let osm_id = parse_osm_id(id_text).ok_or_else(|| DataError::GraphmlBadNodeId {
+                path: self.path.to_path_buf(),
+                line: self.line(node),
+                id: id_text.to_string(),
+            })?;
+            if let Some(&first) = index.get(&osm_id) {
+                return Err(DataError::GraphmlDuplicateNode {
+                    path: self.path.to_path_buf(),
+                    line: self.line(node),
+                    osm_id,
+                    first_line: self.line(elements[first]),
+                });
+            }
+            let what = osm_id.to_string();
+            let lon = self.data_value(node, "node", &what, keys.x, "x", (-180.0, 180.0))?;
+            let lat = self.data_value(node, "node", &what, keys.y, "y", (-90.0, 90.0))?;
+            index.insert(osm_id, nodes.len());
+            nodes.push(RoadNode { osm_id, lon, lat });
+            elements.push(node);
+        }
+        Ok((nodes, index))
+    }
+
+    /// Every `<edge>` of `graph` in file order, its endpoints resolved through `index`.
+    fn edges(
+        &self,
+        graph: Node<'d, 'i>,
+        index: &HashMap<u64, usize>,
+        keys: &DataKeys<'_>,
+    ) -> Result<Vec<RoadEdge>, DataError> {
+        let mut edges = Vec::new();
+        for edge in graph.children().filter(|n| self.is(*n, "edge")) {
+            let source = edge
+                .attribute("source")
+                .ok_or_else(|| self.missing_attribute(edge, "edge", "source"))?;
+            let target = edge
+                .attribute("target")
+                .ok_or_else(|| self.missing_attribute(edge, "edge", "target"))?;
+            let what = match edge.attribute("id") {
+                Some(key) => format!("{source}->{target} (key {key})"),
+                None => format!("{source}->{target}"),
+            };
+            let from = self.endpoint(edge, &what, index, "source", source)?;
+            let to = self.endpoint(edge, &what, index, "target", target)?;
+            let length_key = keys
+                .length
+                .ok_or_else(|| self.missing_key("length", "edge"))?;
+            let length = self.data_value(
+                edge,
+                "edge",
+                &what,
+                length_key,
+                "length",
+                (0.0, f64::INFINITY),
+            )?;
+            edges.push(RoadEdge { from, to, length });
+        }
+        Ok(edges)
+    }
+
+    /// The node index of edge `what`'s `end` (`source` / `target`), whose text is `text`: a
+    /// canonical OSM id of a declared node.
+    fn endpoint(
+        &self,
+        edge: Node<'_, '_>,
+        what: &str,
+        index: &HashMap<u64, usize>,
+        end: &'static str,
+        text: &str,
+    ) -> Result<usize, DataError> {
+        parse_osm_id(text)
+            .and_then(|id| index.get(&id).copied())
+            .ok_or_else(|| DataError::GraphmlUnknownEndpoint {
+                path: self.path.to_path_buf(),
+                line: self.line(edge),
+                edge: what.to_string(),
+                end,
+                node: text.to_string(),
+            })
+    }
+
     fn line(&self, node: Node<'_, '_>) -> u32 {
         self.doc.text_pos_at(node.range().start).row
     }
