@@ -38,63 +38,99 @@ pub fn parse_pois(text: &str, path: &Path) -> Result<Vec<PoiRecord>, DataError> 
             path: path.to_path_buf(),
         });
     }
+    let mut lines = numbered_lines(text);
+    // The text is not blank, so there is a first non-blank line.
+    if let Some((line, header)) = lines.next() {
+        check_header(header, line, path)?;
+    }
+    let mut first_rows = FirstRows::default();
+    for (line, row) in lines {
+        let row = parse_row(row, line, path)?;
+        first_rows.add(row, line, path)?;
+    }
+    first_rows.in_id_order(path)
+}
 
-    let mut lines = text
-        .split('\n')
+/// The non-blank lines of `text` with their 1-based line numbers, `\r\n` ends tolerated.
+fn numbered_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.split('\n')
         .map(|l| l.strip_suffix('\r').unwrap_or(l))
         .enumerate()
         .map(|(i, l)| (i + 1, l))
-        .filter(|(_, l)| !l.trim().is_empty());
+        .filter(|(_, l)| !l.trim().is_empty())
+}
 
-    // The text is not blank, so there is a first non-blank line.
-    if let Some((line, header)) = lines.next() {
-        if header != POI_HEADER {
-            return Err(DataError::CsvHeader {
-                path: path.to_path_buf(),
-                line,
-                found: header.to_string(),
-                expected: POI_HEADER,
-            });
-        }
+fn check_header(header: &str, line: usize, path: &Path) -> Result<(), DataError> {
+    if header != POI_HEADER {
+        return Err(DataError::CsvHeader {
+            path: path.to_path_buf(),
+            line,
+            found: header.to_string(),
+            expected: POI_HEADER,
+        });
     }
+    Ok(())
+}
 
-    // id -> line of its first row; records hold (line, PoI) of each id's t = 0 row.
-    let mut first_line: HashMap<usize, usize> = HashMap::new();
-    let mut records: Vec<(usize, PoiRecord)> = Vec::new();
-    let mut any_row = false;
+/// The cells of one data row that are used (`pz` and `theta` are only validated).
+struct Row {
+    id: usize,
+    t: f64,
+    px: f64,
+    py: f64,
+}
 
-    for (line, row) in lines {
-        any_row = true;
-        let cells: Vec<&str> = row.split(',').collect();
-        if cells.len() != COLUMNS.len() {
-            return Err(DataError::CsvColumnCount {
-                path: path.to_path_buf(),
-                line,
-                expected: COLUMNS.len(),
-                found: cells.len(),
-                missing: COLUMNS.get(cells.len()).copied(),
-            });
-        }
-        let mut values = [0.0f64; 6];
-        for (k, cell) in cells.iter().enumerate() {
-            values[k] = parse_cell(cell, COLUMNS[k], line, path)?;
-        }
-        let [id_f, t, px, py, _pz, _theta] = values;
-        if id_f < 0.0 || id_f.fract() != 0.0 || id_f > MAX_ID {
-            return Err(DataError::CsvValue {
-                path: path.to_path_buf(),
-                line,
-                column: "id",
-                value: cells[0].trim().to_string(),
-                issue: ValueIssue::NotAnInteger,
-            });
-        }
-        // Exact: 0 <= id_f <= 1e9 and integral.
-        let id = id_f as usize;
+/// One data row: six finite floats, the id a non-negative integer up to [`MAX_ID`].
+fn parse_row(row: &str, line: usize, path: &Path) -> Result<Row, DataError> {
+    let cells: Vec<&str> = row.split(',').collect();
+    if cells.len() != COLUMNS.len() {
+        return Err(DataError::CsvColumnCount {
+            path: path.to_path_buf(),
+            line,
+            expected: COLUMNS.len(),
+            found: cells.len(),
+            missing: COLUMNS.get(cells.len()).copied(),
+        });
+    }
+    let mut values = [0.0f64; 6];
+    for (k, cell) in cells.iter().enumerate() {
+        values[k] = parse_cell(cell, COLUMNS[k], line, path)?;
+    }
+    let [id_f, t, px, py, _pz, _theta] = values;
+    if id_f < 0.0 || id_f.fract() != 0.0 || id_f > MAX_ID {
+        return Err(DataError::CsvValue {
+            path: path.to_path_buf(),
+            line,
+            column: "id",
+            value: cells[0].trim().to_string(),
+            issue: ValueIssue::NotAnInteger,
+        });
+    }
+    // Exact: 0 <= id_f <= 1e9 and integral.
+    let id = id_f as usize;
+    Ok(Row { id, t, px, py })
+}
 
-        match first_line.get(&id) {
+/// Each id's first row, which must be its `t = 0` row, with the line it is on.
+#[derive(Default)]
+struct FirstRows {
+    /// id -> line of its first row.
+    first_line: HashMap<usize, usize>,
+    /// (line, PoI) of each id's `t = 0` row, in file order.
+    records: Vec<(usize, PoiRecord)>,
+    /// A data row was seen.
+    any_row: bool,
+}
+
+impl FirstRows {
+    /// Keeps `row` (on `line`) if it is its id's first; a later row of an id must not be at
+    /// `t = 0`.
+    fn add(&mut self, row: Row, line: usize, path: &Path) -> Result<(), DataError> {
+        self.any_row = true;
+        let Row { id, t, px, py } = row;
+        match self.first_line.get(&id) {
             None => {
-                first_line.insert(id, line);
+                self.first_line.insert(id, line);
                 if t != 0.0 {
                     return Err(DataError::CsvFirstRowNotT0 {
                         path: path.to_path_buf(),
@@ -103,7 +139,7 @@ pub fn parse_pois(text: &str, path: &Path) -> Result<Vec<PoiRecord>, DataError> 
                         t,
                     });
                 }
-                records.push((line, PoiRecord { id, x: px, y: py }));
+                self.records.push((line, PoiRecord { id, x: px, y: py }));
             }
             Some(&first) => {
                 if t == 0.0 {
@@ -118,31 +154,39 @@ pub fn parse_pois(text: &str, path: &Path) -> Result<Vec<PoiRecord>, DataError> 
                 // static).
             }
         }
+        Ok(())
     }
 
-    if !any_row {
-        return Err(DataError::CsvNoRows {
-            path: path.to_path_buf(),
-        });
+    /// The PoIs in id order, once every row is in: there is at least one, and the ids are
+    /// exactly `0..n`.
+    fn in_id_order(self, path: &Path) -> Result<Vec<PoiRecord>, DataError> {
+        let FirstRows {
+            mut records,
+            any_row,
+            ..
+        } = self;
+        if !any_row {
+            return Err(DataError::CsvNoRows {
+                path: path.to_path_buf(),
+            });
+        }
+        records.sort_by_key(|(_, r)| r.id);
+        // Ids are distinct and sorted, so they are 0..n-1 iff each sits at its own index.
+        if let Some(pos) = records.iter().enumerate().position(|(i, (_, r))| r.id != i) {
+            let (line, max) = records
+                .iter()
+                .map(|(l, r)| (*l, r.id))
+                .max_by_key(|(_, id)| *id)
+                .unwrap_or((0, 0));
+            return Err(DataError::CsvNonContiguousIds {
+                path: path.to_path_buf(),
+                line,
+                missing: pos,
+                max_id: max,
+            });
+        }
+        Ok(records.into_iter().map(|(_, r)| r).collect())
     }
-
-    records.sort_by_key(|(_, r)| r.id);
-    // Ids are distinct and sorted, so they are 0..n-1 iff each sits at its own index.
-    if let Some(pos) = records.iter().enumerate().position(|(i, (_, r))| r.id != i) {
-        let (line, max) = records
-            .iter()
-            .map(|(l, r)| (*l, r.id))
-            .max_by_key(|(_, id)| *id)
-            .unwrap_or((0, 0));
-        return Err(DataError::CsvNonContiguousIds {
-            path: path.to_path_buf(),
-            line,
-            missing: pos,
-            max_id: max,
-        });
-    }
-
-    Ok(records.into_iter().map(|(_, r)| r).collect())
 }
 
 fn parse_cell(
