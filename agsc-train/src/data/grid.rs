@@ -305,22 +305,37 @@ impl Visitor<'_> for LengthSeed {
 }
 
 fn build_table(rows: Rows, path: &Path) -> Result<GridTable, DataError> {
-    let n = rows.len();
-    if n == 0 {
+    if rows.is_empty() {
         return Err(DataError::GridEmpty {
             path: path.to_path_buf(),
         });
     }
-    let bad_id = |src: &str, dst: Option<&str>| DataError::GridBadId {
+    let (ids, index) = source_ids(&rows, path)?;
+    let order = destination_order(&rows, &ids, &index, path)?;
+    let dist = distance_matrix(&rows, &order);
+    Ok(GridTable {
+        ids,
+        dist,
+        index,
+        order,
+    })
+}
+
+fn bad_id(path: &Path, src: &str, dst: Option<&str>) -> DataError {
+    DataError::GridBadId {
         path: path.to_path_buf(),
         key_path: key_path(src, dst),
         key: dst.unwrap_or(src).to_string(),
-    };
+    }
+}
 
-    let mut ids = Vec::with_capacity(n);
-    let mut index = HashMap::with_capacity(n);
-    for (src, _) in &rows {
-        let id = parse_osm_id(src).ok_or_else(|| bad_id(src, None))?;
+/// The source ids in table order (the grid order) and the grid index of each: canonical OSM
+/// ids, each once.
+fn source_ids(rows: &Rows, path: &Path) -> Result<(Vec<u64>, HashMap<u64, usize>), DataError> {
+    let mut ids = Vec::with_capacity(rows.len());
+    let mut index = HashMap::with_capacity(rows.len());
+    for (src, _) in rows {
+        let id = parse_osm_id(src).ok_or_else(|| bad_id(path, src, None))?;
         if index.insert(id, ids.len()).is_some() {
             return Err(DataError::GridDuplicateKey {
                 path: path.to_path_buf(),
@@ -329,45 +344,24 @@ fn build_table(rows: Rows, path: &Path) -> Result<GridTable, DataError> {
         }
         ids.push(id);
     }
+    Ok((ids, index))
+}
 
-    // Validate every row before allocating the n*n matrix: a row passes only if it lists each of the n
-    // ids exactly once, so the allocation is bounded by the number of entries actually in the text.
-    // `order` collects the grid index of each entry, row after row.
+/// The grid index of every entry, row after row, once every row is valid: each lists each of
+/// the n ids exactly once with a length ≥ 0, and its own id at length 0. Checking this before
+/// the n·n matrix is allocated bounds the allocation by the entries actually in the text.
+fn destination_order(
+    rows: &Rows,
+    ids: &[u64],
+    index: &HashMap<u64, usize>,
+    path: &Path,
+) -> Result<Vec<usize>, DataError> {
+    let n = ids.len();
     let mut order = Vec::new();
     let mut seen = vec![false; n];
     for (i, (src, row)) in rows.iter().enumerate() {
         let row_start = order.len();
-        let mut self_dist = None;
-        for (dst, length) in row {
-            let id = parse_osm_id(dst).ok_or_else(|| bad_id(src, Some(dst)))?;
-            let j = index
-                .get(&id)
-                .copied()
-                .ok_or_else(|| DataError::GridUnknownDst {
-                    path: path.to_path_buf(),
-                    src: src.clone(),
-                    dst: dst.clone(),
-                })?;
-            if seen[j] {
-                return Err(DataError::GridDuplicateKey {
-                    path: path.to_path_buf(),
-                    key_path: key_path(src, Some(dst)),
-                });
-            }
-            seen[j] = true;
-            if *length < 0.0 {
-                return Err(DataError::GridNegativeLength {
-                    path: path.to_path_buf(),
-                    src: src.clone(),
-                    dst: dst.clone(),
-                    value: *length,
-                });
-            }
-            if j == i {
-                self_dist = Some(*length);
-            }
-            order.push(j);
-        }
+        let self_dist = row_order(i, src, row, index, &mut seen, &mut order, path)?;
         // No duplicates and no unknown ids: the row is complete iff it has n entries.
         if row.len() < n {
             let j = seen.iter().position(|s| !s).unwrap_or(0);
@@ -391,20 +385,65 @@ fn build_table(rows: Rows, path: &Path) -> Result<GridTable, DataError> {
             seen[j] = false;
         }
     }
+    Ok(order)
+}
 
+/// Appends the grid index of each entry of row `i` (source `src`) to `order`, marking it in
+/// `seen`; refuses a bad, unknown or repeated destination and a negative length. Returns the
+/// row's length to itself, if it has one.
+fn row_order(
+    i: usize,
+    src: &str,
+    row: &[(String, f64)],
+    index: &HashMap<u64, usize>,
+    seen: &mut [bool],
+    order: &mut Vec<usize>,
+    path: &Path,
+) -> Result<Option<f64>, DataError> {
+    let mut self_dist = None;
+    for (dst, length) in row {
+        let id = parse_osm_id(dst).ok_or_else(|| bad_id(path, src, Some(dst)))?;
+        let j = index
+            .get(&id)
+            .copied()
+            .ok_or_else(|| DataError::GridUnknownDst {
+                path: path.to_path_buf(),
+                src: src.to_string(),
+                dst: dst.clone(),
+            })?;
+        if seen[j] {
+            return Err(DataError::GridDuplicateKey {
+                path: path.to_path_buf(),
+                key_path: key_path(src, Some(dst)),
+            });
+        }
+        seen[j] = true;
+        if *length < 0.0 {
+            return Err(DataError::GridNegativeLength {
+                path: path.to_path_buf(),
+                src: src.to_string(),
+                dst: dst.clone(),
+                value: *length,
+            });
+        }
+        if j == i {
+            self_dist = Some(*length);
+        }
+        order.push(j);
+    }
+    Ok(self_dist)
+}
+
+/// The `[n · n]` length matrix (row = source) of valid rows, entry k at `order[k]` of row k / n.
+fn distance_matrix(rows: &Rows, order: &[usize]) -> Vec<f64> {
+    let n = rows.len();
     let mut dist = vec![f64::INFINITY; n * n];
     let entries = rows.iter().flat_map(|(_, row)| row.iter().map(|(_, l)| *l));
     for (k, (&j, length)) in order.iter().zip(entries).enumerate() {
         // `+ 0.0` folds a written `-0.0` into `0.0`.
         dist[(k / n) * n + j] = length + 0.0;
     }
-
-    Ok(GridTable {
-        ids,
-        dist,
-        index,
-        order,
-    })
+    dist
 }
 
 #[cfg(test)]
