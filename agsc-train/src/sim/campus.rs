@@ -7,7 +7,7 @@ use agsc_core::action::Candidate;
 use agsc_core::frame::{haversine_m, CampusFrame};
 use agsc_core::Campus;
 
-use crate::data::{self, CampusFiles, DataError, RoadGraph};
+use crate::data::{self, CampusFiles, DataError, GridTable, PoiRecord, RoadGraph};
 
 /// Why a campus could not be prepared.
 #[derive(Debug, thiserror::Error)]
@@ -162,98 +162,22 @@ impl CampusData {
         k: usize,
     ) -> Result<CampusData, CampusError> {
         let frame = campus.frame();
-        let graph = files.graph;
+        let CampusFiles { pois, graph, grid } = files;
         if graph.nodes.is_empty() {
             return Err(CampusError::EmptyGraph(
                 grid_path.with_file_name("map.graphml"),
             ));
         }
-        let mut grid = Vec::with_capacity(files.grid.len());
-        for &osm_id in &files.grid.ids {
-            let gi = graph
-                .index_of(osm_id)
-                .ok_or_else(|| CampusError::GridNodeNotInGraph {
-                    osm_id,
-                    path: grid_path.to_path_buf(),
-                })?;
-            let node = &graph.nodes[gi];
-            let (x, y) = frame.lonlat_to_xy(node.lon, node.lat);
-            grid.push(GridNode {
-                osm_id,
-                graph_index: gi,
-                x,
-                y,
-            });
-        }
-        // The data must describe this campus: road-grid nodes (lon/lat through the campus
-        // frame) and PoIs (metres) inside its area, up to a margin of a quarter of the extent.
-        let (mx, my) = (frame.max_x(), frame.max_y());
-        let margin = 0.25 * mx.max(my);
-        let inside = |x: f64, y: f64| {
-            (-margin..=mx + margin).contains(&x) && (-margin..=my + margin).contains(&y)
-        };
-        let wrong = |path: PathBuf, detail: String| CampusError::WrongCampus {
-            campus: campus.name(),
-            path,
-            detail,
-        };
-        if let Some(g) = grid.iter().find(|g| !inside(g.x, g.y)) {
-            return Err(wrong(
-                grid_path.with_file_name("map.graphml"),
-                format!(
-                    "road-grid node {} lies at ({:.0} m, {:.0} m), outside the campus area \
-                     {mx:.0} m x {my:.0} m",
-                    g.osm_id, g.x, g.y
-                ),
-            ));
-        }
-        if let Some((i, p)) = files
-            .pois
-            .iter()
-            .enumerate()
-            .find(|(_, p)| !inside(p.x, p.y))
-        {
-            return Err(wrong(
-                grid_path.with_file_name("human.csv"),
-                format!(
-                    "PoI {i} lies at ({:.0} m, {:.0} m), outside the campus area {mx:.0} m x {my:.0} m",
-                    p.x, p.y
-                ),
-            ));
-        }
-        let n = grid.len();
-        let mut candidates = Vec::with_capacity(n * k);
-        for src in 0..n {
-            let list = files.grid.candidates(src, k);
-            for slot in 0..k {
-                // A node with fewer than K table entries (tiny grids) pads with masked "stay".
-                let (node, length) = list.get(slot).copied().unwrap_or((src, f64::INFINITY));
-                candidates.push(Candidate {
-                    node: node as u32,
-                    length,
-                });
-            }
-        }
-        let mut grid_dist = Vec::with_capacity(n * n);
-        for s in 0..n {
-            for d in 0..n {
-                grid_dist.push(files.grid.dist(s, d));
-            }
-        }
-        let start_osm = nearest_node(&graph, &frame, frame.max_x() / 2.0, frame.max_y() / 2.0);
-        let start_node =
-            files
-                .grid
-                .index_of(start_osm)
-                .ok_or_else(|| CampusError::StartNotInGrid {
-                    osm_id: start_osm,
-                    path: grid_path.to_path_buf(),
-                })?;
+        let nodes = grid_nodes(&grid, &graph, &frame, grid_path)?;
+        check_inside_campus(campus, &frame, &nodes, &pois, grid_path)?;
+        let candidates = candidate_lists(&grid, k);
+        let grid_dist = grid_distances(&grid);
+        let start_node = start_node(&graph, &frame, &grid, grid_path)?;
         Ok(CampusData {
             campus,
             frame,
-            pois: files.pois.iter().map(|p| [p.x, p.y]).collect(),
-            grid,
+            pois: pois.iter().map(|p| [p.x, p.y]).collect(),
+            grid: nodes,
             candidates,
             k,
             start_node,
@@ -280,6 +204,119 @@ impl CampusData {
         }
         Ok(())
     }
+}
+
+/// The grid table's nodes in table order, placed in campus metres through the road graph.
+fn grid_nodes(
+    grid: &GridTable,
+    graph: &RoadGraph,
+    frame: &CampusFrame,
+    grid_path: &Path,
+) -> Result<Vec<GridNode>, CampusError> {
+    let mut nodes = Vec::with_capacity(grid.len());
+    for &osm_id in &grid.ids {
+        let gi = graph
+            .index_of(osm_id)
+            .ok_or_else(|| CampusError::GridNodeNotInGraph {
+                osm_id,
+                path: grid_path.to_path_buf(),
+            })?;
+        let node = &graph.nodes[gi];
+        let (x, y) = frame.lonlat_to_xy(node.lon, node.lat);
+        nodes.push(GridNode {
+            osm_id,
+            graph_index: gi,
+            x,
+            y,
+        });
+    }
+    Ok(nodes)
+}
+
+/// The data must describe this campus: road-grid nodes (lon/lat through the campus frame) and
+/// PoIs (metres) inside its area, up to a margin of a quarter of the extent.
+fn check_inside_campus(
+    campus: Campus,
+    frame: &CampusFrame,
+    nodes: &[GridNode],
+    pois: &[PoiRecord],
+    grid_path: &Path,
+) -> Result<(), CampusError> {
+    let (mx, my) = (frame.max_x(), frame.max_y());
+    let margin = 0.25 * mx.max(my);
+    let inside = |x: f64, y: f64| {
+        (-margin..=mx + margin).contains(&x) && (-margin..=my + margin).contains(&y)
+    };
+    let wrong = |path: PathBuf, detail: String| CampusError::WrongCampus {
+        campus: campus.name(),
+        path,
+        detail,
+    };
+    if let Some(g) = nodes.iter().find(|g| !inside(g.x, g.y)) {
+        return Err(wrong(
+            grid_path.with_file_name("map.graphml"),
+            format!(
+                "road-grid node {} lies at ({:.0} m, {:.0} m), outside the campus area \
+                 {mx:.0} m x {my:.0} m",
+                g.osm_id, g.x, g.y
+            ),
+        ));
+    }
+    if let Some((i, p)) = pois.iter().enumerate().find(|(_, p)| !inside(p.x, p.y)) {
+        return Err(wrong(
+            grid_path.with_file_name("human.csv"),
+            format!(
+                "PoI {i} lies at ({:.0} m, {:.0} m), outside the campus area {mx:.0} m x {my:.0} m",
+                p.x, p.y
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The K candidates of every grid node, node-major. A node with fewer than K table entries
+/// (tiny grids) pads with masked "stay".
+fn candidate_lists(grid: &GridTable, k: usize) -> Vec<Candidate> {
+    let n = grid.len();
+    let mut candidates = Vec::with_capacity(n * k);
+    for src in 0..n {
+        let list = grid.candidates(src, k);
+        for slot in 0..k {
+            let (node, length) = list.get(slot).copied().unwrap_or((src, f64::INFINITY));
+            candidates.push(Candidate {
+                node: node as u32,
+                length,
+            });
+        }
+    }
+    candidates
+}
+
+/// The grid table's road distances as a dense `[n · n]` matrix, row = source.
+fn grid_distances(grid: &GridTable) -> Vec<f64> {
+    let n = grid.len();
+    let mut dist = Vec::with_capacity(n * n);
+    for s in 0..n {
+        for d in 0..n {
+            dist.push(grid.dist(s, d));
+        }
+    }
+    dist
+}
+
+/// The UGVs' start: the grid index of the road node nearest to the area centre.
+fn start_node(
+    graph: &RoadGraph,
+    frame: &CampusFrame,
+    grid: &GridTable,
+    grid_path: &Path,
+) -> Result<usize, CampusError> {
+    let osm_id = nearest_node(graph, frame, frame.max_x() / 2.0, frame.max_y() / 2.0);
+    grid.index_of(osm_id)
+        .ok_or_else(|| CampusError::StartNotInGrid {
+            osm_id,
+            path: grid_path.to_path_buf(),
+        })
 }
 
 /// OSM id of the road node nearest (great-circle distance, over **all** graph nodes) to campus
