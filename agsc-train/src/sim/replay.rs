@@ -149,80 +149,23 @@ pub fn parse_action_file(
     num_ugv: usize,
     slots: usize,
 ) -> Result<ActionFile, ReplayError> {
-    let cols = header(num_uav, num_ugv);
-    let expected = cols.join(",");
+    let parser = RowParser {
+        path,
+        cols: header(num_uav, num_ugv),
+        num_uav,
+        num_ugv,
+    };
     // A UTF-8 byte-order mark (spreadsheet exports) is not part of the header.
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
-    let found = lines
-        .next()
-        .map(|(_, l)| l.trim_end_matches('\r'))
-        .unwrap_or("");
-    if found.trim() != expected {
-        return Err(ReplayError::Header {
-            path: path.to_path_buf(),
-            expected,
-            found: found.to_string(),
-        });
-    }
+    parser.check_header(lines.next().map(|(_, l)| l))?;
     let mut rows = Vec::with_capacity(slots);
     for (line, raw) in lines {
         let raw = raw.trim_end_matches('\r');
         if raw.trim().is_empty() {
             continue;
         }
-        let fields: Vec<&str> = raw.split(',').map(str::trim).collect();
-        if fields.len() != cols.len() {
-            return Err(ReplayError::FieldCount {
-                path: path.to_path_buf(),
-                line,
-                expected: cols.len(),
-                found: fields.len(),
-            });
-        }
-        let bad = |c: usize, what: &'static str| ReplayError::Value {
-            path: path.to_path_buf(),
-            line,
-            column: cols[c].clone(),
-            value: fields[c].to_string(),
-            what,
-        };
-        let t: usize = fields[0]
-            .parse()
-            .map_err(|_| bad(0, "a slot index (integer)"))?;
-        if t != rows.len() {
-            return Err(ReplayError::Value {
-                path: path.to_path_buf(),
-                line,
-                column: "t".into(),
-                value: fields[0].to_string(),
-                what: "the next slot index (rows must be t = 0, 1, 2, … in order)",
-            });
-        }
-        let mut uav = Vec::with_capacity(num_uav);
-        for u in 0..num_uav {
-            let mut a = [0.0; 2];
-            for (c, slot) in a.iter_mut().enumerate() {
-                let col = 1 + 2 * u + c;
-                let v: f64 = fields[col]
-                    .parse()
-                    .map_err(|_| bad(col, "a number in [0, 1]"))?;
-                if !(0.0..=1.0).contains(&v) {
-                    return Err(bad(col, "a number in [0, 1]"));
-                }
-                *slot = v;
-            }
-            uav.push(a);
-        }
-        let mut ugv = Vec::with_capacity(num_ugv);
-        for g in 0..num_ugv {
-            let col = 1 + 2 * num_uav + g;
-            let v: usize = fields[col]
-                .parse()
-                .map_err(|_| bad(col, "a candidate index (non-negative integer)"))?;
-            ugv.push(v);
-        }
-        rows.push(ActionRow { uav, ugv });
+        rows.push(parser.row(raw, line, rows.len())?);
     }
     if rows.len() != slots {
         return Err(ReplayError::RowCount {
@@ -236,6 +179,87 @@ pub fn parse_action_file(
         num_ugv,
         rows,
     })
+}
+
+/// The columns of an action file for U UAVs and G UGVs, and the file they are read from.
+struct RowParser<'p> {
+    path: &'p Path,
+    cols: Vec<String>,
+    num_uav: usize,
+    num_ugv: usize,
+}
+
+impl RowParser<'_> {
+    /// The first line must be the header (a trailing `\r` and surrounding blanks aside).
+    fn check_header(&self, first: Option<&str>) -> Result<(), ReplayError> {
+        let expected = self.cols.join(",");
+        let found = first.map(|l| l.trim_end_matches('\r')).unwrap_or("");
+        if found.trim() != expected {
+            return Err(ReplayError::Header {
+                path: self.path.to_path_buf(),
+                expected,
+                found: found.to_string(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Row `raw` on `line`, which must be slot `t`: the slot index, then U pairs of numbers in
+    /// [0, 1], then G candidate indices.
+    fn row(&self, raw: &str, line: usize, t: usize) -> Result<ActionRow, ReplayError> {
+        let fields: Vec<&str> = raw.split(',').map(str::trim).collect();
+        if fields.len() != self.cols.len() {
+            return Err(ReplayError::FieldCount {
+                path: self.path.to_path_buf(),
+                line,
+                expected: self.cols.len(),
+                found: fields.len(),
+            });
+        }
+        let bad = |c: usize, what: &'static str| ReplayError::Value {
+            path: self.path.to_path_buf(),
+            line,
+            column: self.cols[c].clone(),
+            value: fields[c].to_string(),
+            what,
+        };
+        let slot: usize = fields[0]
+            .parse()
+            .map_err(|_| bad(0, "a slot index (integer)"))?;
+        if slot != t {
+            return Err(ReplayError::Value {
+                path: self.path.to_path_buf(),
+                line,
+                column: "t".into(),
+                value: fields[0].to_string(),
+                what: "the next slot index (rows must be t = 0, 1, 2, … in order)",
+            });
+        }
+        let mut uav = Vec::with_capacity(self.num_uav);
+        for u in 0..self.num_uav {
+            let mut a = [0.0; 2];
+            for (c, slot) in a.iter_mut().enumerate() {
+                let col = 1 + 2 * u + c;
+                let v: f64 = fields[col]
+                    .parse()
+                    .map_err(|_| bad(col, "a number in [0, 1]"))?;
+                if !(0.0..=1.0).contains(&v) {
+                    return Err(bad(col, "a number in [0, 1]"));
+                }
+                *slot = v;
+            }
+            uav.push(a);
+        }
+        let mut ugv = Vec::with_capacity(self.num_ugv);
+        for g in 0..self.num_ugv {
+            let col = 1 + 2 * self.num_uav + g;
+            let v: usize = fields[col]
+                .parse()
+                .map_err(|_| bad(col, "a candidate index (non-negative integer)"))?;
+            ugv.push(v);
+        }
+        Ok(ActionRow { uav, ugv })
+    }
 }
 
 /// Writes an action file (header + rows) with round-trip-exact floats.
