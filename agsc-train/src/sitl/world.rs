@@ -21,7 +21,8 @@ use mavlink::dialects::common::{
     MavSysStatusSensor, MavType, MavVtolState, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA,
     BATTERY_STATUS_DATA, DEBUG_FLOAT_ARRAY_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
     GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, HOME_POSITION_DATA,
-    LOCAL_POSITION_NED_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    LOCAL_POSITION_NED_DATA, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
+    REQUEST_DATA_STREAM_DATA, SET_MODE_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA, SYSTEM_TIME_DATA, SYS_STATUS_DATA,
 };
 use mavlink::{MavHeader, Message as _};
@@ -448,16 +449,32 @@ impl SitlWorld {
         if k >= self.num_vehicles {
             return None;
         }
-        let ms = self.slot_ms(env);
-        let frame = self.sc.frame;
+        let r = self.report(env, k);
+        let msg = match id {
+            autopilot::ID_ATTITUDE => r.attitude(),
+            autopilot::ID_BATTERY_STATUS => r.battery_status(),
+            autopilot::ID_GLOBAL_POSITION_INT => r.global_position_int(),
+            autopilot::ID_LOCAL_POSITION_NED => r.local_position_ned(),
+            autopilot::ID_SYS_STATUS => r.sys_status(),
+            autopilot::ID_EXTENDED_SYS_STATE => self.extended_sys_state(k),
+            autopilot::ID_GPS_RAW_INT => r.gps_raw_int(),
+            autopilot::ID_HOME_POSITION => self.home_position(k),
+            autopilot::ID_GPS_GLOBAL_ORIGIN => self.gps_global_origin(),
+            autopilot::ID_AUTOPILOT_VERSION => autopilot_version(k),
+            _ => return None,
+        };
+        Some(msg)
+    }
+
+    /// Vehicle `k`'s state in the units of its telemetry.
+    fn report(&self, env: &Env, k: usize) -> Report {
         let (state, e0) = self.state(env, k);
-        let [n, e, d] = NedFrame::CAMPUS_CORNER.campus_to_ned(state.x, state.y, state.z);
+        let ned = NedFrame::CAMPUS_CORNER.campus_to_ned(state.x, state.y, state.z);
         let [vx, vy, vz] = self.vel[k];
         let [vn, ve] = NedFrame::velocity_to_ned(vx, vy);
-        let vd = -vz;
         let moved = state.heading > 0.0 || vx != 0.0 || vy != 0.0;
         let yaw = contract::yaw_from_stored_heading(state.heading);
-        let (lon, lat) = frame.xy_to_lonlat(state.x, state.y);
+        let (lon, lat) = self.sc.frame.xy_to_lonlat(state.x, state.y);
         let hdg = if moved {
             let deg = f64::from(yaw).to_degrees().rem_euclid(360.0);
             ((deg * 100.0).round() as u32 % 36_000) as u16
@@ -465,152 +482,58 @@ impl SitlWorld {
             u16::MAX
         };
         let (used_hj, pct) = contract::battery_fields(state.energy, e0);
-        let msg = match id {
-            autopilot::ID_ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
-                time_boot_ms: ms,
-                roll: 0.0,
-                pitch: 0.0,
-                yaw,
-                rollspeed: 0.0,
-                pitchspeed: 0.0,
-                yawspeed: 0.0,
-            }),
-            autopilot::ID_BATTERY_STATUS => MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                current_consumed: -1,
-                energy_consumed: used_hj,
-                temperature: i16::MAX,
-                voltages: [u16::MAX; 10],
-                current_battery: -1,
-                id: 0,
-                battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
-                mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
-                battery_remaining: pct,
-                // No fault known (the crate's default is DEEP_DISCHARGE, bit 0).
-                fault_bitmask: MavBatteryFault::empty(),
-                ..Default::default()
-            }),
-            autopilot::ID_GLOBAL_POSITION_INT => {
-                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms: ms,
-                    lat: scaled_i32(lat, 1e7),
-                    lon: scaled_i32(lon, 1e7),
-                    alt: scaled_i32(state.z, 1e3),
-                    relative_alt: scaled_i32(state.z, 1e3),
-                    vx: scaled_i16(vn, 100.0),
-                    vy: scaled_i16(ve, 100.0),
-                    vz: scaled_i16(vd, 100.0),
-                    hdg,
-                })
-            }
-            autopilot::ID_LOCAL_POSITION_NED => {
-                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                    time_boot_ms: ms,
-                    x: n as f32,
-                    y: e as f32,
-                    z: d as f32,
-                    vx: vn as f32,
-                    vy: ve as f32,
-                    vz: vd as f32,
-                })
-            }
-            autopilot::ID_SYS_STATUS => {
-                // The simulated vehicle knows its state exactly: its (simulated) sensors, the
-                // estimator and the controllers are present, enabled and healthy; no RC
-                // receiver, no terrain, no geofence.
-                let s = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                    | MavSysStatusSensor::MAV_SYS_STATUS_AHRS
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_BATTERY
-                    | MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
-                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: s,
-                    onboard_control_sensors_enabled: s,
-                    onboard_control_sensors_health: s,
-                    load: 0,
-                    voltage_battery: u16::MAX,
-                    current_battery: -1,
-                    battery_remaining: pct,
-                    ..Default::default()
-                })
-            }
-            autopilot::ID_EXTENDED_SYS_STATE => {
-                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                    // UAVs fly at their fixed altitude from the start; UGVs drive.
-                    landed_state: if self.is_uav(k) {
-                        MavLandedState::MAV_LANDED_STATE_IN_AIR
-                    } else {
-                        MavLandedState::MAV_LANDED_STATE_ON_GROUND
-                    },
-                })
-            }
-            autopilot::ID_GPS_RAW_INT => {
-                let speed = vn.hypot(ve);
-                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                    time_usec: u64::from(ms) * 1000,
-                    lat: scaled_i32(lat, 1e7),
-                    lon: scaled_i32(lon, 1e7),
-                    alt: scaled_i32(state.z, 1e3),
-                    // Simulated: exact, reported as a 3D fix with 1 cm accuracy.
-                    eph: 1,
-                    epv: 1,
-                    vel: (speed * 100.0).round().clamp(0.0, 65_534.0) as u16,
-                    cog: hdg,
-                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    satellites_visible: 12,
-                    ..Default::default()
-                })
-            }
-            autopilot::ID_HOME_POSITION => {
-                let [hx, hy, hz] = self.home[k];
-                let [hn, he, hd] = NedFrame::CAMPUS_CORNER.campus_to_ned(hx, hy, hz);
-                let (hlon, hlat) = frame.xy_to_lonlat(hx, hy);
-                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                    latitude: scaled_i32(hlat, 1e7),
-                    longitude: scaled_i32(hlon, 1e7),
-                    altitude: scaled_i32(hz, 1e3),
-                    x: hn as f32,
-                    y: he as f32,
-                    z: hd as f32,
-                    q: [1.0, 0.0, 0.0, 0.0],
-                    ..Default::default()
-                })
-            }
-            autopilot::ID_GPS_GLOBAL_ORIGIN => {
-                let (olon, olat) = frame.xy_to_lonlat(0.0, 0.0);
-                MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
-                    latitude: scaled_i32(olat, 1e7),
-                    longitude: scaled_i32(olon, 1e7),
-                    altitude: 0,
-                    ..Default::default()
-                })
-            }
-            autopilot::ID_AUTOPILOT_VERSION => {
-                let c = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT;
-                MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-                    capabilities: c,
-                    uid: u64::from(Self::sysid(k)),
-                    flight_sw_version: sw_version(),
-                    ..Default::default()
-                })
-            }
-            _ => return None,
-        };
-        Some(msg)
+        Report {
+            ms: self.slot_ms(env),
+            ned,
+            vel_ned: [vn, ve, -vz],
+            alt: state.z,
+            lon,
+            lat,
+            yaw,
+            hdg,
+            used_hj,
+            pct,
+        }
+    }
+
+    fn extended_sys_state(&self, k: usize) -> MavMessage {
+        MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+            // UAVs fly at their fixed altitude from the start; UGVs drive.
+            landed_state: if self.is_uav(k) {
+                MavLandedState::MAV_LANDED_STATE_IN_AIR
+            } else {
+                MavLandedState::MAV_LANDED_STATE_ON_GROUND
+            },
+        })
+    }
+
+    /// Where vehicle `k` started the episode.
+    fn home_position(&self, k: usize) -> MavMessage {
+        let [hx, hy, hz] = self.home[k];
+        let [hn, he, hd] = NedFrame::CAMPUS_CORNER.campus_to_ned(hx, hy, hz);
+        let (hlon, hlat) = self.sc.frame.xy_to_lonlat(hx, hy);
+        MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: scaled_i32(hlat, 1e7),
+            longitude: scaled_i32(hlon, 1e7),
+            altitude: scaled_i32(hz, 1e3),
+            x: hn as f32,
+            y: he as f32,
+            z: hd as f32,
+            q: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        })
+    }
+
+    /// The campus corner (campus x = y = 0) as the origin of the local frame.
+    fn gps_global_origin(&self) -> MavMessage {
+        let (olon, olat) = self.sc.frame.xy_to_lonlat(0.0, 0.0);
+        MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+            latitude: scaled_i32(olat, 1e7),
+            longitude: scaled_i32(olon, 1e7),
+            altitude: 0,
+            ..Default::default()
+        })
     }
 
     /// Takes one incoming message at `now_ms` (the server's wall clock): stores a valid
@@ -642,104 +565,124 @@ impl SitlWorld {
             }
             MavMessage::COMMAND_LONG(c) => {
                 let p = [c.param1, c.param2, c.param3, c.param4];
-                self.handle_command(
-                    env,
-                    c.target_system,
-                    c.target_component,
-                    c.command,
-                    p,
-                    from,
-                    now_ms,
-                    replies,
-                )
+                let target = (c.target_system, c.target_component);
+                self.handle_command(env, target, c.command, p, from, now_ms, replies)
             }
             MavMessage::COMMAND_INT(c) => {
                 let p = [c.param1, c.param2, c.param3, c.param4];
-                self.handle_command(
-                    env,
-                    c.target_system,
-                    c.target_component,
-                    c.command,
-                    p,
-                    from,
-                    now_ms,
-                    replies,
-                )
+                let target = (c.target_system, c.target_component);
+                self.handle_command(env, target, c.command, p, from, now_ms, replies)
             }
-            MavMessage::SET_MODE(m) => {
-                let Some(k) = self.vehicle_of(m.target_system, AUTOPILOT_COMPID) else {
-                    return Handled::Ignored;
-                };
-                // No COMMAND_ACK for SET_MODE (a message, not a command): the heartbeat shows
-                // whether it took.
-                let effect = match contract::Px4Mode::from_custom_mode(m.custom_mode) {
-                    Some(mode) => self.autopilots[k].set_mode(mode, now_ms).2,
-                    None => Effect::None,
-                };
-                self.request(k, effect)
-            }
-            MavMessage::PARAM_REQUEST_LIST(r) => {
-                let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
-                    return Handled::Ignored;
-                };
-                for i in 0..self.autopilots[k].params().len() {
-                    if let Some(m) = self.autopilots[k].param_value(i) {
-                        replies.push((self.header(k), m));
-                    }
-                }
-                self.request(k, Effect::None)
-            }
-            MavMessage::PARAM_REQUEST_READ(r) => {
-                let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
-                    return Handled::Ignored;
-                };
-                let name = r.param_id.to_str().unwrap_or("");
-                let m = self.autopilots[k].param_read(r.param_index, name, from);
-                replies.push((self.header(k), m));
-                self.request(k, Effect::None)
-            }
-            MavMessage::PARAM_SET(r) => {
-                let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
-                    return Handled::Ignored;
-                };
-                let name = r.param_id.to_str().unwrap_or("");
-                for m in self.autopilots[k].param_set(name, r.param_value, r.param_type, from) {
-                    replies.push((self.header(k), m));
-                }
-                self.request(k, Effect::None)
-            }
-            MavMessage::REQUEST_DATA_STREAM(r) => {
-                let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
-                    return Handled::Ignored;
-                };
-                self.autopilots[k].request_data_stream(
-                    r.req_stream_id as u8,
-                    r.req_message_rate,
-                    r.start_stop != 0,
-                );
-                self.request(k, Effect::None)
-            }
+            MavMessage::SET_MODE(m) => self.handle_set_mode(m, now_ms),
+            MavMessage::PARAM_REQUEST_LIST(r) => self.handle_param_list(r, replies),
+            MavMessage::PARAM_REQUEST_READ(r) => self.handle_param_read(r, from, replies),
+            MavMessage::PARAM_SET(r) => self.handle_param_set(r, from, replies),
+            MavMessage::REQUEST_DATA_STREAM(r) => self.handle_data_stream(r),
             MavMessage::MISSION_REQUEST_LIST(_)
             | MavMessage::MISSION_COUNT(_)
             | MavMessage::MISSION_CLEAR_ALL(_)
             | MavMessage::MISSION_REQUEST_INT(_)
             | MavMessage::MISSION_REQUEST(_)
             | MavMessage::MISSION_ITEM_INT(_)
-            | MavMessage::MISSION_ITEM(_) => {
-                let (Some(ts), Some(tc)) = (msg.target_system_id(), msg.target_component_id())
-                else {
-                    return Handled::Ignored;
-                };
-                let Some(k) = self.vehicle_of(ts, tc) else {
-                    return Handled::Ignored;
-                };
-                if let Some(m) = self.autopilots[k].mission(msg, from) {
-                    replies.push((self.header(k), m));
-                }
-                self.request(k, Effect::None)
-            }
+            | MavMessage::MISSION_ITEM(_) => self.handle_mission(msg, from, replies),
             _ => Handled::Ignored,
         }
+    }
+
+    /// SET_MODE: a PX4 mode by its `custom_mode`. No COMMAND_ACK (a message, not a command):
+    /// the heartbeat shows whether it took.
+    fn handle_set_mode(&mut self, m: &SET_MODE_DATA, now_ms: u64) -> Handled {
+        let Some(k) = self.vehicle_of(m.target_system, AUTOPILOT_COMPID) else {
+            return Handled::Ignored;
+        };
+        let effect = match contract::Px4Mode::from_custom_mode(m.custom_mode) {
+            Some(mode) => self.autopilots[k].set_mode(mode, now_ms).2,
+            None => Effect::None,
+        };
+        self.request(k, effect)
+    }
+
+    /// PARAM_REQUEST_LIST: every parameter's PARAM_VALUE.
+    fn handle_param_list(
+        &mut self,
+        r: &PARAM_REQUEST_LIST_DATA,
+        replies: &mut Vec<Outgoing>,
+    ) -> Handled {
+        let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
+            return Handled::Ignored;
+        };
+        for i in 0..self.autopilots[k].params().len() {
+            if let Some(m) = self.autopilots[k].param_value(i) {
+                replies.push((self.header(k), m));
+            }
+        }
+        self.request(k, Effect::None)
+    }
+
+    /// PARAM_REQUEST_READ: one parameter by index or name.
+    fn handle_param_read(
+        &mut self,
+        r: &PARAM_REQUEST_READ_DATA,
+        from: (u8, u8),
+        replies: &mut Vec<Outgoing>,
+    ) -> Handled {
+        let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
+            return Handled::Ignored;
+        };
+        let name = r.param_id.to_str().unwrap_or("");
+        let m = self.autopilots[k].param_read(r.param_index, name, from);
+        replies.push((self.header(k), m));
+        self.request(k, Effect::None)
+    }
+
+    /// PARAM_SET: answered with the new PARAM_VALUE, or PARAM_ERROR and the unchanged one.
+    fn handle_param_set(
+        &mut self,
+        r: &PARAM_SET_DATA,
+        from: (u8, u8),
+        replies: &mut Vec<Outgoing>,
+    ) -> Handled {
+        let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
+            return Handled::Ignored;
+        };
+        let name = r.param_id.to_str().unwrap_or("");
+        for m in self.autopilots[k].param_set(name, r.param_value, r.param_type, from) {
+            replies.push((self.header(k), m));
+        }
+        self.request(k, Effect::None)
+    }
+
+    /// REQUEST_DATA_STREAM: starts or stops a stream group (no reply).
+    fn handle_data_stream(&mut self, r: &REQUEST_DATA_STREAM_DATA) -> Handled {
+        let Some(k) = self.vehicle_of(r.target_system, r.target_component) else {
+            return Handled::Ignored;
+        };
+        self.autopilots[k].request_data_stream(
+            r.req_stream_id as u8,
+            r.req_message_rate,
+            r.start_stop != 0,
+        );
+        self.request(k, Effect::None)
+    }
+
+    /// A mission-protocol message: the mission is empty, an upload is refused, clearing
+    /// succeeds.
+    fn handle_mission(
+        &mut self,
+        msg: &MavMessage,
+        from: (u8, u8),
+        replies: &mut Vec<Outgoing>,
+    ) -> Handled {
+        let (Some(ts), Some(tc)) = (msg.target_system_id(), msg.target_component_id()) else {
+            return Handled::Ignored;
+        };
+        let Some(k) = self.vehicle_of(ts, tc) else {
+            return Handled::Ignored;
+        };
+        if let Some(m) = self.autopilots[k].mission(msg, from) {
+            replies.push((self.header(k), m));
+        }
+        self.request(k, Effect::None)
     }
 
     fn request(&mut self, vehicle: usize, effect: Effect) -> Handled {
@@ -759,8 +702,7 @@ impl SitlWorld {
     fn handle_command(
         &mut self,
         env: &Env,
-        target_system: u8,
-        target_component: u8,
+        (target_system, target_component): (u8, u8),
         cmd: MavCmd,
         p: [f32; 4],
         from: (u8, u8),
@@ -1131,6 +1073,156 @@ pub fn ugv_choice_from_target(
         (None, Some((_, j))) => UgvTarget::Toward(j),
         (None, None) => UgvTarget::Toward(0),
     }
+}
+
+/// One vehicle's state in a slot, in the units its telemetry reports.
+struct Report {
+    /// `time_boot_ms` of the slot.
+    ms: u32,
+    /// Position, local NED (m).
+    ned: [f64; 3],
+    /// Velocity over the last slot, NED (m/s).
+    vel_ned: [f64; 3],
+    /// Altitude above the campus (m).
+    alt: f64,
+    /// Longitude (degrees).
+    lon: f64,
+    /// Latitude (degrees).
+    lat: f64,
+    /// Yaw (rad).
+    yaw: f32,
+    /// Heading in centidegrees, `u16::MAX` before the vehicle has moved.
+    hdg: u16,
+    /// Energy used (hJ, `BATTERY_STATUS.energy_consumed`).
+    used_hj: i32,
+    /// Battery remaining (%).
+    pct: i8,
+}
+
+impl Report {
+    fn attitude(&self) -> MavMessage {
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: self.ms,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: self.yaw,
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: 0.0,
+        })
+    }
+
+    fn battery_status(&self) -> MavMessage {
+        MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+            current_consumed: -1,
+            energy_consumed: self.used_hj,
+            temperature: i16::MAX,
+            voltages: [u16::MAX; 10],
+            current_battery: -1,
+            id: 0,
+            battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+            mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+            battery_remaining: self.pct,
+            // No fault known (the crate's default is DEEP_DISCHARGE, bit 0).
+            fault_bitmask: MavBatteryFault::empty(),
+            ..Default::default()
+        })
+    }
+
+    fn global_position_int(&self) -> MavMessage {
+        let [vn, ve, vd] = self.vel_ned;
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: self.ms,
+            lat: scaled_i32(self.lat, 1e7),
+            lon: scaled_i32(self.lon, 1e7),
+            alt: scaled_i32(self.alt, 1e3),
+            relative_alt: scaled_i32(self.alt, 1e3),
+            vx: scaled_i16(vn, 100.0),
+            vy: scaled_i16(ve, 100.0),
+            vz: scaled_i16(vd, 100.0),
+            hdg: self.hdg,
+        })
+    }
+
+    fn local_position_ned(&self) -> MavMessage {
+        let [n, e, d] = self.ned;
+        let [vn, ve, vd] = self.vel_ned;
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: self.ms,
+            x: n as f32,
+            y: e as f32,
+            z: d as f32,
+            vx: vn as f32,
+            vy: ve as f32,
+            vz: vd as f32,
+        })
+    }
+
+    /// The simulated vehicle knows its state exactly: its (simulated) sensors, the estimator
+    /// and the controllers are present, enabled and healthy; no RC receiver, no terrain, no
+    /// geofence.
+    fn sys_status(&self) -> MavMessage {
+        let s = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | MavSysStatusSensor::MAV_SYS_STATUS_AHRS
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_BATTERY
+            | MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: s,
+            onboard_control_sensors_enabled: s,
+            onboard_control_sensors_health: s,
+            load: 0,
+            voltage_battery: u16::MAX,
+            current_battery: -1,
+            battery_remaining: self.pct,
+            ..Default::default()
+        })
+    }
+
+    fn gps_raw_int(&self) -> MavMessage {
+        let [vn, ve, _] = self.vel_ned;
+        let speed = vn.hypot(ve);
+        MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+            time_usec: u64::from(self.ms) * 1000,
+            lat: scaled_i32(self.lat, 1e7),
+            lon: scaled_i32(self.lon, 1e7),
+            alt: scaled_i32(self.alt, 1e3),
+            // Simulated: exact, reported as a 3D fix with 1 cm accuracy.
+            eph: 1,
+            epv: 1,
+            vel: (speed * 100.0).round().clamp(0.0, 65_534.0) as u16,
+            cog: self.hdg,
+            fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
+            satellites_visible: 12,
+            ..Default::default()
+        })
+    }
+}
+
+/// Vehicle `k`'s AUTOPILOT_VERSION: what the server's MAVLink side supports, this crate's
+/// version as PX4's `flight_sw_version`.
+fn autopilot_version(k: usize) -> MavMessage {
+    let c = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT;
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: c,
+        uid: u64::from(SitlWorld::sysid(k)),
+        flight_sw_version: sw_version(),
+        ..Default::default()
+    })
 }
 
 /// PX4's `flight_sw_version` layout (major, minor, patch, type = dev) of this crate's version.
