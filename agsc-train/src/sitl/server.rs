@@ -256,101 +256,13 @@ impl Server {
     /// Binds the UDP sockets (`127.0.0.1:udp_base + k` for each vehicle k of `env`) and the TCP
     /// listeners.
     pub fn bind(config: SitlConfig, env: &Env) -> Result<Server, SitlError> {
-        let sc = env.scenario();
-        let k_n = sc.num_agents();
-        let names = agent_names(sc);
-        if config.tcp_ports.len() > k_n {
-            return Err(SitlError::Config(format!(
-                "{} TCP ports for {k_n} vehicles (one port per vehicle at most)",
-                config.tcp_ports.len()
-            )));
-        }
-        if config.episodes == 0 {
-            return Err(SitlError::Config("episodes must be at least 1".into()));
-        }
-        match config.mode {
-            Mode::Clock { speedup } if !(speedup > 0.0 && speedup.is_finite()) => {
-                return Err(SitlError::Config(format!(
-                    "speedup must be positive and finite, got {speedup}"
-                )));
-            }
-            Mode::Lockstep { slot_timeout } if slot_timeout.is_zero() => {
-                return Err(SitlError::Config("slot timeout must be positive".into()));
-            }
-            _ => {}
-        }
-        let mut udp = Vec::with_capacity(k_n);
-        for (k, name) in names.iter().enumerate() {
-            let port = if config.udp_base == 0 {
-                0
-            } else {
-                u16::try_from(usize::from(config.udp_base) + k).map_err(|_| {
-                    SitlError::Config(format!(
-                        "UDP ports {}..={} (one per vehicle) go past 65535",
-                        config.udp_base,
-                        usize::from(config.udp_base) + k_n - 1
-                    ))
-                })?
-            };
-            let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
-            let socket =
-                UdpSocket::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
-            socket
-                .set_read_timeout(Some(POLL))
-                .map_err(|source| SitlError::Bind { addr, source })?;
-            let target = match config.offboard_base {
-                Some(b) => Some(SocketAddr::from((
-                    Ipv4Addr::LOCALHOST,
-                    u16::try_from(usize::from(b) + k).map_err(|_| {
-                        SitlError::Config(format!(
-                            "offboard ports {b}..={} go past 65535",
-                            usize::from(b) + k_n - 1
-                        ))
-                    })?,
-                ))),
-                None => None,
-            };
-            udp.push(UdpLink {
-                name: format!("udp/{name}"),
-                socket,
-                peers: Arc::new(Mutex::new(Vec::new())),
-                vehicle: k,
-                gcs: false,
-                target,
-            });
-        }
+        let names = agent_names(env.scenario());
+        check_config(&config, names.len())?;
+        let mut udp = bind_vehicle_links(&config, &names)?;
         if let Some(gcs) = config.gcs_port {
-            for (k, name) in names.iter().enumerate() {
-                let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, 0));
-                let socket =
-                    UdpSocket::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
-                socket
-                    .set_read_timeout(Some(POLL))
-                    .map_err(|source| SitlError::Bind { addr, source })?;
-                udp.push(UdpLink {
-                    name: format!("gcs/{name}"),
-                    socket,
-                    peers: Arc::new(Mutex::new(Vec::new())),
-                    vehicle: k,
-                    gcs: true,
-                    target: Some(SocketAddr::from((Ipv4Addr::LOCALHOST, gcs))),
-                });
-            }
+            udp.extend(bind_gcs_links(gcs, &names)?);
         }
-        let mut tcp = Vec::with_capacity(config.tcp_ports.len());
-        for (k, &port) in config.tcp_ports.iter().enumerate() {
-            let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
-            let listener =
-                TcpListener::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
-            listener
-                .set_nonblocking(true)
-                .map_err(|source| SitlError::Bind { addr, source })?;
-            tcp.push(TcpPort {
-                name: format!("tcp/{}", names[k]),
-                vehicle: k,
-                listener,
-            });
-        }
+        let tcp = bind_tcp_ports(&config.tcp_ports, &names)?;
         Ok(Server {
             config,
             cancel: Arc::new(AtomicBool::new(false)),
@@ -467,6 +379,117 @@ impl Server {
         }
         result
     }
+}
+
+/// Refuses a configuration the server cannot run for `k_n` vehicles.
+fn check_config(config: &SitlConfig, k_n: usize) -> Result<(), SitlError> {
+    if config.tcp_ports.len() > k_n {
+        return Err(SitlError::Config(format!(
+            "{} TCP ports for {k_n} vehicles (one port per vehicle at most)",
+            config.tcp_ports.len()
+        )));
+    }
+    if config.episodes == 0 {
+        return Err(SitlError::Config("episodes must be at least 1".into()));
+    }
+    match config.mode {
+        Mode::Clock { speedup } if !(speedup > 0.0 && speedup.is_finite()) => {
+            Err(SitlError::Config(format!(
+                "speedup must be positive and finite, got {speedup}"
+            )))
+        }
+        Mode::Lockstep { slot_timeout } if slot_timeout.is_zero() => {
+            Err(SitlError::Config("slot timeout must be positive".into()))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// A UDP socket on `127.0.0.1:port` (0: any free port) that polls.
+fn bind_udp(port: u16) -> Result<UdpSocket, SitlError> {
+    let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
+    let socket = UdpSocket::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
+    socket
+        .set_read_timeout(Some(POLL))
+        .map_err(|source| SitlError::Bind { addr, source })?;
+    Ok(socket)
+}
+
+/// Vehicle k's offboard link on `udp_base + k` (any free port when `udp_base` is 0), sending
+/// first to `offboard_base + k` if set.
+fn bind_vehicle_links(config: &SitlConfig, names: &[String]) -> Result<Vec<UdpLink>, SitlError> {
+    let k_n = names.len();
+    let mut udp = Vec::with_capacity(k_n);
+    for (k, name) in names.iter().enumerate() {
+        let port = if config.udp_base == 0 {
+            0
+        } else {
+            u16::try_from(usize::from(config.udp_base) + k).map_err(|_| {
+                SitlError::Config(format!(
+                    "UDP ports {}..={} (one per vehicle) go past 65535",
+                    config.udp_base,
+                    usize::from(config.udp_base) + k_n - 1
+                ))
+            })?
+        };
+        let socket = bind_udp(port)?;
+        let target = match config.offboard_base {
+            Some(b) => Some(SocketAddr::from((
+                Ipv4Addr::LOCALHOST,
+                u16::try_from(usize::from(b) + k).map_err(|_| {
+                    SitlError::Config(format!(
+                        "offboard ports {b}..={} go past 65535",
+                        usize::from(b) + k_n - 1
+                    ))
+                })?,
+            ))),
+            None => None,
+        };
+        udp.push(UdpLink {
+            name: format!("udp/{name}"),
+            socket,
+            peers: Arc::new(Mutex::new(Vec::new())),
+            vehicle: k,
+            gcs: false,
+            target,
+        });
+    }
+    Ok(udp)
+}
+
+/// One link per vehicle on a free port, sending to the ground station on `127.0.0.1:gcs`.
+fn bind_gcs_links(gcs: u16, names: &[String]) -> Result<Vec<UdpLink>, SitlError> {
+    let mut udp = Vec::with_capacity(names.len());
+    for (k, name) in names.iter().enumerate() {
+        udp.push(UdpLink {
+            name: format!("gcs/{name}"),
+            socket: bind_udp(0)?,
+            peers: Arc::new(Mutex::new(Vec::new())),
+            vehicle: k,
+            gcs: true,
+            target: Some(SocketAddr::from((Ipv4Addr::LOCALHOST, gcs))),
+        });
+    }
+    Ok(udp)
+}
+
+/// A non-blocking TCP listener for vehicle k on `ports[k]`.
+fn bind_tcp_ports(ports: &[u16], names: &[String]) -> Result<Vec<TcpPort>, SitlError> {
+    let mut tcp = Vec::with_capacity(ports.len());
+    for (k, &port) in ports.iter().enumerate() {
+        let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
+        let listener =
+            TcpListener::bind(addr).map_err(|source| SitlError::Bind { addr, source })?;
+        listener
+            .set_nonblocking(true)
+            .map_err(|source| SitlError::Bind { addr, source })?;
+        tcp.push(TcpPort {
+            name: format!("tcp/{}", names[k]),
+            vehicle: k,
+            listener,
+        });
+    }
+    Ok(tcp)
 }
 
 /// Outgoing side of a UDP link.
