@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 
-use super::study::{MetricSet, RunRecord, StudyFile};
+use super::study::{MetricSet, RunRecord, StudyFile, Sweep};
 
 /// Arithmetic mean (NaN for an empty slice).
 pub fn mean(xs: &[f64]) -> f64 {
@@ -637,6 +637,29 @@ pub fn markdown(
     missing: usize,
     opt: &StatsOptions,
 ) -> String {
+    let methods = method_order(records);
+    let mut s = markdown_intro(study, records, missing, opt);
+    for t in task_order(records) {
+        push_task_table(&mut s, report, &methods, &t);
+    }
+    if let Some(first) = methods.first() {
+        push_improvements(&mut s, report, first);
+    }
+    if let Some(sw) = &study.sweep {
+        for c in campus_order(records) {
+            push_sweep_table(&mut s, report, &methods, sw, &c);
+        }
+    }
+    s
+}
+
+/// The report's title, the study's description and what was evaluated how.
+fn markdown_intro(
+    study: &StudyFile,
+    records: &[RunRecord],
+    missing: usize,
+    opt: &StatsOptions,
+) -> String {
     let mut s = format!("# Study `{}`\n\n", study.name);
     if !study.description.is_empty() {
         s.push_str(&format!("{}\n\n", study.description));
@@ -656,97 +679,97 @@ pub fn markdown(
         opt.reps,
         opt.seed
     ));
-    let methods = method_order(records);
-    for t in task_order(records) {
-        s.push_str(&format!("## {t}\n\n"));
-        s.push_str("| method | seeds | ψ | σ | ξ | κ | λ | λ IQM [95 % CI] | λ deterministic |\n");
-        s.push_str("|---|---|---|---|---|---|---|---|---|\n");
-        for m in &methods {
-            let lam = find(&report.cells, m, &t, "lambda", Protocol::Stochastic)
-                .or_else(|| find(&report.cells, m, &t, "lambda", Protocol::Deterministic));
-            let Some(l) = lam else { continue };
-            let st = |metric: &str| pm(find(&report.cells, m, &t, metric, Protocol::Stochastic));
-            s.push_str(&format!(
-                "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} |\n",
-                l.n,
-                st("psi"),
-                st("sigma"),
-                st("xi"),
-                st("kappa"),
-                st("lambda"),
-                l.iqm,
-                l.ci_low,
-                l.ci_high,
-                pm(find(
-                    &report.cells,
-                    m,
-                    &t,
-                    "lambda",
-                    Protocol::Deterministic
-                )),
-            ));
+    s
+}
+
+/// Task `t`'s table: one row per method with a λ cell.
+fn push_task_table(s: &mut String, report: &Report, methods: &[String], t: &str) {
+    s.push_str(&format!("## {t}\n\n"));
+    s.push_str("| method | seeds | ψ | σ | ξ | κ | λ | λ IQM [95 % CI] | λ deterministic |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    for m in methods {
+        let lam = find(&report.cells, m, t, "lambda", Protocol::Stochastic)
+            .or_else(|| find(&report.cells, m, t, "lambda", Protocol::Deterministic));
+        let Some(l) = lam else { continue };
+        let st = |metric: &str| pm(find(&report.cells, m, t, metric, Protocol::Stochastic));
+        s.push_str(&format!(
+            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} |\n",
+            l.n,
+            st("psi"),
+            st("sigma"),
+            st("xi"),
+            st("kappa"),
+            st("lambda"),
+            l.iqm,
+            l.ci_low,
+            l.ci_high,
+            pm(find(&report.cells, m, t, "lambda", Protocol::Deterministic)),
+        ));
+    }
+    s.push('\n');
+}
+
+/// The probability of improvement of method `first` over each other, if there is another.
+fn push_improvements(s: &mut String, report: &Report, first: &str) {
+    let rows: Vec<&Improvement> = report
+        .improvements
+        .iter()
+        .filter(|i| i.x == first)
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    s.push_str(&format!(
+        "## Probability of improvement of {first} (λ, stochastic protocol)\n\n\
+         | over | tasks | P({first} > other) | 95 % CI |\n|---|---|---|---|\n"
+    ));
+    for i in rows {
+        s.push_str(&format!(
+            "| {} | {} | {:.3} | [{:.3}, {:.3}] |\n",
+            i.y, i.tasks, i.p, i.ci_low, i.ci_high
+        ));
+    }
+    s.push('\n');
+}
+
+/// Campuses in the order their first record appears.
+fn campus_order(records: &[RunRecord]) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    for r in records {
+        if !v.contains(&r.campus) {
+            v.push(r.campus.clone());
+        }
+    }
+    v
+}
+
+/// λ against the swept parameter on campus `c`: one row per method, one column per value.
+fn push_sweep_table(s: &mut String, report: &Report, methods: &[String], sw: &Sweep, c: &str) {
+    s.push_str(&format!(
+        "## λ against {} on {c} (stochastic protocol, mean ± std)\n\n| method |",
+        sw.parameter
+    ));
+    for v in &sw.values {
+        s.push_str(&format!(" {v} |"));
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(sw.values.len()));
+    s.push('\n');
+    for m in methods {
+        s.push_str(&format!("| {m} |"));
+        for v in &sw.values {
+            let cell = report.cells.iter().find(|x| {
+                &x.method == m
+                    && x.metric == "lambda"
+                    && x.protocol == Protocol::Stochastic
+                    && x.sweep_value == Some(*v)
+                    && x.task.split('/').next() == Some(c)
+            });
+            s.push_str(&format!(" {} |", pm(cell)));
         }
         s.push('\n');
     }
-    if let Some(first) = methods.first() {
-        let rows: Vec<&Improvement> = report
-            .improvements
-            .iter()
-            .filter(|i| &i.x == first)
-            .collect();
-        if !rows.is_empty() {
-            s.push_str(&format!(
-                "## Probability of improvement of {first} (λ, stochastic protocol)\n\n\
-                 | over | tasks | P({first} > other) | 95 % CI |\n|---|---|---|---|\n"
-            ));
-            for i in rows {
-                s.push_str(&format!(
-                    "| {} | {} | {:.3} | [{:.3}, {:.3}] |\n",
-                    i.y, i.tasks, i.p, i.ci_low, i.ci_high
-                ));
-            }
-            s.push('\n');
-        }
-    }
-    if let Some(sw) = &study.sweep {
-        let campuses: Vec<String> = {
-            let mut v: Vec<String> = Vec::new();
-            for r in records {
-                if !v.contains(&r.campus) {
-                    v.push(r.campus.clone());
-                }
-            }
-            v
-        };
-        for c in campuses {
-            s.push_str(&format!(
-                "## λ against {} on {c} (stochastic protocol, mean ± std)\n\n| method |",
-                sw.parameter
-            ));
-            for v in &sw.values {
-                s.push_str(&format!(" {v} |"));
-            }
-            s.push_str("\n|---|");
-            s.push_str(&"---|".repeat(sw.values.len()));
-            s.push('\n');
-            for m in &methods {
-                s.push_str(&format!("| {m} |"));
-                for v in &sw.values {
-                    let cell = report.cells.iter().find(|x| {
-                        &x.method == m
-                            && x.metric == "lambda"
-                            && x.protocol == Protocol::Stochastic
-                            && x.sweep_value == Some(*v)
-                            && x.task.split('/').next() == Some(c.as_str())
-                    });
-                    s.push_str(&format!(" {} |", pm(cell)));
-                }
-                s.push('\n');
-            }
-            s.push('\n');
-        }
-    }
-    s
+    s.push('\n');
 }
 
 #[cfg(test)]
