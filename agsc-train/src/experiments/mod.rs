@@ -274,28 +274,7 @@ pub mod cli {
     /// Any [`StudyError`].
     pub fn study(cmd: StudyCmd) -> Result<(), StudyError> {
         match cmd {
-            StudyCmd::Plan { file, out, tps } => {
-                let tps = parse_tps(&tps)?;
-                let p = study::plan(study::read_study(&file)?)?;
-                study::write_plan(&p, &out)?;
-                let pr = study::project(&p.jobs, &tps);
-                println!(
-                    "study {}: {} runs, {} transitions in all, written to {}",
-                    p.study.name,
-                    pr.runs,
-                    pr.transitions,
-                    out.join(study::JOBS_FILE).display()
-                );
-                for (m, min) in &pr.per_method {
-                    println!("  {m:<24} {:>10.2} min", min);
-                }
-                println!(
-                    "projected compute: {:.2} min = {:.2} h sequential on one machine like the one `agsc bench train` measured{}",
-                    pr.minutes,
-                    pr.minutes / 60.0,
-                    if tps.is_empty() { " (built-in BENCHMARKS-train.md figures; --tps replaces them)" } else { "" }
-                );
-            }
+            StudyCmd::Plan { file, out, tps } => plan_command(&file, &out, &tps)?,
             StudyCmd::Run {
                 dir,
                 index,
@@ -331,22 +310,7 @@ pub mod cli {
                     time,
                     all,
                 };
-                match study::write_slurm_script(&dir, &exe()?, &opts)? {
-                    None => eprintln!("every job is finished; nothing to submit"),
-                    Some((script, n)) => {
-                        eprintln!("wrote {} ({n} array tasks)", script.display());
-                        if submit {
-                            let id = study::submit(&script, wait)?;
-                            println!("{id}");
-                            eprintln!(
-                                "submitted Slurm job {id}{}",
-                                if wait { " (finished)" } else { "" }
-                            );
-                        } else {
-                            eprintln!("submit with: sbatch {}", script.display());
-                        }
-                    }
-                }
+                slurm_command(&dir, &opts, submit, wait)?;
             }
             StudyCmd::Collect {
                 dir,
@@ -358,36 +322,96 @@ pub mod cli {
                     seed,
                     conf: 0.95,
                 };
-                let c = study::collect(&dir, &opt)?;
-                eprintln!(
-                    "{} runs aggregated ({} evaluated now), {} not finished; {} files in {}",
-                    c.runs,
-                    c.evaluated_now,
-                    c.missing.len(),
-                    c.files.len(),
-                    dir.join("results").display()
-                );
-                for (i, d) in c.missing.iter().take(10) {
-                    eprintln!("  not finished: job {i} ({d})");
-                }
+                collect_command(&dir, &opt)?;
             }
-            StudyCmd::Status { dir } => {
-                let (_, jobs) = study::load(&dir)?;
-                for j in &jobs {
-                    println!(
-                        "{:>5} {:<14} {}",
-                        j.index,
-                        format!("{:?}", study::job_state(&dir, j)),
-                        j.run_dir
-                    );
-                }
-                let c = study::counts(&dir, &jobs);
-                println!(
-                    "{} done, {} trained, {} interrupted, {} not started",
-                    c.done, c.trained, c.partial, c.fresh
-                );
-            }
+            StudyCmd::Status { dir } => status_command(&dir)?,
         }
+        Ok(())
+    }
+
+    /// `agsc study plan`: writes the plan and prints the runs and the projected compute.
+    fn plan_command(file: &Path, out: &Path, tps: &[String]) -> Result<(), StudyError> {
+        let tps = parse_tps(tps)?;
+        let p = study::plan(study::read_study(file)?)?;
+        study::write_plan(&p, out)?;
+        let pr = study::project(&p.jobs, &tps);
+        println!(
+            "study {}: {} runs, {} transitions in all, written to {}",
+            p.study.name,
+            pr.runs,
+            pr.transitions,
+            out.join(study::JOBS_FILE).display()
+        );
+        for (m, min) in &pr.per_method {
+            println!("  {m:<24} {:>10.2} min", min);
+        }
+        println!(
+            "projected compute: {:.2} min = {:.2} h sequential on one machine like the one `agsc bench train` measured{}",
+            pr.minutes,
+            pr.minutes / 60.0,
+            if tps.is_empty() { " (built-in BENCHMARKS-train.md figures; --tps replaces them)" } else { "" }
+        );
+        Ok(())
+    }
+
+    /// `agsc study slurm`: writes the array script and, with `submit`, submits it.
+    fn slurm_command(
+        dir: &Path,
+        opts: &study::SlurmOptions,
+        submit: bool,
+        wait: bool,
+    ) -> Result<(), StudyError> {
+        let Some((script, n)) = study::write_slurm_script(dir, &exe()?, opts)? else {
+            eprintln!("every job is finished; nothing to submit");
+            return Ok(());
+        };
+        eprintln!("wrote {} ({n} array tasks)", script.display());
+        if submit {
+            let id = study::submit(&script, wait)?;
+            println!("{id}");
+            eprintln!(
+                "submitted Slurm job {id}{}",
+                if wait { " (finished)" } else { "" }
+            );
+        } else {
+            eprintln!("submit with: sbatch {}", script.display());
+        }
+        Ok(())
+    }
+
+    /// `agsc study collect`: evaluates what is missing, aggregates, and says what is left.
+    fn collect_command(dir: &Path, opt: &stats::StatsOptions) -> Result<(), StudyError> {
+        let c = study::collect(dir, opt)?;
+        eprintln!(
+            "{} runs aggregated ({} evaluated now), {} not finished; {} files in {}",
+            c.runs,
+            c.evaluated_now,
+            c.missing.len(),
+            c.files.len(),
+            dir.join("results").display()
+        );
+        for (i, d) in c.missing.iter().take(10) {
+            eprintln!("  not finished: job {i} ({d})");
+        }
+        Ok(())
+    }
+
+    /// `agsc study status`: every job's state, then the counts.
+    fn status_command(dir: &Path) -> Result<(), StudyError> {
+        let (_, jobs) = study::load(dir)?;
+        for j in &jobs {
+            println!(
+                "{:>5} {:<14} {}",
+                j.index,
+                format!("{:?}", study::job_state(dir, j)),
+                j.run_dir
+            );
+        }
+        let c = study::counts(dir, &jobs);
+        println!(
+            "{} done, {} trained, {} interrupted, {} not started",
+            c.done, c.trained, c.partial, c.fresh
+        );
         Ok(())
     }
 
@@ -403,47 +427,49 @@ pub mod cli {
                 out,
                 title,
                 scenario,
-            } => {
-                let c = agsc_core::Campus::from_name(&campus).ok_or_else(|| {
-                    StudyError::Invalid(format!("--campus {campus}: expected purdue or ncsu"))
-                })?;
-                let mut env = crate::scenario::load_env_with(
-                    c,
-                    agsc_core::Profile::Reference,
-                    None,
-                    &scenario,
-                )
-                .map_err(|e| StudyError::Invalid(e.to_string()))?;
-                let sc = *env.scenario();
-                let file = crate::sim::replay::read_action_file(
-                    &actions,
-                    sc.num_uav,
-                    sc.num_ugv,
-                    sc.num_slots,
-                )
-                .map_err(|e| StudyError::Invalid(e.to_string()))?;
-                let r = crate::sim::replay::replay(&mut env, &file, &actions)
-                    .map_err(|e| StudyError::Invalid(e.to_string()))?;
-                let title = title.unwrap_or_else(|| {
-                    format!(
-                        "{} on {}: λ = {:.3}, ψ = {:.3}",
-                        Path::new(&actions)
-                            .file_name()
-                            .map(|n| n.to_string_lossy().into_owned())
-                            .unwrap_or_default(),
-                        sc.campus.name(),
-                        r.metrics.lambda,
-                        r.metrics.psi
-                    )
-                });
-                plots::trajectory(&mut env, &file, &out, &title)?;
-                eprintln!("wrote {}", out.display());
-            }
+            } => trajectory_command(&campus, &actions, &out, title, &scenario)?,
             PlotCmd::Lcf { run, out } => {
                 plots::lcf_figure(&run, &out)?;
                 eprintln!("wrote {}", out.display());
             }
         }
+        Ok(())
+    }
+
+    /// `agsc plot trajectory`: replays the action file and draws its map.
+    fn trajectory_command(
+        campus: &str,
+        actions: &Path,
+        out: &Path,
+        title: Option<String>,
+        scenario: &ScenarioOverrides,
+    ) -> Result<(), StudyError> {
+        let c = agsc_core::Campus::from_name(campus).ok_or_else(|| {
+            StudyError::Invalid(format!("--campus {campus}: expected purdue or ncsu"))
+        })?;
+        let mut env =
+            crate::scenario::load_env_with(c, agsc_core::Profile::Reference, None, scenario)
+                .map_err(|e| StudyError::Invalid(e.to_string()))?;
+        let sc = *env.scenario();
+        let file =
+            crate::sim::replay::read_action_file(actions, sc.num_uav, sc.num_ugv, sc.num_slots)
+                .map_err(|e| StudyError::Invalid(e.to_string()))?;
+        let r = crate::sim::replay::replay(&mut env, &file, actions)
+            .map_err(|e| StudyError::Invalid(e.to_string()))?;
+        let title = title.unwrap_or_else(|| {
+            format!(
+                "{} on {}: λ = {:.3}, ψ = {:.3}",
+                actions
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                sc.campus.name(),
+                r.metrics.lambda,
+                r.metrics.psi
+            )
+        });
+        plots::trajectory(&mut env, &file, out, &title)?;
+        eprintln!("wrote {}", out.display());
         Ok(())
     }
 }
