@@ -482,50 +482,8 @@ fn baseline_job(
 /// [`StudyError::Invalid`] naming the problem (empty axes, unknown methods or campuses,
 /// duplicate names, invalid configurations).
 pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
-    safe_name("study name", &study.name)?;
-    if study.campuses.is_empty() || study.seeds.is_empty() || study.methods.is_empty() {
-        return Err(StudyError::Invalid(
-            "a study needs at least one campus, one seed and one [[method]]".into(),
-        ));
-    }
-    if study.steps == 0 {
-        return Err(StudyError::Invalid("steps must be at least 1".into()));
-    }
-    study.eval.which()?;
-    for c in &study.campuses {
-        if agsc_core::Campus::from_name(c).is_none() {
-            return Err(StudyError::Invalid(format!(
-                "campus \"{c}\" (expected purdue or ncsu)"
-            )));
-        }
-    }
-    let mut seen = std::collections::BTreeSet::new();
-    for m in &study.methods {
-        safe_name("method name", &m.name)?;
-        if !seen.insert(m.name.clone()) {
-            return Err(StudyError::Invalid(format!(
-                "method name \"{}\" appears twice",
-                m.name
-            )));
-        }
-    }
-    let points: Vec<(Option<f64>, ScenarioOverrides)> = match &study.sweep {
-        None => vec![(None, study.scenario.clone())],
-        Some(s) => {
-            if s.values.is_empty() {
-                return Err(StudyError::Invalid("[sweep] values is empty".into()));
-            }
-            s.values
-                .iter()
-                .map(|&v| {
-                    Ok((
-                        Some(v),
-                        study.scenario.merged(&sweep_point(&s.parameter, v)?),
-                    ))
-                })
-                .collect::<Result<_, StudyError>>()?
-        }
-    };
+    check_study(&study)?;
+    let points = scenario_points(&study)?;
     let per_method = study.campuses.len() * points.len() * study.seeds.len();
     let mut jobs = Vec::with_capacity(per_method * study.methods.len());
     for m in &study.methods {
@@ -569,6 +527,58 @@ pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
         }
     }
     Ok(Plan { study, jobs })
+}
+
+/// Refuses a study that cannot be planned: unsafe names, no campus, seed or method, no
+/// transitions, an unknown campus or evaluation policy, a method name used twice.
+fn check_study(study: &StudyFile) -> Result<(), StudyError> {
+    safe_name("study name", &study.name)?;
+    if study.campuses.is_empty() || study.seeds.is_empty() || study.methods.is_empty() {
+        return Err(StudyError::Invalid(
+            "a study needs at least one campus, one seed and one [[method]]".into(),
+        ));
+    }
+    if study.steps == 0 {
+        return Err(StudyError::Invalid("steps must be at least 1".into()));
+    }
+    study.eval.which()?;
+    for c in &study.campuses {
+        if agsc_core::Campus::from_name(c).is_none() {
+            return Err(StudyError::Invalid(format!(
+                "campus \"{c}\" (expected purdue or ncsu)"
+            )));
+        }
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for m in &study.methods {
+        safe_name("method name", &m.name)?;
+        if !seen.insert(m.name.clone()) {
+            return Err(StudyError::Invalid(format!(
+                "method name \"{}\" appears twice",
+                m.name
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The scenarios of the study: its `[scenario]` alone, or merged with each sweep value.
+fn scenario_points(study: &StudyFile) -> Result<Vec<(Option<f64>, ScenarioOverrides)>, StudyError> {
+    let Some(s) = &study.sweep else {
+        return Ok(vec![(None, study.scenario.clone())]);
+    };
+    if s.values.is_empty() {
+        return Err(StudyError::Invalid("[sweep] values is empty".into()));
+    }
+    s.values
+        .iter()
+        .map(|&v| {
+            Ok((
+                Some(v),
+                study.scenario.merged(&sweep_point(&s.parameter, v)?),
+            ))
+        })
+        .collect()
 }
 
 /// The job list as JSON lines.
@@ -1291,41 +1301,14 @@ pub fn run_local(
         .collect();
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
-    if !progress {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} jobs, {msg}, eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_position((jobs.len() - pending.len()) as u64);
+    let bar = jobs_bar(jobs.len(), jobs.len() - pending.len(), progress);
     let mut queue = pending.into_iter();
     let mut running: Vec<(usize, Child)> = Vec::new();
     let mut failed: Vec<usize> = Vec::new();
     loop {
         while running.len() < parallel {
             let Some(i) = queue.next() else { break };
-            let log_path = logs.join(format!("job-{i}.log"));
-            let log = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&log_path)
-                .map_err(io_err(&log_path))?;
-            let err = log.try_clone().map_err(io_err(&log_path))?;
-            let child = Command::new(exe)
-                .args(["study", "run"])
-                .arg(dir)
-                .args(["--index", &i.to_string(), "--threads", &threads.to_string()])
-                .stdin(Stdio::null())
-                .stdout(log)
-                .stderr(err)
-                .spawn()
-                .map_err(io_err(exe))?;
-            running.push((i, child));
+            running.push((i, spawn_job(exe, dir, i, threads, &logs)?));
         }
         if running.is_empty() {
             break;
@@ -1333,29 +1316,7 @@ pub fn run_local(
         let names: Vec<String> = running.iter().map(|(i, _)| i.to_string()).collect();
         bar.set_message(format!("running {}", names.join(", ")));
         std::thread::sleep(Duration::from_millis(200));
-        let mut k = 0;
-        while k < running.len() {
-            match running[k].1.try_wait() {
-                Ok(Some(status)) => {
-                    let (i, _) = running.swap_remove(k);
-                    if !status.success() {
-                        failed.push(i);
-                        bar.println(format!(
-                            "job {i} failed ({status}); see {}",
-                            logs.join(format!("job-{i}.log")).display()
-                        ));
-                    }
-                    bar.inc(1);
-                }
-                Ok(None) => k += 1,
-                Err(e) => {
-                    return Err(StudyError::Job {
-                        index: running[k].0,
-                        message: format!("waiting for the child process: {e}"),
-                    })
-                }
-            }
-        }
+        reap_finished(&mut running, &mut failed, &bar, &logs)?;
     }
     bar.finish_with_message("finished");
     if !failed.is_empty() {
@@ -1368,6 +1329,84 @@ pub fn run_local(
         )));
     }
     Ok(counts(dir, &jobs))
+}
+
+/// The progress bar of `study local` over `total` jobs, `done` of them finished before; hidden
+/// unless `progress`.
+fn jobs_bar(total: usize, done: usize, progress: bool) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total as u64);
+    if !progress {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} jobs, {msg}, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_position(done as u64);
+    bar
+}
+
+/// Starts `exe study run DIR --index i --threads T`, its output appended to `logs/job-i.log`.
+fn spawn_job(
+    exe: &Path,
+    dir: &Path,
+    i: usize,
+    threads: usize,
+    logs: &Path,
+) -> Result<Child, StudyError> {
+    let log_path = logs.join(format!("job-{i}.log"));
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(io_err(&log_path))?;
+    let err = log.try_clone().map_err(io_err(&log_path))?;
+    Command::new(exe)
+        .args(["study", "run"])
+        .arg(dir)
+        .args(["--index", &i.to_string(), "--threads", &threads.to_string()])
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(err)
+        .spawn()
+        .map_err(io_err(exe))
+}
+
+/// Takes the jobs that have exited out of `running`, counting them on `bar` and the failed
+/// ones into `failed`.
+fn reap_finished(
+    running: &mut Vec<(usize, Child)>,
+    failed: &mut Vec<usize>,
+    bar: &indicatif::ProgressBar,
+    logs: &Path,
+) -> Result<(), StudyError> {
+    let mut k = 0;
+    while k < running.len() {
+        match running[k].1.try_wait() {
+            Ok(Some(status)) => {
+                let (i, _) = running.swap_remove(k);
+                if !status.success() {
+                    failed.push(i);
+                    bar.println(format!(
+                        "job {i} failed ({status}); see {}",
+                        logs.join(format!("job-{i}.log")).display()
+                    ));
+                }
+                bar.inc(1);
+            }
+            Ok(None) => k += 1,
+            Err(e) => {
+                return Err(StudyError::Job {
+                    index: running[k].0,
+                    message: format!("waiting for the child process: {e}"),
+                })
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Options of `agsc study slurm`.
