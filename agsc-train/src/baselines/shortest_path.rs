@@ -21,6 +21,7 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
+use agsc_core::Scenario;
 use serde::Serialize;
 
 use super::ga::{self, CostMatrix, GaConfig, GaConfigError};
@@ -126,27 +127,70 @@ pub fn plan(env: &Env, cfg: &GaConfig, seed: u64) -> Result<Plan, GaConfigError>
     cfg.validate()?;
     let start = Instant::now();
     let sc = *env.scenario();
-    let campus = env.campus();
-    let pois: Vec<[f64; 2]> = env.pois().iter().map(|p| [p.x, p.y]).collect();
-    let names = crate::scenario::agent_names(&sc);
-    let mut tours = Vec::with_capacity(sc.num_agents());
-
-    // UAVs: Euclidean tours from the start point.
-    let depot = {
-        let (x, y) = sc.uav_start();
-        [x, y]
+    let planner = Planner {
+        sc,
+        campus: env.campus(),
+        pois: env.pois().iter().map(|p| [p.x, p.y]).collect(),
+        names: crate::scenario::agent_names(&sc),
+        cfg,
+        seed,
     };
-    let eps = 1e-6;
-    for (u, name) in names.iter().enumerate().take(sc.num_uav) {
-        let mine: Vec<usize> = (0..pois.len())
-            .filter(|&i| strip_of(pois[i][1], sc.max_y, sc.num_uav) == u)
-            .collect();
+    let mut tours = Vec::with_capacity(sc.num_agents());
+    for u in 0..sc.num_uav {
+        tours.push(planner.uav_tour(u)?);
+    }
+    let usable = planner.usable_nodes();
+    for g in 0..sc.num_ugv {
+        tours.push(planner.ugv_tour(g, &usable)?);
+    }
+    Ok(Plan {
+        seed,
+        tours,
+        plan_seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// What every tour of one plan is made from.
+struct Planner<'a> {
+    sc: Scenario,
+    campus: &'a CampusData,
+    /// PoI positions `[x, y]`.
+    pois: Vec<[f64; 2]>,
+    names: Vec<String>,
+    cfg: &'a GaConfig,
+    seed: u64,
+}
+
+impl Planner<'_> {
+    /// The PoIs of strip `k` of `n` (by y).
+    fn strip(&self, k: usize, n: usize) -> Vec<usize> {
+        (0..self.pois.len())
+            .filter(|&i| strip_of(self.pois[i][1], self.sc.max_y, n) == k)
+            .collect()
+    }
+
+    /// The GA's visiting order over `m` stops with `cost` (`[m · m]`, stop 0 the depot) for
+    /// agent `k`'s stream of the plan's seed.
+    fn solve(&self, m: usize, cost: Vec<f64>, k: usize) -> Result<ga::GaResult, GaConfigError> {
+        let costs = CostMatrix::new(m, cost);
+        ga::solve(&costs, self.cfg, mix_seed(self.seed, GA_TAG + k as u64))
+    }
+
+    /// UAV u's Euclidean tour from the start point over the PoIs of its strip.
+    fn uav_tour(&self, u: usize) -> Result<Tour, GaConfigError> {
+        let sc = &self.sc;
+        let depot = {
+            let (x, y) = sc.uav_start();
+            [x, y]
+        };
+        let eps = 1e-6;
+        let mine = self.strip(u, sc.num_uav);
         let pts: Vec<[f64; 2]> = std::iter::once(depot)
             .chain(mine.iter().map(|&i| {
                 // Waypoints strictly inside the area, so no rounding can cancel a move.
                 [
-                    pois[i][0].clamp(eps, sc.max_x - eps),
-                    pois[i][1].clamp(eps, sc.max_y - eps),
+                    self.pois[i][0].clamp(eps, sc.max_x - eps),
+                    self.pois[i][1].clamp(eps, sc.max_y - eps),
                 ]
             }))
             .collect();
@@ -157,44 +201,38 @@ pub fn plan(env: &Env, cfg: &GaConfig, seed: u64) -> Result<Plan, GaConfigError>
                 cost.push(euclid(*a, *b));
             }
         }
-        let costs = CostMatrix::new(m, cost);
-        let r = ga::solve(&costs, cfg, mix_seed(seed, GA_TAG + u as u64))?;
+        let r = self.solve(m, cost, u)?;
         let mut points: Vec<[f64; 2]> = r.order.iter().map(|&s| pts[s]).collect();
         points.push(depot);
-        tours.push(Tour {
-            agent: name.clone(),
+        Ok(Tour {
+            agent: self.names[u].clone(),
             pois: mine,
             points,
             nodes: Vec::new(),
             length_m: r.length,
             generations: r.generations,
-        });
+        })
     }
 
-    // UGVs: road tours over grid nodes from the start node.
-    let hops = candidate_hops(campus);
-    let n = campus.grid.len();
-    let s0 = campus.start_node;
-    let usable: Vec<usize> = (0..n)
-        .filter(|&v| hops[s0 * n + v] != usize::MAX && hops[v * n + s0] != usize::MAX)
-        .collect();
-    for g in 0..sc.num_ugv {
-        let mine: Vec<usize> = (0..pois.len())
-            .filter(|&i| strip_of(pois[i][1], sc.max_y, sc.num_ugv) == g)
-            .collect();
-        let mut stops: Vec<usize> = Vec::new();
-        for &i in &mine {
-            let mut best = (f64::INFINITY, s0);
-            for &v in &usable {
-                let d = euclid(pois[i], [campus.grid[v].x, campus.grid[v].y]);
-                if d < best.0 {
-                    best = (d, v);
-                }
-            }
-            if best.1 != s0 && !stops.contains(&best.1) {
-                stops.push(best.1);
-            }
-        }
+    /// The grid nodes a UGV can reach from the start node and return from.
+    fn usable_nodes(&self) -> Vec<usize> {
+        let campus = self.campus;
+        let hops = candidate_hops(campus);
+        let n = campus.grid.len();
+        let s0 = campus.start_node;
+        (0..n)
+            .filter(|&v| hops[s0 * n + v] != usize::MAX && hops[v * n + s0] != usize::MAX)
+            .collect()
+    }
+
+    /// UGV g's road tour from the start node over the usable grid nodes nearest to the PoIs
+    /// of its strip.
+    fn ugv_tour(&self, g: usize, usable: &[usize]) -> Result<Tour, GaConfigError> {
+        let campus = self.campus;
+        let n = campus.grid.len();
+        let s0 = campus.start_node;
+        let mine = self.strip(g, self.sc.num_ugv);
+        let stops = self.road_stops(&mine, usable);
         let nodes_all: Vec<usize> = std::iter::once(s0).chain(stops.iter().copied()).collect();
         let m = nodes_all.len();
         let mut cost = Vec::with_capacity(m * m);
@@ -203,25 +241,40 @@ pub fn plan(env: &Env, cfg: &GaConfig, seed: u64) -> Result<Plan, GaConfigError>
                 cost.push(campus.grid_dist[a * n + b]);
             }
         }
-        let costs = CostMatrix::new(m, cost);
-        let k = sc.num_uav + g;
-        let r = ga::solve(&costs, cfg, mix_seed(seed, GA_TAG + k as u64))?;
+        let k = self.sc.num_uav + g;
+        let r = self.solve(m, cost, k)?;
         let mut nodes: Vec<usize> = r.order.iter().map(|&s| nodes_all[s]).collect();
         nodes.push(s0);
-        tours.push(Tour {
-            agent: names[k].clone(),
+        Ok(Tour {
+            agent: self.names[k].clone(),
             pois: mine,
             points: Vec::new(),
             nodes,
             length_m: r.length,
             generations: r.generations,
-        });
+        })
     }
-    Ok(Plan {
-        seed,
-        tours,
-        plan_seconds: start.elapsed().as_secs_f64(),
-    })
+
+    /// The distinct usable nodes nearest (Euclidean) to `pois`, in PoI order, without the start
+    /// node.
+    fn road_stops(&self, pois: &[usize], usable: &[usize]) -> Vec<usize> {
+        let campus = self.campus;
+        let s0 = campus.start_node;
+        let mut stops: Vec<usize> = Vec::new();
+        for &i in pois {
+            let mut best = (f64::INFINITY, s0);
+            for &v in usable {
+                let d = euclid(self.pois[i], [campus.grid[v].x, campus.grid[v].y]);
+                if d < best.0 {
+                    best = (d, v);
+                }
+            }
+            if best.1 != s0 && !stops.contains(&best.1) {
+                stops.push(best.1);
+            }
+        }
+        stops
+    }
 }
 
 /// Where one vehicle is on its tour.
