@@ -233,22 +233,7 @@ pub fn solve(costs: &CostMatrix, cfg: &GaConfig, seed: u64) -> Result<GaResult, 
     cfg.validate()?;
     let n = costs.stops();
     if n < 3 {
-        let mut order: Vec<usize> = (1..=n).collect();
-        let mut length = costs.tour_length(&order);
-        if n == 2 {
-            let rev = vec![2, 1];
-            let l2 = costs.tour_length(&rev);
-            if l2 < length {
-                order = rev;
-                length = l2;
-            }
-        }
-        return Ok(GaResult {
-            order,
-            length,
-            generations: 0,
-            best_history: vec![length],
-        });
+        return Ok(best_of_few(costs, n));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let pop_n = cfg.population;
@@ -272,26 +257,11 @@ pub fn solve(costs: &CostMatrix, cfg: &GaConfig, seed: u64) -> Result<GaResult, 
         }
         rank.sort_by(|&a, &b| lengths[a].total_cmp(&lengths[b]).then(a.cmp(&b)));
         history.push(lengths[rank[0]]);
-        let settled = history.len() >= cfg.patience && {
-            let w = &history[history.len() - cfg.patience..];
-            let mean = w.iter().sum::<f64>() / w.len() as f64;
-            let var = w.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / w.len() as f64;
-            var < cfg.tolerance
-        };
-        if settled || generations == cfg.max_generations {
+        if settled(&history, cfg) || generations == cfg.max_generations {
             break;
         }
         generations += 1;
-        let mut acc = 0.0;
-        for (c, &l) in cum.iter_mut().zip(&lengths) {
-            // Zero-length tours (all stops at the depot) get the largest finite weight.
-            acc += if l > 0.0 {
-                1.0 / l
-            } else {
-                f64::MAX / pop_n as f64
-            };
-            *c = acc;
-        }
+        cumulative_fitness(&lengths, &mut cum);
         for (slot, &r) in next.iter_mut().zip(&rank).take(cfg.elites) {
             slot.clear();
             slot.extend_from_slice(&pop[r]);
@@ -316,6 +286,51 @@ pub fn solve(costs: &CostMatrix, cfg: &GaConfig, seed: u64) -> Result<GaResult, 
         generations,
         best_history: history,
     })
+}
+
+/// The best tour over at most two stops, by trying both orders.
+fn best_of_few(costs: &CostMatrix, n: usize) -> GaResult {
+    let mut order: Vec<usize> = (1..=n).collect();
+    let mut length = costs.tour_length(&order);
+    if n == 2 {
+        let rev = vec![2, 1];
+        let l2 = costs.tour_length(&rev);
+        if l2 < length {
+            order = rev;
+            length = l2;
+        }
+    }
+    GaResult {
+        order,
+        length,
+        generations: 0,
+        best_history: vec![length],
+    }
+}
+
+/// The best length has settled: its variance over the last `patience` generations is below
+/// `tolerance`.
+fn settled(history: &[f64], cfg: &GaConfig) -> bool {
+    history.len() >= cfg.patience && {
+        let w = &history[history.len() - cfg.patience..];
+        let mean = w.iter().sum::<f64>() / w.len() as f64;
+        let var = w.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / w.len() as f64;
+        var < cfg.tolerance
+    }
+}
+
+/// `cum[i]` ← the sum of the fitnesses 1/length of tours 0..=i, the roulette's wheel.
+fn cumulative_fitness(lengths: &[f64], cum: &mut [f64]) {
+    let mut acc = 0.0;
+    for (c, &l) in cum.iter_mut().zip(lengths) {
+        // Zero-length tours (all stops at the depot) get the largest finite weight.
+        acc += if l > 0.0 {
+            1.0 / l
+        } else {
+            f64::MAX / lengths.len() as f64
+        };
+        *c = acc;
+    }
 }
 
 #[cfg(test)]
