@@ -1,20 +1,26 @@
-//! Host-side helpers (feature `std`): build blobs from plain `f32` weights, quantise them to int8,
-//! and make synthetic scenarios for tests, benchmarks and examples.
+//! Host-side helpers (feature `host`): build blobs from plain `f32` weights and quantise them to
+//! int8. The trainer's exporter (`agsc-train`'s `export`) fills in a [`BlobSpec`] — the
+//! scenario fields, and each layer's weights (`[out][in]`, row-major, as PyTorch stores a
+//! `Linear`) and bias as a [`DenseSpec`] — and calls [`BlobSpec::encode`] with a [`Precision`].
 //!
-//! The trainer's exporter can use [`BlobSpec::encode`] directly: fill in the scenario fields,
-//! copy each `Linear` layer's weight (`[out][in]`, row-major — dfdx and PyTorch both store it so)
-//! and bias into a [`DenseSpec`], and pick a [`Precision`].
+//! With feature `test-support` (tests, benchmarks, examples, the firmware example's self-test)
+//! also synthetic content: `SplitMix64`, `DenseSpec::uniform_init`, `ActorSpec::random` and
+//! `BlobSpec::example`, a purdue-like scenario with a randomly initialised actor.
 
+#[cfg(feature = "test-support")]
+use agsc_core::blob::AgentKind;
 use agsc_core::blob::{
-    Activation, Actor, AgentId, AgentKind, BlobError, Conditions, Dims, Head, Layer,
-    ObsNormalisers, PolicyBlob, Precision, RoadGrid, ScenarioId, Trunk, Weights, WireFrame,
-    WireProfile, FORMAT_VERSION, MAGIC,
+    Activation, Actor, AgentId, BlobError, Conditions, Dims, Head, Layer, ObsNormalisers,
+    PolicyBlob, Precision, RoadGrid, ScenarioId, Trunk, Weights, WireFrame, WireProfile,
+    FORMAT_VERSION, MAGIC,
 };
 
 /// SplitMix64: a tiny deterministic generator for synthetic weights and inputs.
+#[cfg(feature = "test-support")]
 #[derive(Clone, Debug)]
 pub struct SplitMix64(pub u64);
 
+#[cfg(feature = "test-support")]
 impl SplitMix64 {
     /// Next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
@@ -53,6 +59,7 @@ pub struct DenseSpec {
 
 impl DenseSpec {
     /// PyTorch / dfdx default initialisation: weights and bias `~ U(−1/√in, 1/√in)`.
+    #[cfg(feature = "test-support")]
     pub fn uniform_init(
         in_dim: usize,
         out_dim: usize,
@@ -114,6 +121,7 @@ pub struct ActorSpec {
 impl ActorSpec {
     /// `obs_dim → hidden[0] → … (tanh)`, then `BetaMean` (UAV, two `h → 2` heads) or
     /// `MaskedArgmax` (UGV, `h → ugv_actions`), PyTorch-initialised (docs/algorithms.md §3.1).
+    #[cfg(feature = "test-support")]
     pub fn random(
         kind: AgentKind,
         obs_dim: usize,
@@ -360,6 +368,7 @@ impl BlobSpec {
     /// `316 → 150 → 150` actor for agent 0 (UAV) or agent 2 (UGV). UGV blobs get a synthetic
     /// 60-node road grid whose candidates are the nearest nodes by 1.3 × Euclidean distance; on
     /// every third node the last two candidates are unreachable.
+    #[cfg(feature = "test-support")]
     pub fn example(kind: AgentKind, seed: u64) -> Self {
         let mut rng = SplitMix64(seed);
         let purdue = agsc_core::Scenario::reference(agsc_core::Campus::Purdue);
@@ -401,6 +410,7 @@ impl BlobSpec {
 }
 
 /// A `cols × rows` lattice of `n` nodes over the campus with nearest-neighbour candidate lists.
+#[cfg(feature = "test-support")]
 fn synthetic_road(n: usize, k: usize, max_x: f64, max_y: f64) -> RoadSpec {
     let cols = 6;
     let rows = n.div_ceil(cols);

@@ -51,8 +51,10 @@
 //! `no_std` and alloc-free.
 //!
 //! * `host`: the `host` module — helpers that build blobs from plain `f32` weights, int8
-//!   quantisation, synthetic scenarios for tests and benchmarks. Pulls in std (not MAVLink);
-//!   for build scripts and host tools that only make blobs.
+//!   quantisation. Pulls in std (not MAVLink); for build scripts and host tools that only make
+//!   blobs.
+//! * `test-support`: `host` plus synthetic content for tests, benchmarks and examples — a seeded
+//!   generator, randomly initialised actors, `host::BlobSpec::example` (used below).
 //! * `std`: `host` plus the onboard agent on std (mavlink's std reader / writer, the UDP and TCP
 //!   companion mode).
 //! * `embedded`: the onboard agent on `no_std`, over mavlink's allocation-free `embedded` reader
