@@ -96,7 +96,9 @@ pub enum StepError {
     EpisodeOver(usize),
 }
 
-/// One collection event pair, recorded when tracing is on (tests and debugging).
+/// One collection event pair, recorded when tracing is on ([`Env::set_trace`]; feature
+/// `test-support`, for the cross-crate tests).
+#[cfg(feature = "test-support")]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CollectEvent {
     /// UAV index.
@@ -183,6 +185,7 @@ pub struct Env {
     relay: Vec<usize>,
     rank_keys: Vec<f64>,
     used_j: Vec<usize>,
+    #[cfg(feature = "test-support")]
     trace: Option<Vec<CollectEvent>>,
 }
 
@@ -247,6 +250,7 @@ impl Env {
             relay: vec![0; sc.num_uav],
             rank_keys: vec![0.0; sc.num_subchannel + 1],
             used_j: vec![usize::MAX; sc.num_subchannel],
+            #[cfg(feature = "test-support")]
             trace: None,
             sc,
             campus,
@@ -298,6 +302,7 @@ impl Env {
         self.nei_steps.fill(0);
         self.uav_hist_sum = 0.0;
         self.ugv_hist_sum = 0.0;
+        #[cfg(feature = "test-support")]
         if let Some(tr) = &mut self.trace {
             tr.clear();
         }
@@ -307,11 +312,13 @@ impl Env {
     }
 
     /// Records every collection event of the following steps (see [`Env::events`]).
+    #[cfg(feature = "test-support")]
     pub fn set_trace(&mut self, on: bool) {
         self.trace = on.then(Vec::new);
     }
 
     /// Events of the last step, if tracing is on.
+    #[cfg(feature = "test-support")]
     pub fn events(&self) -> &[CollectEvent] {
         self.trace.as_deref().unwrap_or(&[])
     }
@@ -475,6 +482,7 @@ impl Env {
         self.t += 1;
         self.rewards.fill(0.0);
         self.nei.fill(false);
+        #[cfg(feature = "test-support")]
         if let Some(tr) = &mut self.trace {
             tr.clear();
         }
@@ -772,6 +780,7 @@ impl Env {
                 if ok_j {
                     ugv.add(tj);
                 }
+                #[cfg(feature = "test-support")]
                 if let Some(tr) = &mut self.trace {
                     tr.push(CollectEvent {
                         u,

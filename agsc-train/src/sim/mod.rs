@@ -11,4 +11,6 @@ pub mod replay;
 pub mod road;
 
 pub use campus::{CampusData, CampusError};
-pub use env::{AuxRewards, CollectEvent, Env, FinalInfo, SimError, StepError};
+#[cfg(feature = "test-support")]
+pub use env::CollectEvent;
+pub use env::{AuxRewards, Env, FinalInfo, SimError, StepError};
