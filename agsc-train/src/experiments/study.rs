@@ -25,16 +25,16 @@
 //!
 //! [[method]]
 //! name = "hi-madrl"            # label in tables and directory names
-//! algo = "hi-madrl"            # a trainer preset, a baseline, or a method not implemented yet
+//! algo = "hi-madrl"            # a trainer preset, a baseline or e-divert (resolve_method)
 //! config = { hcopo_phi_deg = 30.0 }   # optional, on top of [config]
 //! ```
 //! `algo = "random"` and `"shortest-path"` are the baselines: their jobs evaluate E + 1
 //! episodes / GA seeds (no training; the method's `config` holds the GA parameters, the
 //! study's `[config]` does not apply; see [`BaselineJob`] for how seeds pick the episodes).
 //! Table III's variants and Table IV's linear decay are learner presets with configuration
-//! keys (`share_params`, `central_critic`, `eoi_coef_schedule`). Methods whose `algo` names
-//! something not built yet (`e-divert`) are listed in the plan as skipped, with the reason,
-//! and get no jobs.
+//! keys (`share_params`, `central_critic`, `eoi_coef_schedule`). `algo = "e-divert"` trains
+//! with e-Divert's own trainer; its method's `config` holds e-Divert keys and the study's
+//! `[config]` does not apply. Any other `algo` is refused when the study is planned.
 
 use std::collections::BTreeMap;
 use std::io::Write;
