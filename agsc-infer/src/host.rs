@@ -268,6 +268,85 @@ impl LayerBytes {
     }
 }
 
+/// The head's layers as bytes: α and β for a Beta head, the logits for a categorical one.
+fn head_layer_bytes(head: &HeadSpec, precision: Precision) -> Result<Vec<LayerBytes>, BlobError> {
+    Ok(match head {
+        HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
+            vec![
+                LayerBytes::new(alpha, precision)?,
+                LayerBytes::new(beta, precision)?,
+            ]
+        }
+        HeadSpec::MaskedArgmax { logits } => vec![LayerBytes::new(logits, precision)?],
+    })
+}
+
+/// The blob's head over the layer bytes of [`head_layer_bytes`].
+fn head_layers<'a>(head: &HeadSpec, bytes: &'a [LayerBytes]) -> Result<Head<'a>, BlobError> {
+    let small = |v: usize| u8::try_from(v).map_err(|_| BlobError::Malformed);
+    Ok(match (head, bytes) {
+        (HeadSpec::BetaMean { alpha, .. }, [a, b]) => Head::BetaMean {
+            action_dim: small(alpha.out_dim)?,
+            alpha: a.layer(),
+            beta: b.layer(),
+        },
+        (HeadSpec::BetaCircularMean { alpha, .. }, [a, b]) => Head::BetaCircularMean {
+            action_dim: small(alpha.out_dim)?,
+            alpha: a.layer(),
+            beta: b.layer(),
+        },
+        (HeadSpec::MaskedArgmax { logits }, [l]) => Head::MaskedArgmax {
+            n: small(logits.out_dim)?,
+            logits: l.layer(),
+        },
+        _ => return Err(BlobError::Malformed),
+    })
+}
+
+/// Owned byte arrays of a road grid, borrowed by the `PolicyBlob` during encoding.
+struct RoadBytes {
+    /// Node positions, `f64` little-endian, `[x, y]` per node.
+    nodes: Vec<u8>,
+    /// Per node its candidates, `(u16 index, f32 length)` little-endian.
+    candidates: Vec<u8>,
+    num_nodes: usize,
+    /// Candidates per node (the first node's count).
+    k: usize,
+}
+
+impl RoadBytes {
+    fn new(r: &RoadSpec) -> Self {
+        let nodes: Vec<u8> = r
+            .nodes
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let mut candidates = Vec::new();
+        for list in &r.candidates {
+            for &(idx, len) in list {
+                candidates.extend_from_slice(&idx.to_le_bytes());
+                candidates.extend_from_slice(&len.to_le_bytes());
+            }
+        }
+        RoadBytes {
+            nodes,
+            candidates,
+            num_nodes: r.nodes.len(),
+            k: r.candidates.first().map_or(0, Vec::len),
+        }
+    }
+
+    fn grid(&self) -> Result<RoadGrid<'_>, BlobError> {
+        Ok(RoadGrid {
+            num_nodes: u16::try_from(self.num_nodes).map_err(|_| BlobError::Malformed)?,
+            k: u8::try_from(self.k).map_err(|_| BlobError::Malformed)?,
+            nodes: &self.nodes,
+            candidates: &self.candidates,
+        })
+    }
+}
+
 impl BlobSpec {
     /// Encodes the spec as a blob with every layer in `precision` (int8: per-channel scales from
     /// [`quantize_per_channel`], `f32` biases). Validates like [`PolicyBlob::encode_into`].
@@ -278,69 +357,20 @@ impl BlobSpec {
             .iter()
             .map(|l| LayerBytes::new(l, precision))
             .collect::<Result<Vec<_>, _>>()?;
-        let head_bytes = match &self.actor.head {
-            HeadSpec::BetaMean { alpha, beta } | HeadSpec::BetaCircularMean { alpha, beta } => {
-                vec![
-                    LayerBytes::new(alpha, precision)?,
-                    LayerBytes::new(beta, precision)?,
-                ]
-            }
-            HeadSpec::MaskedArgmax { logits } => vec![LayerBytes::new(logits, precision)?],
-        };
+        let head_bytes = head_layer_bytes(&self.actor.head, precision)?;
         let mut trunk = Trunk::new();
         for l in &trunk_bytes {
             trunk.push(l.layer()).map_err(|_| BlobError::Malformed)?;
         }
-        let small = |v: usize| u8::try_from(v).map_err(|_| BlobError::Malformed);
-        let head = match (&self.actor.head, head_bytes.as_slice()) {
-            (HeadSpec::BetaMean { alpha, .. }, [a, b]) => Head::BetaMean {
-                action_dim: small(alpha.out_dim)?,
-                alpha: a.layer(),
-                beta: b.layer(),
-            },
-            (HeadSpec::BetaCircularMean { alpha, .. }, [a, b]) => Head::BetaCircularMean {
-                action_dim: small(alpha.out_dim)?,
-                alpha: a.layer(),
-                beta: b.layer(),
-            },
-            (HeadSpec::MaskedArgmax { logits }, [l]) => Head::MaskedArgmax {
-                n: small(logits.out_dim)?,
-                logits: l.layer(),
-            },
-            _ => return Err(BlobError::Malformed),
-        };
+        let head = head_layers(&self.actor.head, &head_bytes)?;
         let pois: Vec<u8> = self
             .pois
             .iter()
             .flatten()
             .flat_map(|v| v.to_le_bytes())
             .collect();
-        let road_bytes = self.road.as_ref().map(|r| {
-            let nodes: Vec<u8> = r
-                .nodes
-                .iter()
-                .flatten()
-                .flat_map(|v| v.to_le_bytes())
-                .collect();
-            let mut cands = Vec::new();
-            for list in &r.candidates {
-                for &(idx, len) in list {
-                    cands.extend_from_slice(&idx.to_le_bytes());
-                    cands.extend_from_slice(&len.to_le_bytes());
-                }
-            }
-            let k = r.candidates.first().map_or(0, Vec::len);
-            (nodes, cands, r.nodes.len(), k)
-        });
-        let road = match &road_bytes {
-            None => None,
-            Some((nodes, cands, n, k)) => Some(RoadGrid {
-                num_nodes: u16::try_from(*n).map_err(|_| BlobError::Malformed)?,
-                k: small(*k)?,
-                nodes,
-                candidates: cands,
-            }),
-        };
+        let road_bytes = self.road.as_ref().map(RoadBytes::new);
+        let road = road_bytes.as_ref().map(RoadBytes::grid).transpose()?;
         let blob = PolicyBlob {
             magic: MAGIC,
             version: FORMAT_VERSION,
