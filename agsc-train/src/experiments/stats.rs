@@ -345,6 +345,16 @@ pub fn task_order(records: &[RunRecord]) -> Vec<String> {
 
 /// Computes every statistic of a study.
 pub fn aggregate(records: &[RunRecord], opt: &StatsOptions) -> Report {
+    Report {
+        cells: cell_stats(records, opt),
+        improvements: improvements(records, opt),
+        curves: curves(records, opt),
+    }
+}
+
+/// Per cell (method × task × sweep value, in the order their first record appears), protocol
+/// and metric: mean ± std, IQM and its stratified-bootstrap interval across the cell's seeds.
+fn cell_stats(records: &[RunRecord], opt: &StatsOptions) -> Vec<CellStat> {
     let mut groups: BTreeMap<CellKey, Vec<&RunRecord>> = BTreeMap::new();
     let mut order: Vec<CellKey> = Vec::new();
     for r in records {
@@ -397,6 +407,12 @@ pub fn aggregate(records: &[RunRecord], opt: &StatsOptions) -> Report {
             }
         }
     }
+    cells
+}
+
+/// The probability of improvement on λ (stochastic protocol) of every ordered method pair,
+/// over the tasks where both have runs.
+fn improvements(records: &[RunRecord], opt: &StatsOptions) -> Vec<Improvement> {
     let methods = method_order(records);
     let tasks = task_order(records);
     let mut improvements = Vec::new();
@@ -436,12 +452,7 @@ pub fn aggregate(records: &[RunRecord], opt: &StatsOptions) -> Report {
             });
         }
     }
-    let curves = curves(records, opt);
-    Report {
-        cells,
-        improvements,
-        curves,
-    }
+    improvements
 }
 
 /// Sample-efficiency curves: per method and task, the steps every seed logged, the IQM of the
