@@ -20,7 +20,7 @@ use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message as _};
 
 use super::autopilot::STREAMS;
-use super::world::{Advance, Fallback, Handled, Outgoing, SitlWorld};
+use super::world::{Advance, Fallback, Handled, Outgoing, SitlWorld, StepActions};
 use super::SitlError;
 use crate::scenario::agent_names;
 use crate::sim::Env;
@@ -665,7 +665,6 @@ impl Runner<'_> {
     }
 
     fn episode(&mut self, env: &mut Env, world: &mut SitlWorld) -> Result<(), SitlError> {
-        let tau = env.scenario().tau_move;
         // The episode starts with the first peer; until then the vehicles heartbeat and stream
         // to their send-first targets (PX4-like), so a listening SDK or GCS finds them.
         while !self.peers_seen {
@@ -682,70 +681,93 @@ impl Runner<'_> {
             if env.t() == 0 {
                 episode_start = slot_start;
             }
-            let deadline = match self.config.mode {
-                Mode::Lockstep { slot_timeout } => later(slot_start, slot_timeout),
-                Mode::Clock { speedup } => {
-                    let secs = (env.t() + 1) as f64 * tau / speedup;
-                    let d = Duration::try_from_secs_f64(secs).unwrap_or(Duration::MAX);
-                    later(episode_start, d)
-                }
-            };
-            loop {
-                let lockstep = matches!(self.config.mode, Mode::Lockstep { .. });
-                if lockstep && world.all_current(env) {
-                    break;
-                }
-                let now = Instant::now();
-                if now >= deadline {
-                    if lockstep {
-                        self.timeouts += 1;
-                        let missing: Vec<&str> = world
-                            .missing_current(env)
-                            .into_iter()
-                            .map(|k| self.names[k].as_str())
-                            .collect();
-                        let t = env.t();
-                        self.warn.warn("timeout", || {
-                            format!(
-                                "slot {t}: no setpoint from {} within the slot timeout: hover / stay",
-                                missing.join(", ")
-                            )
-                        });
-                    }
-                    break;
-                }
-                if lockstep && now >= self.next_heartbeat {
-                    // A peer that lost (or missed) the burst gets it again (with the heartbeats
-                    // that `idle` sends now).
-                    let burst = world.burst(env);
-                    self.links.send(&burst, true);
-                }
-                // Between bursts the streams carry the vehicles' state (10 Hz positions by
-                // default), so an agent's own position is never older than its timeout even
-                // when a real-time slot lasts seconds.
-                self.idle(env, world, deadline)?;
-            }
+            let deadline = self.slot_deadline(env, slot_start, episode_start);
+            self.wait_for_setpoints(env, world, deadline)?;
             let t = env.t();
             let (_, acts) = world.advance(env)?;
-            for (k, f) in acts.fallbacks.iter().enumerate() {
-                let Some(f) = f else { continue };
-                let name = &self.names[k];
-                match f {
-                    // Reported with the timeout (lockstep) or expected before a first setpoint.
-                    Fallback::Missing => {}
-                    Fallback::NotFinite => self.warn.warn("not finite", || {
-                        format!("slot {t}: {name}: non-finite setpoint: hover / stay")
-                    }),
-                    Fallback::Masked => self.warn.warn("masked", || {
-                        format!("slot {t}: {name}: target is a masked candidate: stay")
-                    }),
-                    Fallback::NotACandidate => self.warn.warn("not a candidate", || {
-                        format!("slot {t}: {name}: target is no candidate's node: greedy step")
-                    }),
-                    Fallback::NotOffboard => self.warn.note("not offboard", || {
-                        format!("slot {t}: {name}: not armed in OFFBOARD: setpoints not flown")
-                    }),
+            self.report_fallbacks(t, &acts);
+        }
+    }
+
+    /// When the current slot ends: lockstep, `slot_timeout` after its burst; clock mode, at its
+    /// real-time end counted from the episode's first slot.
+    fn slot_deadline(&self, env: &Env, slot_start: Instant, episode_start: Instant) -> Instant {
+        match self.config.mode {
+            Mode::Lockstep { slot_timeout } => later(slot_start, slot_timeout),
+            Mode::Clock { speedup } => {
+                let secs = (env.t() + 1) as f64 * env.scenario().tau_move / speedup;
+                let d = Duration::try_from_secs_f64(secs).unwrap_or(Duration::MAX);
+                later(episode_start, d)
+            }
+        }
+    }
+
+    /// Serves the links until `deadline`, or in lockstep until every vehicle's setpoint for
+    /// the slot is in (a timeout is counted and reported with the vehicles that missed it).
+    fn wait_for_setpoints(
+        &mut self,
+        env: &Env,
+        world: &mut SitlWorld,
+        deadline: Instant,
+    ) -> Result<(), SitlError> {
+        let lockstep = matches!(self.config.mode, Mode::Lockstep { .. });
+        loop {
+            if lockstep && world.all_current(env) {
+                return Ok(());
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                if lockstep {
+                    self.timeouts += 1;
+                    let missing: Vec<&str> = world
+                        .missing_current(env)
+                        .into_iter()
+                        .map(|k| self.names[k].as_str())
+                        .collect();
+                    let t = env.t();
+                    self.warn.warn("timeout", || {
+                        format!(
+                            "slot {t}: no setpoint from {} within the slot timeout: hover / stay",
+                            missing.join(", ")
+                        )
+                    });
                 }
+                return Ok(());
+            }
+            if lockstep && now >= self.next_heartbeat {
+                // A peer that lost (or missed) the burst gets it again (with the heartbeats
+                // that `idle` sends now).
+                let burst = world.burst(env);
+                self.links.send(&burst, true);
+            }
+            // Between bursts the streams carry the vehicles' state (10 Hz positions by
+            // default), so an agent's own position is never older than its timeout even
+            // when a real-time slot lasts seconds.
+            self.idle(env, world, deadline)?;
+        }
+    }
+
+    /// Prints the first few of each kind of fallback (`Warnings`) among the vehicles' actions
+    /// in slot `t`.
+    fn report_fallbacks(&mut self, t: usize, acts: &StepActions) {
+        for (k, f) in acts.fallbacks.iter().enumerate() {
+            let Some(f) = f else { continue };
+            let name = &self.names[k];
+            match f {
+                // Reported with the timeout (lockstep) or expected before a first setpoint.
+                Fallback::Missing => {}
+                Fallback::NotFinite => self.warn.warn("not finite", || {
+                    format!("slot {t}: {name}: non-finite setpoint: hover / stay")
+                }),
+                Fallback::Masked => self.warn.warn("masked", || {
+                    format!("slot {t}: {name}: target is a masked candidate: stay")
+                }),
+                Fallback::NotACandidate => self.warn.warn("not a candidate", || {
+                    format!("slot {t}: {name}: target is no candidate's node: greedy step")
+                }),
+                Fallback::NotOffboard => self.warn.note("not offboard", || {
+                    format!("slot {t}: {name}: not armed in OFFBOARD: setpoints not flown")
+                }),
             }
         }
     }
