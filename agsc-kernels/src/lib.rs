@@ -665,9 +665,7 @@ mod x86 {
 // ---------------------------------------------------------------------------------------------
 // Row-sparse first layer
 
-/// Row-sparse first layer: `out[r] ← fma(val_j, w0[idx_j], out[r])` over row r's nonzeros
-/// `start[r]..start[r+1]` in increasing column order (rows of `w0` and `out` have width `n`):
-/// bit-identical to the dense product that includes the zeros.
+/// The body of [`sparse_fwd`].
 #[inline(always)]
 fn sparse_fwd_body(start: &[u32], idx: &[u32], val: &[f32], w0: &[f32], n: usize, out: &mut [f32]) {
     for r in 0..start.len() - 1 {
@@ -682,8 +680,7 @@ fn sparse_fwd_body(start: &[u32], idx: &[u32], val: &[f32], w0: &[f32], n: usize
     }
 }
 
-/// Row-sparse weight gradient `dw0[idx_j] ← fma(val_j, dz[r], dw0[idx_j])`, rows in order:
-/// bit-identical to `Xᵀ·dZ` including the zeros.
+/// The body of [`sparse_bwd`].
 #[inline(always)]
 fn sparse_bwd_body(start: &[u32], idx: &[u32], val: &[f32], dz: &[f32], n: usize, dw0: &mut [f32]) {
     for r in 0..start.len() - 1 {
@@ -699,7 +696,9 @@ fn sparse_bwd_body(start: &[u32], idx: &[u32], val: &[f32], dz: &[f32], n: usize
 }
 
 elementwise!(
-    /// See [`sparse_fwd_body`].
+    /// Row-sparse first layer: `out[r] ← fma(val_j, w0[idx_j], out[r])` over row r's nonzeros
+    /// `start[r]..start[r+1]` in increasing column order (rows of `w0` and `out` have width
+    /// `n`): bit-identical to the dense product that includes the zeros.
     pub fn sparse_fwd(
         start: &[u32],
         idx: &[u32],
@@ -710,7 +709,8 @@ elementwise!(
     ) = sparse_fwd_body
 );
 elementwise!(
-    /// See [`sparse_bwd_body`].
+    /// Row-sparse weight gradient `dw0[idx_j] ← fma(val_j, dz[r], dw0[idx_j])`, rows in order:
+    /// bit-identical to `Xᵀ·dZ` including the zeros.
     pub fn sparse_bwd(
         start: &[u32],
         idx: &[u32],
@@ -794,7 +794,7 @@ elementwise!(
     pub fn tanh_back(g: &mut [f32], a: &[f32]) = tanh_back_body
 );
 
-/// Adam moments and parameter step; `k = [β₁, β₂, eps, step size, √(1 − β₂ᵗ)]`.
+/// The body of [`adam`].
 #[inline(always)]
 fn adam_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 5]) {
     let [b1, b2, eps, step, bc2_sqrt] = k;
@@ -805,7 +805,7 @@ fn adam_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 5]
     }
 }
 
-/// [`adam_body`] on the gradient `g + 2·l2·p` (L2 penalty on these parameters, fused).
+/// The body of [`adam_l2`].
 #[inline(always)]
 fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 6]) {
     let [b1, b2, eps, step, bc2_sqrt, l2] = k;
@@ -819,11 +819,13 @@ fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32;
 }
 
 elementwise!(
-    /// One Adam step over flat slices; see [`adam_body`].
+    /// One Adam step over flat slices, moments and parameters;
+    /// `k = [β₁, β₂, eps, step size, √(1 − β₂ᵗ)]`.
     pub fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 5]) = adam_body
 );
 elementwise!(
-    /// One Adam step with a fused L2 gradient; see [`adam_l2_body`].
+    /// [`adam`] on the gradient `g + 2·l2·p` (L2 penalty on these parameters, fused);
+    /// `k = [β₁, β₂, eps, step size, √(1 − β₂ᵗ), l2]`.
     pub fn adam_l2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 6]) =
         adam_l2_body
 );
