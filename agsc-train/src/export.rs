@@ -30,7 +30,7 @@ pub enum ExportError {
     /// The actor's layers do not have the expected structure.
     #[error("actor of agent {agent}: {what}")]
     Layers {
-        /// Agent index.
+        /// Learner index.
         agent: usize,
         /// What is wrong.
         what: String,
@@ -49,7 +49,7 @@ pub enum ExportError {
     /// A blob could not be loaded as a policy.
     #[error("policy of agent {agent}: {source}")]
     Load {
-        /// Agent index.
+        /// Learner index.
         agent: usize,
         /// The error.
         source: BlobError,
@@ -57,7 +57,7 @@ pub enum ExportError {
     /// A policy could not act.
     #[error("policy of agent {agent}: {source}")]
     Infer {
-        /// Agent index.
+        /// Learner index.
         agent: usize,
         /// The error.
         source: InferError,
@@ -171,7 +171,7 @@ pub fn blob_spec(
     })
 }
 
-/// Agent `agent`'s policy blob in `precision`.
+/// Learner `agent`'s policy blob in `precision`.
 pub fn policy_blob(
     sc: &Scenario,
     campus: &CampusData,
@@ -186,7 +186,7 @@ pub fn policy_blob(
 /// from its fused MLP ([`MlpBank::export_layers`](crate::learn::mlp::MlpBank::export_layers)):
 /// the trunk, then for a UAV the α and β heads (the learner keeps them stacked as one
 /// `[α…, β…]` head), for a UGV the logits head.
-pub fn actor_layers(agent: &crate::learn::agent::Agent) -> Vec<LayerExport> {
+pub fn actor_layers(agent: &crate::learn::agent::Learner) -> Vec<LayerExport> {
     let mut layers = agent.actor.export_layers(0);
     if agent.kind == crate::learn::agent::AgentKind::Uav {
         if let Some(head) = layers.pop() {
@@ -251,9 +251,9 @@ pub fn bake_agent_id(
 /// One exported blob of a run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExportedBlob {
-    /// Agent index.
+    /// Learner index.
     pub agent: usize,
-    /// Agent name (`uav1`, `ugv2`, …).
+    /// Learner name (`uav1`, `ugv2`, …).
     pub name: String,
     /// Blob bytes.
     pub bytes: Vec<u8>,

@@ -90,7 +90,7 @@ fn buffer_shapes_done_flags_and_explicit_resets() {
             assert_eq!(b.reward[k][i], replay.rewards()[k] as f32);
             assert_eq!(b.nei[k][i], aux.nei[k] as f32);
             assert_eq!(b.uav[k][i], aux.uav[k] as f32);
-            assert_eq!(b.car[k][i], aux.car[k] as f32);
+            assert_eq!(b.ugv[k][i], aux.ugv[k] as f32);
             assert_eq!(&b.next_obs[k][i * d..(i + 1) * d], replay.observation(k));
         }
         assert_eq!(b.global[i], aux.global as f32);
@@ -152,13 +152,13 @@ fn hcopo_streams_feed_the_right_critics() {
                 }
                 _ => {
                     assert_eq!(s[k][1], b.uav[k]);
-                    assert_eq!(s[k][2], b.car[k]);
+                    assert_eq!(s[k][2], b.ugv[k]);
                     assert_eq!(s[k][3], b.global);
                 }
             }
         }
         // The streams differ from each other in this rollout (otherwise the test is vacuous).
-        assert!(b.uav[0] != b.car[0] && b.car[0] != b.reward[0]);
+        assert!(b.uav[0] != b.ugv[0] && b.ugv[0] != b.reward[0]);
     }
 }
 

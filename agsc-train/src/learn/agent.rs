@@ -111,7 +111,7 @@ impl ValueNorm {
 
 /// An agent's networks and optimiser states (everything a checkpoint stores for it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Agent {
+pub struct Learner {
     /// Vehicle type.
     pub kind: AgentKind,
     /// Actor bank (one network; UAV head `[α…, β…]`, UGV head = logits).
@@ -136,7 +136,7 @@ pub fn mix_seed(seed: u64, tag: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-impl Agent {
+impl Learner {
     /// A fresh agent `k` of `kind` for network inputs of width `obs_dim` (the observation, plus
     /// the one-hot id of [`id_width`] with `share_params`) and `n_actions` UGV options.
     ///
@@ -258,7 +258,7 @@ pub struct AgentStats {
     pub meta_c: Option<f64>,
 }
 
-/// The actor's advantage of one update ([`Agent::actor_advantage`]).
+/// The actor's advantage of one update ([`Learner::actor_advantage`]).
 struct ActorAdvantage {
     /// Normalised advantage the actor's surrogate uses.
     adv: Vec<f32>,
@@ -294,7 +294,7 @@ fn gather<T: Copy>(src: &[T], width: usize, idx: &[u32], out: &mut Vec<T>) {
     }
 }
 
-impl Agent {
+impl Learner {
     /// Gathers the minibatch `idx` of what every policy evaluation needs: observations, stored
     /// log-probs and the actions (UGVs: with their masks).
     fn gather_policy_batch(
@@ -482,7 +482,7 @@ impl Agent {
                     &CoStreams::Hcopo {
                         own: &adv[0],
                         uav: &adv[1],
-                        car: &adv[2],
+                        ugv: &adv[2],
                     },
                     &mut out.adv,
                 )?;
@@ -603,7 +603,7 @@ impl Agent {
             LcfKind::Hcopo { .. } => CoStreams::Hcopo {
                 own: &adv[0],
                 uav: &adv[1],
-                car: &adv[2],
+                ugv: &adv[2],
             },
         };
         let (mut c_sum, mut count) = (0.0, 0usize);

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::agent::Agent;
+use super::agent::Learner;
 use super::config::TrainConfig;
 use super::eoi::Eoi;
 use super::rollout::RngState;
@@ -78,7 +78,7 @@ pub struct TrainState {
     /// Current ω_in.
     pub eoi_coef: f64,
     /// Per-agent learners.
-    pub agents: Vec<Agent>,
+    pub agents: Vec<Learner>,
     /// EOI classifier.
     pub eoi: Option<Eoi>,
     /// Sampling stream per env.

@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::agent::{mix_seed, Agent};
+use super::agent::{mix_seed, Learner};
 use super::rollout::{actor_outputs, choose, EnvActions};
 use super::train::TrainError;
 use crate::run::{TrainedRun, Which};
@@ -47,7 +47,7 @@ pub struct EvalReport {
 /// # Errors
 /// A refused action (cannot happen for policy actions, which respect the masks).
 pub fn episode(
-    agents: &[Agent],
+    agents: &[Learner],
     env: &mut Env,
     seed: u64,
     mut rng: Option<&mut ChaCha8Rng>,
@@ -83,7 +83,7 @@ pub const MAX_EVAL_EPISODES: usize = 100_000;
 /// [`TrainError::Config`] for `n` above [`MAX_EVAL_EPISODES`] (checked before anything is
 /// allocated), or a refused step as in [`episode`].
 pub fn evaluate(
-    agents: &[Agent],
+    agents: &[Learner],
     template: &Env,
     n: usize,
     seed: u64,

@@ -70,7 +70,7 @@ pub enum CoStreams<'a> {
         /// A_uav (mean reward of UAV-type neighbours).
         uav: &'a [f32],
         /// A_car (mean reward of UGV-type neighbours).
-        car: &'a [f32],
+        ugv: &'a [f32],
     },
 }
 
@@ -84,9 +84,9 @@ impl CoStreams<'_> {
     fn check(&self) -> Result<(), LearnError> {
         match *self {
             CoStreams::Copo { own, nei } => check_len("A_nei", own.len(), nei.len()),
-            CoStreams::Hcopo { own, uav, car } => {
+            CoStreams::Hcopo { own, uav, ugv } => {
                 check_len("A_uav", own.len(), uav.len())?;
-                check_len("A_car", own.len(), car.len())
+                check_len("A_ugv", own.len(), ugv.len())
             }
         }
     }
@@ -341,9 +341,9 @@ impl Lcf {
                     *o = (cp * a as f64 + sp * n as f64) as f32;
                 }
             }
-            CoStreams::Hcopo { own, uav, car } => {
+            CoStreams::Hcopo { own, uav, ugv } => {
                 let (ku, kc) = (self.kappa() * theta.cos(), theta.sin());
-                for (((o, &a), &u), &c) in out.iter_mut().zip(own).zip(uav).zip(car) {
+                for (((o, &a), &u), &c) in out.iter_mut().zip(own).zip(uav).zip(ugv) {
                     *o = (cp * a as f64 + sp * (ku * u as f64 + kc * c as f64)) as f32;
                 }
             }
@@ -390,12 +390,12 @@ impl Lcf {
                     d_theta: 0.0,
                 })
             }
-            CoStreams::Hcopo { own, uav, car } => {
+            CoStreams::Hcopo { own, uav, ugv } => {
                 let k = self.kappa();
                 let (ct, st) = (theta.cos(), theta.sin());
                 let (mut s_phi, mut s_theta) = (0.0, 0.0);
                 for &i in idx {
-                    let (a, u, c) = (own[i] as f64, uav[i] as f64, car[i] as f64);
+                    let (a, u, c) = (own[i] as f64, uav[i] as f64, ugv[i] as f64);
                     s_phi += -sp * a + cp * (k * ct * u + st * c);
                     s_theta += sp * (-k * st * u + ct * c);
                 }
@@ -456,11 +456,11 @@ mod tests {
     /// CoPO with tanh p = 0.5 → φ = π/4: A = [1, −1], A_nei = [1, 3] → [√2, √2].
     #[test]
     fn co_advantage_hand_example() {
-        let (own, uav, car) = ([2.0f32, 0.0], [1.0f32, 3.0], [5.0f32, 5.0]);
+        let (own, uav, ugv) = ([2.0f32, 0.0], [1.0f32, 3.0], [5.0f32, 5.0]);
         let s = CoStreams::Hcopo {
             own: &own,
             uav: &uav,
-            car: &car,
+            ugv: &ugv,
         };
         let mut out = [0.0f32; 2];
         let l = Lcf::from_params(LcfKind::Hcopo { sqrt2_scale: true }, 0.0, 0.0);
@@ -504,9 +504,9 @@ mod tests {
         };
         let co = |i: usize| match *st {
             CoStreams::Copo { own, nei } => phi.cos() * own[i] as f64 + phi.sin() * nei[i] as f64,
-            CoStreams::Hcopo { own, uav, car } => {
+            CoStreams::Hcopo { own, uav, ugv } => {
                 phi.cos() * own[i] as f64
-                    + phi.sin() * (k * theta.cos() * uav[i] as f64 + theta.sin() * car[i] as f64)
+                    + phi.sin() * (k * theta.cos() * uav[i] as f64 + theta.sin() * ugv[i] as f64)
             }
         };
         idx.iter().map(|&i| (co(i) - m) / s).sum::<f64>() / idx.len() as f64
@@ -525,11 +525,11 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let n = 200;
         let mut draw = || -> Vec<f32> { (0..n).map(|_| rng.gen_range(-2.0..3.0)).collect() };
-        let (own, uav, car) = (draw(), draw(), draw());
+        let (own, uav, ugv) = (draw(), draw(), draw());
         let st = CoStreams::Hcopo {
             own: &own,
             uav: &uav,
-            car: &car,
+            ugv: &ugv,
         };
         let idx: Vec<usize> = (0..n).step_by(3).collect();
         let (m, s) = (0.37, 1.9);

@@ -11,7 +11,7 @@
 //! # Buffer layout
 //! Sample `i = t·E + e` (time-major, [`gae`](super::gae) layout). Per agent k: `obs[k]` and
 //! `next_obs[k]` `[N][obs]`, `logp[k]` `[N]`, UAV actions `act_u[k]` `[N][2]`, UGV actions
-//! `act_g[k]` `[N]` and masks `masks[k]` `[N][n]`, reward streams `reward`, `nei`, `uav`, `car`
+//! `act_g[k]` `[N]` and masks `masks[k]` `[N][n]`, reward streams `reward`, `nei`, `uav`, `ugv`
 //! `[N]`; shared: `global` and `dones` `[N]`. `next_obs` of a done transition is the terminal
 //! observation (the reset happens afterwards, explicitly).
 
@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::agent::{Agent, AgentKind};
+use super::agent::{AgentKind, Learner};
 use super::dist::{masked_probs, uav_alpha_beta, BETA_SAMPLE_EPS};
 use super::mlp::BankScratch;
 use crate::sim::replay::ActionRow;
@@ -70,7 +70,7 @@ pub struct EnvActions {
 /// Runs each agent's actor on its observations in every env: `ys[k]` is `[E][out]`. An actor
 /// wider than the observation (shared parameters) gets the agent's one-hot id among the
 /// vehicles of its type appended.
-pub fn actor_outputs(agents: &[Agent], envs: &[Env]) -> Vec<Vec<f32>> {
+pub fn actor_outputs(agents: &[Learner], envs: &[Env]) -> Vec<Vec<f32>> {
     agents
         .par_iter()
         .enumerate()
@@ -97,7 +97,7 @@ pub fn actor_outputs(agents: &[Agent], envs: &[Env]) -> Vec<Vec<f32>> {
 /// beta_circular_mean` on the raw outputs, what the exported blobs fly; UGV: masked argmax; log-probs are then
 /// those of the chosen actions too).
 pub fn choose(
-    agents: &[Agent],
+    agents: &[Learner],
     ys: &[Vec<f32>],
     env: &Env,
     e: usize,
@@ -195,7 +195,7 @@ pub struct Rollout {
     /// Per agent: mean UAV-neighbour reward.
     pub uav: Vec<Vec<f32>>,
     /// Per agent: mean UGV-neighbour reward.
-    pub car: Vec<Vec<f32>>,
+    pub ugv: Vec<Vec<f32>>,
     /// Mean reward over agents.
     pub global: Vec<f32>,
     /// Episode-end flags.
@@ -218,7 +218,7 @@ impl Rollout {
             reward: vec![Vec::new(); k],
             nei: vec![Vec::new(); k],
             uav: vec![Vec::new(); k],
-            car: vec![Vec::new(); k],
+            ugv: vec![Vec::new(); k],
             global: Vec::new(),
             dones: Vec::new(),
         }
@@ -240,7 +240,7 @@ impl Rollout {
             &mut self.reward,
             &mut self.nei,
             &mut self.uav,
-            &mut self.car,
+            &mut self.ugv,
         ] {
             v.iter_mut().for_each(Vec::clear);
         }
@@ -298,7 +298,7 @@ impl VecEnv {
     ///
     /// # Errors
     /// A [`StepError`] from an environment.
-    pub fn step(&mut self, agents: &[Agent], buf: &mut Rollout) -> Result<bool, StepError> {
+    pub fn step(&mut self, agents: &[Learner], buf: &mut Rollout) -> Result<bool, StepError> {
         let ys = actor_outputs(agents, &self.envs);
         let n_e = self.envs.len();
         let sc = *self.envs[0].scenario();
@@ -345,7 +345,7 @@ impl VecEnv {
                 let aux = env.aux_rewards();
                 buf.nei[k].push(aux.nei[k] as f32);
                 buf.uav[k].push(aux.uav[k] as f32);
-                buf.car[k].push(aux.car[k] as f32);
+                buf.ugv[k].push(aux.ugv[k] as f32);
                 if k < sc.num_uav {
                     buf.act_u[k].extend_from_slice(&a.act_u[2 * k..2 * k + 2]);
                 } else {

@@ -29,7 +29,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::agent::{
-    id_width, kind_of, mix_seed, push_one_hot, Agent, AgentKind, AgentStats, UpdateInputs,
+    id_width, kind_of, mix_seed, push_one_hot, AgentKind, AgentStats, Learner, UpdateInputs,
 };
 use super::checkpoint::{self, CheckpointError, EnvProgress, TrainState, CHECKPOINT_FILE};
 use super::config::{ConfigError, Coop, TrainConfig};
@@ -155,7 +155,7 @@ pub struct Trainer {
     /// Configuration.
     pub cfg: TrainConfig,
     /// Learners, counters, coefficients.
-    pub agents: Vec<Agent>,
+    pub agents: Vec<Learner>,
     /// EOI classifier.
     pub eoi: Option<Eoi>,
     venv: VecEnv,
@@ -199,7 +199,7 @@ impl Trainer {
             )));
         }
         let d = template.obs_dim();
-        let mut agents: Vec<Agent> = Vec::new();
+        let mut agents: Vec<Learner> = Vec::new();
         for k in 0..sc.num_agents() {
             let (kind, index) = kind_of(&sc, k);
             if cfg.share_params && index > 0 {
@@ -210,7 +210,7 @@ impl Trainer {
                 continue;
             }
             let width = d + id_width(&cfg, &sc, kind);
-            agents.push(Agent::new(&cfg, k, kind, width, sc.ugv_actions)?);
+            agents.push(Learner::new(&cfg, k, kind, width, sc.ugv_actions)?);
         }
         let eoi = cfg.algo.eoi().then(|| {
             Eoi::new(
@@ -791,7 +791,7 @@ impl GroupBatch {
 fn shared_update(
     cfg: &TrainConfig,
     buf: &Rollout,
-    agents: &mut [Agent],
+    agents: &mut [Learner],
     rng: &mut ChaCha8Rng,
     pool: &rayon::ThreadPool,
     streams: &[Vec<Vec<f32>>],
@@ -831,11 +831,11 @@ fn shared_update(
         }
         batches.push(g);
     }
-    let leads: Vec<Agent> = batches
+    let leads: Vec<Learner> = batches
         .iter()
         .map(|g| agents[g.members[0]].clone())
         .collect();
-    let results: Vec<Result<(Agent, AgentStats), LearnError>> = pool.install(|| {
+    let results: Vec<Result<(Learner, AgentStats), LearnError>> = pool.install(|| {
         batches
             .par_iter()
             .zip(leads)
@@ -918,7 +918,7 @@ pub fn reward_streams(
                 Coop::Hcopo => vec![
                     own,
                     buf.uav[k].clone(),
-                    buf.car[k].clone(),
+                    buf.ugv[k].clone(),
                     buf.global.clone(),
                 ],
             }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use super::snapshot::{self, Which};
 use super::{template_env, RunError};
-use crate::learn::agent::{id_width, Agent, AgentKind};
+use crate::learn::agent::{id_width, AgentKind, Learner};
 use crate::learn::checkpoint::{self, CHECKPOINT_FILE};
 use crate::learn::config::TrainConfig;
 use crate::sim::Env;
@@ -26,7 +26,7 @@ pub struct TrainedRun {
     pub env: Env,
     /// One agent per vehicle. Only `kind` and `actor` are meaningful when loaded from a
     /// policy file: critics and optimisers are freshly initialised and unused.
-    pub agents: Vec<Agent>,
+    pub agents: Vec<Learner>,
 }
 
 /// Loads the actors `which` of the run in `dir` and checks them against its scenario.
@@ -56,7 +56,7 @@ pub fn load(dir: &Path, which: Which) -> Result<TrainedRun, RunError> {
             let mut agents = Vec::with_capacity(snap.actors.len());
             for (k, a) in snap.actors.into_iter().enumerate() {
                 let width = env.obs_dim() + id_width(&cfg, sc, a.kind);
-                let mut agent = Agent::new(&cfg, k, a.kind, width, sc.ugv_actions)?;
+                let mut agent = Learner::new(&cfg, k, a.kind, width, sc.ugv_actions)?;
                 if agent.actor.num_params() != a.actor.num_params() {
                     return Err(RunError::Mismatch(format!(
                         "{}: actor {k} has {} parameters, the configuration gives {}",

@@ -117,12 +117,21 @@ pub fn template_env(cfg: &TrainConfig) -> Result<Env, RunError> {
 /// # Errors
 /// [`RunError::Io`] naming the path.
 pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), RunError> {
+    write_run_config(dir, &cfg.to_toml())
+}
+
+/// Creates (if needed) a run directory and writes `config.toml` with the given text: the one
+/// writer of run configurations, for the learners ([`prepare_run_dir`]) and e-Divert.
+///
+/// # Errors
+/// [`RunError::Io`] naming the path.
+pub fn write_run_config(dir: &Path, toml: &str) -> Result<(), RunError> {
     std::fs::create_dir_all(dir).map_err(|source| RunError::Io {
         path: dir.to_path_buf(),
         source,
     })?;
     let p = dir.join(CONFIG_FILE);
-    std::fs::write(&p, cfg.to_toml()).map_err(|source| RunError::Io { path: p, source })
+    std::fs::write(&p, toml).map_err(|source| RunError::Io { path: p, source })
 }
 
 /// Drops the lines of `log.jsonl` written after the checkpoint a run resumes from (updates

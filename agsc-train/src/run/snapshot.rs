@@ -16,7 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::learn::agent::{Agent, AgentKind};
+use crate::learn::agent::{AgentKind, Learner};
 use crate::learn::checkpoint::{self, CheckpointError, CHECKPOINT_FILE};
 use crate::learn::config::TrainConfig;
 use crate::learn::lcf::LcfKind;
@@ -86,7 +86,7 @@ pub struct Snapshot {
 impl Snapshot {
     /// The actors of `agents` at the given counters.
     pub fn of(
-        agents: &[Agent],
+        agents: &[Learner],
         total_steps: u64,
         updates: u64,
         rounds: u64,

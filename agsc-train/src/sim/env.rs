@@ -148,7 +148,7 @@ pub struct AuxRewards {
     /// Mean reward of UAV-type neighbours (own reward if none).
     pub uav: Vec<f64>,
     /// Mean reward of UGV-type neighbours (own reward if none).
-    pub car: Vec<f64>,
+    pub ugv: Vec<f64>,
     /// Mean reward of all agents.
     pub global: f64,
 }
@@ -236,7 +236,7 @@ impl Env {
             aux: AuxRewards {
                 nei: vec![0.0; k],
                 uav: vec![0.0; k],
-                car: vec![0.0; k],
+                ugv: vec![0.0; k],
                 global: 0.0,
             },
             nei: vec![false; k * k],
@@ -914,7 +914,7 @@ impl Env {
         let global = self.rewards.iter().sum::<f64>() / k_n as f64;
         self.aux.global = global;
         for k in 0..k_n {
-            let (mut all, mut na, mut uavs, mut nu_, mut cars, mut nc) =
+            let (mut all, mut na, mut uavs, mut nu_, mut ugvs, mut nc) =
                 (0.0, 0usize, 0.0, 0usize, 0.0, 0usize);
             for m in 0..k_n {
                 if self.nei[k * k_n + m] {
@@ -925,7 +925,7 @@ impl Env {
                         uavs += r;
                         nu_ += 1;
                     } else {
-                        cars += r;
+                        ugvs += r;
                         nc += 1;
                     }
                 }
@@ -933,7 +933,7 @@ impl Env {
             let own = self.rewards[k];
             self.aux.nei[k] = if na > 0 { all / na as f64 } else { own };
             self.aux.uav[k] = if nu_ > 0 { uavs / nu_ as f64 } else { own };
-            self.aux.car[k] = if nc > 0 { cars / nc as f64 } else { own };
+            self.aux.ugv[k] = if nc > 0 { ugvs / nc as f64 } else { own };
             if na > 0 {
                 self.nei_steps[k] += 1;
             }

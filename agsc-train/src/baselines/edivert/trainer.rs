@@ -85,6 +85,12 @@ pub enum EDivertError {
     /// A file does not fit the scenario or the configuration.
     #[error("{0}")]
     Mismatch(String),
+    /// The run directory could not be written.
+    #[error(transparent)]
+    Run(#[from] crate::run::RunError),
+    /// Another process trains in the same run directory.
+    #[error(transparent)]
+    Lock(#[from] crate::run::LockError),
 }
 
 /// One agent's networks and optimisers.
@@ -1294,12 +1300,7 @@ fn update_agent(
 /// # Errors
 /// [`EDivertError::Io`] naming the path.
 pub fn prepare_run_dir(dir: &Path, cfg: &EDivertConfig) -> Result<(), EDivertError> {
-    std::fs::create_dir_all(dir).map_err(|source| EDivertError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let p = dir.join("config.toml");
-    std::fs::write(&p, cfg.to_toml()).map_err(|source| EDivertError::Io { path: p, source })
+    Ok(crate::run::write_run_config(dir, &cfg.to_toml())?)
 }
 
 /// Drops the log lines written after the checkpoint a run resumes from (iteration greater
@@ -1357,6 +1358,8 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, EDivertError> {
         )))
     };
     if let Some(dir) = &req.resume {
+        // Held until the run returns, as for the learners: two trainers never share a run.
+        let _lock = crate::run::RunLock::acquire(dir)?;
         let (mut cfg, state) = read_checkpoint(&dir.join(CHECKPOINT_FILE))?;
         if req.campus.as_ref().is_some_and(|c| *c != cfg.campus) {
             return Err(clash("campus", dir));
@@ -1402,6 +1405,12 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, EDivertError> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/e-divert-{}-s{}", cfg.campus, cfg.seed)));
+    std::fs::create_dir_all(&dir).map_err(|source| EDivertError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    // Taken before the directory is inspected, held until the run returns.
+    let _lock = crate::run::RunLock::acquire(&dir)?;
     if dir.join(CHECKPOINT_FILE).exists() {
         return Err(EDivertError::Config(EDivertConfigError::Invalid(format!(
             "{} already holds a run; use --resume {} or another --out",
