@@ -136,7 +136,7 @@ pub(crate) fn train(a: TrainArgs) -> Result<()> {
 /// `agsc eval`: a trained run ([`eval_run`]) or, with `--algo`, a baseline
 /// ([`eval_baseline`]).
 pub(crate) fn eval(a: EvalArgs) -> Result<()> {
-    if a.sample_seed.is_some() && a.runtime == eval::Runtime::Trainer {
+    if a.sample_seed.is_some() && a.runtime == Runtime::Trainer {
         anyhow::bail!("--sample-seed needs --runtime f32 or int8 (the onboard sampler)");
     }
     match (&a.run, a.algo) {
@@ -158,7 +158,7 @@ fn eval_baseline(algo: AlgoOpt, a: EvalArgs) -> Result<()> {
             algo.algo()?.name()
         );
     };
-    if a.runtime != eval::Runtime::Trainer {
+    if a.runtime != Runtime::Trainer {
         anyhow::bail!("--runtime applies to trained runs, not to --algo");
     }
     let campus = match a.campus.context("--algo needs --campus")? {
@@ -191,7 +191,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
     let save_actions = a.save_actions.as_deref();
     let edivert = edivert::trainer::is_run_dir(run)?;
     let r = match a.runtime {
-        eval::Runtime::Trainer if edivert => {
+        Runtime::Trainer if edivert => {
             if !a.scenario.is_empty() {
                 anyhow::bail!(
                     "{}: scenario flags are not supported for e-Divert runs; an e-Divert \
@@ -206,7 +206,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
              blobs do not support; use --runtime trainer",
             run.display()
         ),
-        eval::Runtime::Trainer => {
+        Runtime::Trainer => {
             eval::eval_run_dir_with(run, a.policy, a.episodes, save_actions, &a.scenario)?
         }
         onboard => {
@@ -215,7 +215,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
                     "scenario overrides need --runtime trainer (the blobs fly the run's scenario)"
                 );
             }
-            let precision = if onboard == eval::Runtime::F32 {
+            let precision = if onboard == Runtime::F32 {
                 Precision::F32
             } else {
                 Precision::Int8
@@ -498,4 +498,18 @@ pub(crate) fn bench_env(a: BenchEnvArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Which implementation flies the actors in `agsc eval`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Runtime {
+    /// The trainer's networks (its fused MLP); stochastic episodes drawn on the trainer's
+    /// evaluation streams (ChaCha8, one per episode) with the shared samplers.
+    Trainer,
+    /// The onboard runtime (`agsc-infer`) on f32 policy blobs, as `agsc export --format f32`;
+    /// stochastic episodes drawn by the onboard sampler with seeds 0, 1, … (what the vehicles
+    /// fly with `--sample-seed`).
+    F32,
+    /// The onboard runtime on int8 policy blobs, as `agsc export --format int8`.
+    Int8,
 }

@@ -14,7 +14,6 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use agsc_core::{Campus, Profile};
 use agsc_train::learn::config::Algo;
-use agsc_train::learn::eval;
 use agsc_train::run::Which;
 use agsc_train::scenario::{load_env_with, ScenarioOverrides};
 
@@ -152,8 +151,8 @@ struct EvalArgs {
     /// Who flies the episodes: the trainer's networks, or the onboard runtime on the f32 /
     /// int8 blobs `agsc export` writes — then stochastic episode s is drawn by the onboard
     /// sampler with seed s, as `agsc fly --sample-seed s` and the firmware draw.
-    #[arg(long, value_enum, default_value_t = eval::Runtime::Trainer)]
-    runtime: eval::Runtime,
+    #[arg(long, value_enum, default_value_t = commands::Runtime::Trainer)]
+    runtime: commands::Runtime,
     /// Stochastic episodes.
     #[arg(long, default_value_t = 10)]
     episodes: usize,

@@ -184,19 +184,6 @@ pub fn eval_run_with(
     Ok(report)
 }
 
-/// Which implementation flies the actors in `agsc eval`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Runtime {
-    /// The trainer's networks; stochastic episodes drawn with the trainer's samplers.
-    Trainer,
-    /// The onboard runtime (`agsc-infer`) on f32 policy blobs, as `agsc export --format f32`;
-    /// stochastic episodes drawn by the onboard sampler with seeds 0, 1, … (what the vehicles
-    /// fly with `--sample-seed`).
-    F32,
-    /// The onboard runtime on int8 policy blobs, as `agsc export --format int8`.
-    Int8,
-}
-
 /// Mean and unbiased standard deviation (`None` for fewer than 1 / 2 values).
 pub(crate) fn mean_std(xs: &[f64]) -> (Option<f64>, Option<f64>) {
     let n = xs.len();
