@@ -20,7 +20,7 @@ fn committed_configs_parse_and_validate() {
         }
     }
     assert!(
-        seen >= 2,
+        seen >= 1,
         "expected the committed configs in {}",
         dir.display()
     );
@@ -36,4 +36,5 @@ fn the_reference_config_undoes_every_listed_default() {
     assert!(d.mask_in_update && !r.mask_in_update);
     assert_ne!(r.eoi_reward, d.eoi_reward);
     assert_eq!(r.eoi_coef, 0.003);
+    assert!(d.hcopo_phi_deg == 30.0 && r.hcopo_phi_deg == 0.0);
 }

@@ -58,14 +58,14 @@ const GOLDEN: [(Campus, Algo, u64, u64); 3] = [
     (
         Campus::Purdue,
         Algo::HiMadrl,
-        0x1e6e_5c57_2afd_e507,
-        0x1603_1647_7d4d_565a,
+        0x9450_82a6_7e19_c40a,
+        0x6609_ea65_8977_70db,
     ),
     (
         Campus::Ncsu,
         Algo::HiMadrl,
-        0xd361_66a7_a050_555d,
-        0xa624_97da_21b2_e826,
+        0xb7c6_6b6a_0b2c_fffe,
+        0xb6d5_0889_53ee_f615,
     ),
     (
         Campus::Purdue,

@@ -27,6 +27,7 @@
 //! name = "hi-madrl"            # label in tables and directory names
 //! algo = "hi-madrl"            # a trainer preset, a baseline or e-divert (resolve_method)
 //! config = { hcopo_phi_deg = 30.0 }   # optional, on top of [config]
+//! seeds = [0, 1, 2, 3, 4]      # optional: this method's seeds instead of the study's
 //! ```
 //! `algo = "random"` and `"shortest-path"` are the baselines: their jobs evaluate E + 1
 //! episodes / GA seeds (no training; the method's `config` holds the GA parameters, the
@@ -151,6 +152,17 @@ pub struct MethodSpec {
     /// Training-configuration keys on top of the study's `[config]`.
     #[serde(default)]
     pub config: toml::Table,
+    /// This method's seeds instead of the study's (e.g. 5 for the main method and 3 for a
+    /// baseline whose seeds barely differ). Default: the study's `seeds`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seeds: Option<Vec<u64>>,
+}
+
+impl MethodSpec {
+    /// The seeds this method runs: its own, or the study's.
+    pub fn seeds<'a>(&'a self, study: &'a StudyFile) -> &'a [u64] {
+        self.seeds.as_deref().unwrap_or(&study.seeds)
+    }
 }
 
 /// What a method name resolves to.
@@ -484,14 +496,13 @@ fn baseline_job(
 pub fn plan(study: StudyFile) -> Result<Plan, StudyError> {
     check_study(&study)?;
     let points = scenario_points(&study)?;
-    let per_method = study.campuses.len() * points.len() * study.seeds.len();
-    let mut jobs = Vec::with_capacity(per_method * study.methods.len());
+    let mut jobs = Vec::new();
     for m in &study.methods {
         let kind = resolve_method(&m.algo)?;
         for campus in &study.campuses {
             let campus = campus.to_ascii_lowercase();
             for (value, overrides) in &points {
-                for &seed in &study.seeds {
+                for &seed in m.seeds(&study) {
                     let (mut config, mut baseline, mut edivert) = (None, None, None);
                     match kind {
                         MethodKind::Train(a) => {
@@ -552,6 +563,12 @@ fn check_study(study: &StudyFile) -> Result<(), StudyError> {
     let mut seen = std::collections::BTreeSet::new();
     for m in &study.methods {
         safe_name("method name", &m.name)?;
+        if m.seeds.as_ref().is_some_and(|s| s.is_empty()) {
+            return Err(StudyError::Invalid(format!(
+                "method \"{}\": `seeds` is empty (leave it out to use the study's)",
+                m.name
+            )));
+        }
         if !seen.insert(m.name.clone()) {
             return Err(StudyError::Invalid(format!(
                 "method name \"{}\" appears twice",
@@ -1262,12 +1279,13 @@ pub enum JobOrder {
 pub fn job_order(study: &StudyFile, jobs: &[Job], order: JobOrder) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..jobs.len()).collect();
     if order == JobOrder::Seed {
+        // The study's seeds in their order, then any seed only a method names, by value.
         let rank = |s: u64| {
             study
                 .seeds
                 .iter()
                 .position(|&x| x == s)
-                .unwrap_or(usize::MAX)
+                .map_or((1, s), |p| (0, p as u64))
         };
         // Stable: within a seed, the plan's order.
         idx.sort_by_key(|&i| rank(jobs[i].seed));
@@ -1725,7 +1743,7 @@ algo = "ippo"
 [[method]]
 name = "b"
 algo = "hi-madrl"
-config = { hcopo_phi_deg = 30.0 }
+config = { hcopo_phi_deg = 10.0 }
 [[method]]
 name = "rnd"
 algo = "random"
@@ -1755,11 +1773,11 @@ algo = "e-divert"
             (j.index, j.method.as_str(), j.campus.as_str(), j.seed),
             (5, "b", "purdue", 1)
         );
-        assert_eq!(j.config.as_ref().unwrap().hcopo_phi_deg, 30.0);
+        assert_eq!(j.config.as_ref().unwrap().hcopo_phi_deg, 10.0);
         assert_eq!(j.config.as_ref().unwrap().envs, 4);
         assert_eq!(j.config.as_ref().unwrap().steps, 2048);
         assert_eq!(j.run_dir, "runs/b/purdue/default/s1");
-        assert_eq!(p.jobs[0].config.as_ref().unwrap().hcopo_phi_deg, 0.0);
+        assert_eq!(p.jobs[0].config.as_ref().unwrap().hcopo_phi_deg, 30.0);
         // The job list round-trips.
         let text = jobs_jsonl(&p.jobs);
         let back: Vec<Job> = text
@@ -1889,5 +1907,31 @@ algo = "e-divert"
         let bad = BASE.replace("seeds = [0, 1]", "seeds = [0, 1000000000000000000]");
         let e = plan(study(&bad)).unwrap_err().to_string();
         assert!(e.contains("1000000000000000000"), "{e}");
+        let bad = BASE.replace("name = \"a\"\n", "name = \"a\"\nseeds = []\n");
+        let e = plan(study(&bad)).unwrap_err().to_string();
+        assert!(e.contains("\"a\"") && e.contains("seeds"), "{e}");
+    }
+
+    #[test]
+    fn a_method_may_run_its_own_seeds() {
+        let text = BASE.replace("name = \"b\"\n", "name = \"b\"\nseeds = [0, 1, 7]\n");
+        let p = plan(study(&text)).unwrap();
+        assert_eq!(p.jobs.len(), 4 * 2 * 2 + 2);
+        let b: Vec<(String, u64)> = p
+            .jobs
+            .iter()
+            .filter(|j| j.method == "b")
+            .map(|j| (j.campus.clone(), j.seed))
+            .collect();
+        let want: Vec<(String, u64)> = ["purdue", "ncsu"]
+            .iter()
+            .flat_map(|c| [0, 1, 7].map(|s| (c.to_string(), s)))
+            .collect();
+        assert_eq!(b, want);
+        // Seed-major: seed 7, which only "b" has, comes after every study seed.
+        let o = job_order(&p.study, &p.jobs, JobOrder::Seed);
+        let seeds: Vec<u64> = o.iter().map(|&i| p.jobs[i].seed).collect();
+        assert_eq!(seeds[seeds.len() - 2..], [7, 7]);
+        assert!(seeds[..seeds.len() - 2].windows(2).all(|w| w[0] <= w[1]));
     }
 }

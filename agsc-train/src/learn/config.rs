@@ -201,7 +201,9 @@ pub struct TrainConfig {
     /// LCF Adam learning rate (`svo_lr`). Default 1e-4.
     pub lcf_lr: f64,
     /// Initial h-CoPO φ in degrees: 0 or 90 (the reference's lookup, φ ≈ 0.03° / 89.97°) or any
-    /// angle in (0, 90) (exact inverse of the mapping). Default 0.
+    /// angle in (0, 90) (exact inverse of the mapping). Default 30: from the reference's 0 the
+    /// LCF meta-gradient never moves φ (sin φ ≈ 5e-4, so the neighbours' advantages never enter
+    /// the actor's) and h-CoPO is inert (docs/algorithms.md §15, `RESULTS.md`).
     pub hcopo_phi_deg: f64,
     /// Initial h-CoPO θ (χ) in degrees: 45, 135, 315 (the reference's lookup) or any angle in
     /// (0, 360). Default 45.
@@ -279,7 +281,7 @@ impl Default for TrainConfig {
             eoi_lr: 2e-4,
             w_epochs: 5,
             lcf_lr: 1e-4,
-            hcopo_phi_deg: 0.0,
+            hcopo_phi_deg: 30.0,
             hcopo_theta_deg: 45.0,
             hcopo_sqrt2_scale: true,
             lcf_frozen: false,
