@@ -349,7 +349,7 @@ pub mod cli {
             "projected compute: {:.2} min = {:.2} h sequential on one machine like the one `agsc bench train` measured{}",
             pr.minutes,
             pr.minutes / 60.0,
-            if tps.is_empty() { " (built-in BENCHMARKS-train.md figures; --tps replaces them)" } else { "" }
+            if tps.is_empty() { " (built-in figures of BENCHMARKS-train.md, idle 2-core AVX2 machine; --tps replaces them)" } else { "" }
         );
         Ok(())
     }

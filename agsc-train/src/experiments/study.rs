@@ -658,20 +658,29 @@ pub fn load(dir: &Path) -> Result<(StudyFile, Vec<Job>), StudyError> {
 }
 
 /// Throughput of `agsc bench train` per algorithm and campus (transitions/s, rollout + update,
-/// 2 UAVs + 2 UGVs, width 150, E = 32): the measurements of `BENCHMARKS-train.md` on the 2-core
-/// development machine. `plan --tps ALGO=X` replaces them.
+/// 2 UAVs + 2 UGVs, width 150, E = 32) with the CPU-independent kernels on the idle 2-core
+/// AVX2 machine (AMD EPYC, `BENCHMARKS-train.md`: hi-madrl 807, ippo 2,162 on Purdue; every
+/// preset with extra critics or the EOI classifier is counted at hi-madrl's rate). NCSU is
+/// scaled by the NCSU / Purdue ratio measured for hi-madrl (1,391 / 1,668). An AVX-512 machine
+/// is faster; `plan --tps ALGO=X` replaces these figures.
 pub fn default_tps(algo: Algo, campus: &str) -> f64 {
     let purdue = match algo {
-        Algo::Ippo | Algo::Mappo => 3817.0,
-        _ => 1668.0,
+        Algo::Ippo | Algo::Mappo => IPPO_TPS,
+        _ => HI_MADRL_TPS,
     };
-    // NCSU measured 1391 against 1668 for hi-madrl (more road-grid candidates and PoI work).
     if campus == "ncsu" {
-        purdue * 1391.0 / 1668.0
+        purdue * NCSU_OVER_PURDUE
     } else {
         purdue
     }
 }
+
+/// `agsc bench train --algo hi-madrl` on Purdue, AVX2 machine (see [`default_tps`]).
+pub const HI_MADRL_TPS: f64 = 807.0;
+/// `agsc bench train --algo ippo` on Purdue, AVX2 machine (see [`default_tps`]).
+pub const IPPO_TPS: f64 = 2162.0;
+/// NCSU's throughput relative to Purdue's (more road-grid candidates and PoI work).
+pub const NCSU_OVER_PURDUE: f64 = 1391.0 / 1668.0;
 
 /// e-Divert's `agsc bench train --algo e-divert` throughput (transitions/s, 5 workers, 2
 /// threads) on the idle 2-core AMD EPYC development machine (docs/baselines.md).
@@ -1855,9 +1864,9 @@ algo = "e-divert"
         assert!((pr.per_method["ed"] - 4.0 * 2048.0 / EDIVERT_TPS / 60.0).abs() < 1e-12);
         // Random: 0.01 s per episode, 51 episodes, 4 jobs.
         assert!((pr.per_method["rnd"] - 4.0 * 51.0 * 0.01 / 60.0).abs() < 1e-12);
-        // ippo purdue: 2048 / 3817 s for each of 2 seeds.
-        let ippo_purdue = 2.0 * 2048.0 / 3817.0 / 60.0;
-        let ippo_ncsu = 2.0 * 2048.0 / (3817.0 * 1391.0 / 1668.0) / 60.0;
+        // ippo purdue: 2048 / 2162 s for each of 2 seeds.
+        let ippo_purdue = 2.0 * 2048.0 / 2162.0 / 60.0;
+        let ippo_ncsu = 2.0 * 2048.0 / (2162.0 * 1391.0 / 1668.0) / 60.0;
         assert!((pr.per_method["a"] - ippo_purdue - ippo_ncsu).abs() < 1e-12);
         let mut fast = BTreeMap::new();
         fast.insert("ippo".to_string(), 2048.0);
