@@ -333,7 +333,18 @@ pub fn matmul(
                     r: View<'_>,
                     pack: &mut Vec<f32>,
                 ) {
-                    oriented::<8, 32, _>(m, n, k, d, acc, l, r, pack, x86::micro_avx512)
+                    oriented::<8, 32, _, _>(
+                        m,
+                        n,
+                        k,
+                        d,
+                        acc,
+                        l,
+                        r,
+                        pack,
+                        x86::micro_avx512,
+                        x86::pack_t_avx2,
+                    )
                 }
                 // SAFETY: the active set is only ever a supported one (`force`).
                 #[allow(unsafe_code)]
@@ -355,7 +366,18 @@ pub fn matmul(
                     r: View<'_>,
                     pack: &mut Vec<f32>,
                 ) {
-                    oriented::<6, 16, _>(m, n, k, d, acc, l, r, pack, x86::micro_avx2)
+                    oriented::<6, 16, _, _>(
+                        m,
+                        n,
+                        k,
+                        d,
+                        acc,
+                        l,
+                        r,
+                        pack,
+                        x86::micro_avx2,
+                        x86::pack_t_avx2,
+                    )
                 }
                 // SAFETY: the active set is only ever a supported one (`force`).
                 #[allow(unsafe_code)]
@@ -363,7 +385,7 @@ pub fn matmul(
                     f(m, n, k, d, accumulate, lhs, rhs, pack)
                 }
             }
-            _ => oriented::<4, 8, _>(
+            _ => oriented::<4, 8, _, _>(
                 m,
                 n,
                 k,
@@ -373,6 +395,7 @@ pub fn matmul(
                 rhs,
                 pack,
                 micro_portable::<4, 8>,
+                pack_t_portable,
             ),
         }
     });
@@ -408,12 +431,45 @@ fn padded(m: usize, n: usize, mr: usize, nr: usize) -> usize {
     m.div_ceil(mr) * mr * n.div_ceil(nr) * nr
 }
 
+/// Estimated work of an `m × n × k` product in one orientation, in lane-FMAs: the padded
+/// lanes the micro-kernels compute, plus the transposing pack of a column-major right
+/// operand and the element-wise copies of a strided (`d_cs ≠ 1`) destination.
+fn cost<const MR: usize, const NR: usize>(
+    m: usize,
+    n: usize,
+    k: usize,
+    d_cs: usize,
+    accumulate: bool,
+    rhs: View<'_>,
+) -> usize {
+    let mut c = padded(m, n, MR, NR) * k;
+    if rhs.rs == 1 && rhs.cs != 1 {
+        c += PACK_T_COST * k * n;
+    }
+    if d_cs != 1 {
+        c += SCATTER_COST * m * n * (1 + usize::from(accumulate));
+    }
+    c
+}
+
+/// Lane-FMAs one element of the vectorised transposing pack costs (an AVX2 core does 16
+/// lane-FMAs per cycle; an 8 × 8 block of the pack takes ≈ 8 + 24 + 8 instructions).
+const PACK_T_COST: usize = 3;
+/// Lane-FMAs one element copied to or from a strided destination tile costs (a scalar load
+/// and store with index arithmetic, ≈ 2 cycles). Measured on the AMD EPYC AVX2 machine,
+/// `64 × 150 × 150` products: 16 still ran the `dZ·Wᵀ` product transposed (39.6 µs), 32
+/// runs it in place with `Wᵀ` packed (37.3 µs).
+const SCATTER_COST: usize = 32;
+
 /// Runs the product as given or transposed (`Cᵀ = Bᵀ·Aᵀ` has the same chains, since
-/// `fma(a, b, c) = fma(b, a, c)`), whichever wastes fewer padded lanes — a `64 × 1` critic
-/// head runs as `1 × 64`.
+/// `fma(a, b, c) = fma(b, a, c)`), whichever [`cost`]s less: fewer padded lanes — a `64 × 1`
+/// critic head runs as `1 × 64` — unless that orientation has to transpose-pack its right
+/// operand and copy every destination element one by one (a `64 × 150` hidden layer runs
+/// as given: 6.7 % more padded lanes, but its weights are read in place and the tiles
+/// stored in place).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn oriented<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
+fn oriented<const MR: usize, const NR: usize, M, P>(
     m: usize,
     n: usize,
     k: usize,
@@ -423,16 +479,49 @@ fn oriented<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
     rhs: View<'_>,
     pack: &mut Vec<f32>,
     micro: M,
-) {
-    if padded(n, m, MR, NR) < padded(m, n, MR, NR) {
+    pack_t: P,
+) where
+    M: Copy + Fn(usize, &Tile<MR>),
+    P: Copy + Fn(&[f32], usize, usize, usize, &mut [f32], usize),
+{
+    if cost::<MR, NR>(n, m, k, d.rs, accumulate, lhs.t())
+        < cost::<MR, NR>(m, n, k, d.cs, accumulate, rhs)
+    {
         let d = Dst {
             data: d.data,
             rs: d.cs,
             cs: d.rs,
         };
-        tiled::<MR, NR, M>(n, m, k, d, accumulate, rhs.t(), lhs.t(), pack, micro)
+        tiled::<MR, NR, M, P>(
+            n,
+            m,
+            k,
+            d,
+            accumulate,
+            rhs.t(),
+            lhs.t(),
+            pack,
+            micro,
+            pack_t,
+        )
     } else {
-        tiled::<MR, NR, M>(m, n, k, d, accumulate, lhs, rhs, pack, micro)
+        tiled::<MR, NR, M, P>(m, n, k, d, accumulate, lhs, rhs, pack, micro, pack_t)
+    }
+}
+
+/// The transposing pack of a column-major panel: `dst[p·nr + c] ← src[c·cs + p]` for
+/// `c < cols`, `p < k` (column `c` of the panel is contiguous at `src[c·cs..]`), one scalar
+/// load and store per element. Packing moves values and computes nothing, so a vectorised
+/// packer gives the same bits.
+///
+/// Panics if a column or row reaches outside `src` or `dst`.
+#[inline(always)]
+fn pack_t_portable(src: &[f32], cs: usize, cols: usize, k: usize, dst: &mut [f32], nr: usize) {
+    for c in 0..cols {
+        let col = &src[c * cs..c * cs + k];
+        for (v, &x) in dst[c..].iter_mut().step_by(nr).zip(col) {
+            *v = x;
+        }
     }
 }
 
@@ -442,7 +531,7 @@ fn oriented<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
 /// place when the destination tile is full and contiguous, else through a local copy.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn tiled<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
+fn tiled<const MR: usize, const NR: usize, M, P>(
     m: usize,
     n: usize,
     k: usize,
@@ -452,7 +541,11 @@ fn tiled<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
     rhs: View<'_>,
     pack: &mut Vec<f32>,
     micro: M,
-) {
+    pack_t: P,
+) where
+    M: Copy + Fn(usize, &Tile<MR>),
+    P: Copy + Fn(&[f32], usize, usize, usize, &mut [f32], usize),
+{
     let panels = n.div_ceil(NR);
     let tiles = m.div_ceil(MR);
     let a0 = lhs.data.as_ptr();
@@ -462,15 +555,21 @@ fn tiled<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
             // In bounds: columns q·NR .. q·NR + NR ≤ n of rows 0..k (extent checked).
             (rhs.data[q * NR..].as_ptr(), rhs.rs)
         } else {
-            pack.clear();
+            // Every (p, c < cols) is written below; the padding columns must be zeros.
             pack.resize(k * NR, 0.0);
-            if rhs.rs <= rhs.cs {
-                // Column-major source (a transposed operand): read each column contiguously.
-                for c in 0..cols {
-                    let col = &rhs.data[(q * NR + c) * rhs.cs..];
-                    for (p, v) in pack.iter_mut().skip(c).step_by(NR).enumerate() {
-                        *v = col[p * rhs.rs];
-                    }
+            if cols < NR {
+                for row in pack.chunks_exact_mut(NR) {
+                    row[cols..].fill(0.0);
+                }
+            }
+            if rhs.rs == 1 {
+                // Column-major source (a transposed operand): the transposing pack.
+                pack_t(&rhs.data[q * NR * rhs.cs..], rhs.cs, cols, k, pack, NR);
+            } else if rhs.cs == 1 {
+                // Row-major source, the last (narrow) panel: contiguous row pieces.
+                for (p, row) in pack.chunks_exact_mut(NR).enumerate() {
+                    let at = p * rhs.rs + q * NR;
+                    row[..cols].copy_from_slice(&rhs.data[at..at + cols]);
                 }
             } else {
                 for (p, row) in pack.chunks_exact_mut(NR).enumerate() {
@@ -501,10 +600,15 @@ fn tiled<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
                 micro(k, &tile);
             } else {
                 let mut buf = [[0.0f32; NR]; MR];
+                let at = |r: usize, c: usize| (t * MR + r) * d.rs + (q * NR + c) * d.cs;
                 if accumulate {
                     for (r, br) in buf.iter_mut().enumerate().take(rows) {
-                        for (c, v) in br.iter_mut().enumerate().take(cols) {
-                            *v = d.data[(t * MR + r) * d.rs + (q * NR + c) * d.cs];
+                        if d.cs == 1 {
+                            br[..cols].copy_from_slice(&d.data[at(r, 0)..at(r, cols)]);
+                        } else {
+                            for (c, v) in br.iter_mut().enumerate().take(cols) {
+                                *v = d.data[at(r, c)];
+                            }
                         }
                     }
                 }
@@ -519,8 +623,12 @@ fn tiled<const MR: usize, const NR: usize, M: Copy + Fn(usize, &Tile<MR>)>(
                 };
                 micro(k, &tile);
                 for (r, br) in buf.iter().enumerate().take(rows) {
-                    for (c, &v) in br.iter().enumerate().take(cols) {
-                        d.data[(t * MR + r) * d.rs + (q * NR + c) * d.cs] = v;
+                    if d.cs == 1 {
+                        d.data[at(r, 0)..at(r, cols)].copy_from_slice(&br[..cols]);
+                    } else {
+                        for (c, &v) in br.iter().enumerate().take(cols) {
+                            d.data[at(r, c)] = v;
+                        }
                     }
                 }
             }
@@ -606,6 +714,100 @@ mod x86 {
                 _mm256_storeu_ps(c.add(8), row[1]);
             }
         }
+    }
+
+    /// [`super::pack_t_portable`] with 8 × 8 blocks transposed in registers (8 loads of 8
+    /// contiguous column values, 24 shuffles, 8 stores of 8 row values); the partial blocks at
+    /// the right and bottom edges go element by element.
+    ///
+    /// # Safety
+    /// The CPU has AVX, column `c < cols` is valid for `k` reads at `src + c·cs`, and row
+    /// `p < k` of `dst` for `cols` writes at `dst + p·nr`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn pack_t_avx2_raw(
+        src: *const f32,
+        cs: usize,
+        cols: usize,
+        k: usize,
+        dst: *mut f32,
+        nr: usize,
+    ) {
+        let (c8, k8) = (cols / 8 * 8, k / 8 * 8);
+        // SAFETY: every address is below the bounds the caller guarantees.
+        unsafe {
+            for c in (0..c8).step_by(8) {
+                let col = src.add(c * cs);
+                for p in (0..k8).step_by(8) {
+                    let r: [__m256; 8] =
+                        std::array::from_fn(|i| _mm256_loadu_ps(col.add(i * cs + p)));
+                    let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+                    let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+                    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+                    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+                    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+                    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+                    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+                    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+                    // Lane halves: element l of columns 0..4 (low) and l + 4 (high).
+                    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+                    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+                    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+                    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+                    let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+                    let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+                    let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+                    let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+                    let out = dst.add(p * nr + c);
+                    let rows = [
+                        _mm256_permute2f128_ps::<0x20>(u0, u4),
+                        _mm256_permute2f128_ps::<0x20>(u1, u5),
+                        _mm256_permute2f128_ps::<0x20>(u2, u6),
+                        _mm256_permute2f128_ps::<0x20>(u3, u7),
+                        _mm256_permute2f128_ps::<0x31>(u0, u4),
+                        _mm256_permute2f128_ps::<0x31>(u1, u5),
+                        _mm256_permute2f128_ps::<0x31>(u2, u6),
+                        _mm256_permute2f128_ps::<0x31>(u3, u7),
+                    ];
+                    for (j, v) in rows.into_iter().enumerate() {
+                        _mm256_storeu_ps(out.add(j * nr), v);
+                    }
+                }
+                for p in k8..k {
+                    for i in 0..8 {
+                        *dst.add(p * nr + c + i) = *col.add(i * cs + p);
+                    }
+                }
+            }
+            for c in c8..cols {
+                let col = src.add(c * cs);
+                for p in 0..k {
+                    *dst.add(p * nr + c) = *col.add(p);
+                }
+            }
+        }
+    }
+
+    /// Safe entry for `tiled` on the AVX2 and AVX-512 paths: [`super::pack_t_portable`]'s
+    /// contract, checked, then [`pack_t_avx2_raw`].
+    #[inline(always)]
+    pub(super) fn pack_t_avx2(
+        src: &[f32],
+        cs: usize,
+        cols: usize,
+        k: usize,
+        dst: &mut [f32],
+        nr: usize,
+    ) {
+        if cols == 0 || k == 0 {
+            return;
+        }
+        assert!(
+            (cols - 1) * cs + k <= src.len() && (k - 1) * nr + cols <= dst.len() && cols <= nr,
+            "pack_t: panel out of bounds"
+        );
+        // SAFETY: reached only from `matmul`'s AVX2 / AVX-512 branches (CPU support checked by
+        // `force`); the bounds were just checked.
+        unsafe { pack_t_avx2_raw(src.as_ptr(), cs, cols, k, dst.as_mut_ptr(), nr) }
     }
 
     /// Safe entry for `tiled` (only reachable from AVX2 code paths).
@@ -916,6 +1118,29 @@ mod tests {
             }
         }
         force(before).unwrap();
+    }
+
+    /// The vectorised transposing pack moves exactly the values of the scalar one, for
+    /// every partial block at the right and bottom edges.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn vector_pack_equals_scalar_pack() {
+        if !KernelSet::Avx2.supported() {
+            return;
+        }
+        for nr in [8, 16, 32] {
+            for cols in 1..=nr {
+                for k in [1, 7, 8, 9, 17, 64] {
+                    let cs = k + 3;
+                    let src = data(cols * cs, 8);
+                    let mut want = vec![-1.0; k * nr];
+                    let mut got = want.clone();
+                    pack_t_portable(&src, cs, cols, k, &mut want, nr);
+                    x86::pack_t_avx2(&src, cs, cols, k, &mut got, nr);
+                    assert_eq!(want, got, "nr {nr} cols {cols} k {k}");
+                }
+            }
+        }
     }
 
     /// The sparse first layer equals the dense product (which multiplies the zeros too).
