@@ -25,11 +25,11 @@
 use std::sync::Arc;
 
 use agsc_core::action::{self, Candidate, UavLimits};
-use agsc_core::channel::{self, LinkGeometry, NomaLink};
+use agsc_core::channel::{self, NomaLink};
 use agsc_core::energy;
 use agsc_core::metrics::{self, AgentTotals, MetricDims, Metrics};
 use agsc_core::obs::{self, ObsParams, PoiState, VehicleState, WorldView};
-use agsc_core::params::ScenarioError;
+use agsc_core::params::{ChannelParams, ScenarioError};
 use agsc_core::Scenario;
 
 use super::campus::{CampusData, CampusError};
@@ -185,6 +185,9 @@ pub struct Env {
     relay: Vec<usize>,
     rank_keys: Vec<f64>,
     used_j: Vec<usize>,
+    /// The G2A gains of the current UAV to the PoIs its links have used this slot, `(PoI,
+    /// gain)`: a PoI that is one subchannel's i and another's j needs one `asin` and `exp`.
+    g2a_memo: Vec<(usize, f64)>,
     #[cfg(feature = "test-support")]
     trace: Option<Vec<CollectEvent>>,
 }
@@ -250,6 +253,7 @@ impl Env {
             relay: vec![0; sc.num_uav],
             rank_keys: vec![0.0; sc.num_subchannel + 1],
             used_j: vec![usize::MAX; sc.num_subchannel],
+            g2a_memo: Vec::with_capacity(2 * sc.num_subchannel),
             #[cfg(feature = "test-support")]
             trace: None,
             sc,
@@ -767,11 +771,14 @@ impl Env {
         for u in 0..nu {
             let g = self.relay[u];
             let d_ug = channel::dist3(self.vehicle_pos(u), self.vehicle_pos(nu + g));
+            // The relay gain depends on the two positions only: once per UAV, not per subchannel.
+            let g_ug = channel::g2a_gain(&self.sc.channel, d_ug);
+            self.g2a_memo.clear();
             for z in 0..z_n {
                 let i = self.access[u * (z_n + 1) + z];
                 let j = self.ugv_poi(g, z, i);
                 self.used_j[z] = j;
-                let link = self.link(u, g, z, i, j, d_ug);
+                let link = self.link(u, g, z, i, j, g_ug);
                 let (ti, ok_i) = self.uav_event(u, i, &link);
                 if ok_i {
                     uav.add(ti);
@@ -819,20 +826,33 @@ impl Env {
     }
 
     /// The AG-NOMA link of UAV u (PoI i) relaying to UGV g (PoI j; i when g has none) on
-    /// subchannel z, `d_ug` apart.
-    fn link(&self, u: usize, g: usize, z: usize, i: usize, j: usize, d_ug: f64) -> NomaLink {
+    /// subchannel z, with the UAV–UGV gain `g_ug`: [`channel::noma_link`] of the slot's
+    /// distances, from gains computed once per slot where they repeat ([`link_from_gains`]).
+    fn link(&mut self, u: usize, g: usize, z: usize, i: usize, j: usize, g_ug: f64) -> NomaLink {
         let kg = self.sc.num_uav + g;
         let jj = if j == usize::MAX { i } else { j };
-        let geo = LinkGeometry {
-            d_iu: self.poi_dist(u, i),
-            d_ju: self.poi_dist(u, jj),
-            d_ug,
-            d_jg: self.poi_dist(kg, jj),
-            d_ig: self.poi_dist(kg, i),
-            fading_jg: self.fading(jj, g, z),
-            fading_ig: self.fading(i, g, z),
+        let ch = self.sc.channel;
+        let direct = self.sc.switches.relay_direct_term;
+        let gains = LinkGains {
+            g_iu: self.uav_poi_gain(u, i),
+            g_ju: self.uav_poi_gain(u, jj),
+            g_ug,
+            g_jg: channel::g2g_gain(&ch, self.poi_dist(kg, jj), self.fading(jj, g, z)),
+            // Only the paper's relay numerator reads the PoI i → UGV g link.
+            g_ig: direct
+                .then(|| channel::g2g_gain(&ch, self.poi_dist(kg, i), self.fading(i, g, z))),
         };
-        channel::noma_link(&self.sc.channel, &geo, self.sc.switches.relay_direct_term)
+        link_from_gains(&ch, &gains)
+    }
+
+    /// `g2a_gain(d(UAV u, PoI i))`, memoised per UAV and slot in `g2a_memo`.
+    fn uav_poi_gain(&mut self, u: usize, i: usize) -> f64 {
+        if let Some(&(_, g)) = self.g2a_memo.iter().find(|&&(p, _)| p == i) {
+            return g;
+        }
+        let g = channel::g2a_gain(&self.sc.channel, self.poi_dist(u, i));
+        self.g2a_memo.push((i, g));
+        g
     }
 
     /// UAV u's event on PoI i: the amount it would collect and whether it succeeds (applied).
@@ -941,6 +961,47 @@ impl Env {
     }
 }
 
+/// The channel gains of one subchannel assignment (the [`channel::LinkGeometry`] distances
+/// and fadings put through [`channel::g2a_gain`] / [`channel::g2g_gain`]).
+#[derive(Clone, Copy, Debug)]
+struct LinkGains {
+    /// G2A gain PoI i → UAV u.
+    g_iu: f64,
+    /// G2A gain PoI j → UAV u.
+    g_ju: f64,
+    /// G2A gain UAV u → UGV g.
+    g_ug: f64,
+    /// G2G gain PoI j → UGV g (fading included).
+    g_jg: f64,
+    /// G2G gain PoI i → UGV g, only with the paper's direct relay term.
+    g_ig: Option<f64>,
+}
+
+/// [`channel::noma_link`] from gains instead of distances: the same operations in the same
+/// order (tested bit for bit against it), so a gain computed once can serve several links.
+fn link_from_gains(ch: &ChannelParams, gains: &LinkGains) -> NomaLink {
+    let noise = ch.noise_power();
+    let p = ch.poi_power;
+    let s_iu = gains.g_iu * p;
+    let s_ju = gains.g_ju * p;
+    let s_jg = gains.g_jg * p;
+    let mut relay_signal = gains.g_ug * ch.uav_power;
+    if let Some(g_ig) = gains.g_ig {
+        relay_signal += g_ig * p;
+    }
+    let sinr_g2a = s_iu / (noise + s_ju);
+    let sinr_relay = relay_signal / (noise + s_jg);
+    let sinr_g2g = s_jg / noise;
+    NomaLink {
+        sinr_g2a,
+        sinr_relay,
+        sinr_g2g,
+        rate_g2a: channel::capacity(ch, sinr_g2a),
+        rate_relay: channel::capacity(ch, sinr_relay),
+        rate_g2g: channel::capacity(ch, sinr_g2g),
+    }
+}
+
 #[inline]
 fn splitmix64(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -968,6 +1029,67 @@ impl Throughput {
             self.sum / self.n as f64
         } else {
             0.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use agsc_core::channel::LinkGeometry;
+    use agsc_core::params::{Campus, Profile};
+
+    /// `link_from_gains` is `channel::noma_link` bit for bit, on both profiles' channels, with
+    /// and without the direct relay term and fading, from near-coincident to far geometries.
+    #[test]
+    fn link_from_gains_is_noma_link_bit_for_bit() {
+        let mut x = 0x1234_5678_9abc_def0u64;
+        let mut next = move || {
+            x = splitmix64(x);
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for profile in [Profile::Reference, Profile::Paper] {
+            for campus in [Campus::Purdue, Campus::Ncsu] {
+                let ch = Scenario::new(campus, profile).channel;
+                for n in 0..20_000 {
+                    let scale = [1.0, 30.0, 300.0, 1500.0][n % 4];
+                    let d: [f64; 5] = std::array::from_fn(|_| ch.uav_height * 0.5 + scale * next());
+                    let fade: [f64; 2] = std::array::from_fn(|_| -next().max(1e-300).ln());
+                    let faded = n % 3 != 0;
+                    let geo = LinkGeometry {
+                        d_iu: d[0],
+                        d_ju: d[1],
+                        d_ug: d[2],
+                        d_jg: d[3],
+                        d_ig: d[4],
+                        fading_jg: if faded { fade[0] } else { 1.0 },
+                        fading_ig: if faded { fade[1] } else { 1.0 },
+                    };
+                    for direct in [false, true] {
+                        let want = channel::noma_link(&ch, &geo, direct);
+                        let gains = LinkGains {
+                            g_iu: channel::g2a_gain(&ch, geo.d_iu),
+                            g_ju: channel::g2a_gain(&ch, geo.d_ju),
+                            g_ug: channel::g2a_gain(&ch, geo.d_ug),
+                            g_jg: channel::g2g_gain(&ch, geo.d_jg, geo.fading_jg),
+                            g_ig: direct.then(|| channel::g2g_gain(&ch, geo.d_ig, geo.fading_ig)),
+                        };
+                        let got = link_from_gains(&ch, &gains);
+                        let bits = |l: &NomaLink| {
+                            [
+                                l.sinr_g2a,
+                                l.sinr_relay,
+                                l.sinr_g2g,
+                                l.rate_g2a,
+                                l.rate_relay,
+                                l.rate_g2g,
+                            ]
+                            .map(f64::to_bits)
+                        };
+                        assert_eq!(bits(&want), bits(&got), "{geo:?} direct {direct}");
+                    }
+                }
+            }
         }
     }
 }
