@@ -168,6 +168,10 @@ pub struct Env {
     trips: Vec<Option<Trip>>,
     router: Option<Router>,
     pois: Vec<PoiState>,
+    /// The PoI positions again, x and y one array each (they never change; the distance loop
+    /// over them vectorises, the one over `pois` does not).
+    poi_x: Vec<f64>,
+    poi_y: Vec<f64>,
     drained: Vec<bool>,
     totals: Vec<AgentTotals>,
     rewards: Vec<f64>,
@@ -232,6 +236,8 @@ impl Env {
             trips: vec![None; sc.num_ugv],
             router,
             pois: vec![PoiState::default(); sc.num_poi],
+            poi_x: campus.pois.iter().take(sc.num_poi).map(|p| p[0]).collect(),
+            poi_y: campus.pois.iter().take(sc.num_poi).map(|p| p[1]).collect(),
             drained: vec![false; sc.num_poi],
             totals: vec![AgentTotals::default(); k],
             rewards: vec![0.0; k],
@@ -615,16 +621,18 @@ impl Env {
 
     /// Fills `dist2[k·I + i]` with the squared 3-D distance of vehicle k to PoI i (the ranking
     /// needs no square root: max(1, d) and max(1, d²) order alike). The observations of the same
-    /// step reuse them.
+    /// step reuse them. The numbers of [`obs::poi_distances_sq`] (the same operations in the same
+    /// order, tested bit for bit), from the position arrays.
     fn vehicle_poi_distances(&mut self) {
-        let view = WorldView {
-            uavs: &self.uavs,
-            ugvs: &self.ugvs,
-            pois: &self.pois,
-        };
-        // Sized from the scenario at construction: cannot fail.
-        let r = obs::poi_distances_sq(&view, &mut self.dist2);
-        debug_assert!(r.is_ok());
+        let np = self.sc.num_poi;
+        let rows = self.dist2.chunks_exact_mut(np.max(1));
+        for (v, row) in self.uavs.iter().chain(&self.ugvs).zip(rows) {
+            let z2 = v.z * v.z;
+            for ((d, &px), &py) in row.iter_mut().zip(&self.poi_x).zip(&self.poi_y) {
+                let (dx, dy) = (px - v.x, py - v.y);
+                *d = dx * dx + dy * dy + z2;
+            }
+        }
     }
 
     /// 3-D distance of vehicle k to PoI i, as `channel::dist3` computes it.
@@ -1038,6 +1046,46 @@ mod tests {
     use super::*;
     use agsc_core::channel::LinkGeometry;
     use agsc_core::params::{Campus, Profile};
+
+    /// The environment's PoI distances are `obs::poi_distances_sq`'s, bit for bit, along
+    /// random episodes of both campuses and profiles.
+    #[test]
+    fn poi_distances_are_the_observation_builders() {
+        let mut x = 99u64;
+        for campus in [Campus::Purdue, Campus::Ncsu] {
+            for profile in [Profile::Reference, Profile::Paper] {
+                let sc = Scenario::new(campus, profile);
+                let data = CampusData::builtin(campus, sc.ugv_actions).unwrap();
+                let mut env = Env::new(sc, Arc::new(data)).unwrap();
+                let mut want = vec![0.0; env.dist2.len()];
+                while !env.done() {
+                    let uav: Vec<[f64; 2]> = (0..sc.num_uav)
+                        .map(|_| {
+                            x = splitmix64(x);
+                            [(x & 0xffff) as f64 / 65535.0, (x >> 48) as f64 / 65535.0]
+                        })
+                        .collect();
+                    let ugv: Vec<usize> = (0..sc.num_ugv)
+                        .map(|g| {
+                            x = splitmix64(x);
+                            let ok: Vec<usize> =
+                                (0..sc.ugv_actions).filter(|&c| env.mask(g)[c]).collect();
+                            ok[x as usize % ok.len()]
+                        })
+                        .collect();
+                    env.step(&uav, &ugv).unwrap();
+                    let view = WorldView {
+                        uavs: &env.uavs,
+                        ugvs: &env.ugvs,
+                        pois: &env.pois,
+                    };
+                    obs::poi_distances_sq(&view, &mut want).unwrap();
+                    let bits = |v: &[f64]| v.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&want), bits(&env.dist2), "{campus:?} {profile:?}");
+                }
+            }
+        }
+    }
 
     /// `link_from_gains` is `channel::noma_link` bit for bit, on both profiles' channels, with
     /// and without the direct relay term and fading, from near-coincident to far geometries.
