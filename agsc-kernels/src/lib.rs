@@ -465,7 +465,7 @@ const SCATTER_COST: usize = 32;
 /// `fma(a, b, c) = fma(b, a, c)`), whichever [`cost`]s less: fewer padded lanes — a `64 × 1`
 /// critic head runs as `1 × 64` — unless that orientation has to transpose-pack its right
 /// operand and copy every destination element one by one (a `64 × 150` hidden layer runs
-/// as given: 6.7 % more padded lanes, but its weights are read in place and the tiles
+/// as given: 10 % more padded lanes, but its weights are read in place and the tiles
 /// stored in place).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
