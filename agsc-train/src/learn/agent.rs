@@ -15,7 +15,7 @@ use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
 use super::losses::{
     explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
 };
-use super::mlp::{BankScratch, Hidden, MlpBank};
+use super::mlp::{BankScratch, Hidden, MlpBank, NzIndex};
 use super::optim::{clip_norm, Adam};
 use super::LearnError;
 
@@ -272,7 +272,12 @@ struct ActorAdvantage {
 #[derive(Default)]
 struct Mb {
     obs: Vec<f32>,
+    /// Nonzero index of `obs` (every actor pass of the minibatch, and the critics when they
+    /// read the observations).
+    ix: NzIndex,
     cx: Vec<f32>,
+    /// Nonzero index of `cx`.
+    cix: NzIndex,
     act_u: Vec<f32>,
     act_g: Vec<u8>,
     masks: Vec<bool>,
@@ -295,8 +300,8 @@ fn gather<T: Copy>(src: &[T], width: usize, idx: &[u32], out: &mut Vec<T>) {
 }
 
 impl Learner {
-    /// Gathers the minibatch `idx` of what every policy evaluation needs: observations, stored
-    /// log-probs and the actions (UGVs: with their masks).
+    /// Gathers the minibatch `idx` of what every policy evaluation needs: observations (and
+    /// their nonzero index), stored log-probs and the actions (UGVs: with their masks).
     fn gather_policy_batch(
         &self,
         inp: &UpdateInputs,
@@ -306,6 +311,7 @@ impl Learner {
         mb: &mut Mb,
     ) {
         gather(inp.obs, d, idx, &mut mb.obs);
+        mb.ix.build(&mb.obs, idx.len(), d);
         gather(inp.logp_old, 1, idx, &mut mb.logp_old);
         match self.kind {
             AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
@@ -319,7 +325,7 @@ impl Learner {
     /// Log-probs and entropies of the actor on a minibatch (fills `mb.logp`, `mb.ent`).
     fn policy_eval(&self, bank: &MlpBank, mb: &mut Mb, masked: bool, s: &mut BankScratch) {
         let b = mb.logp_old.len();
-        bank.forward(&mb.obs, b, s);
+        bank.forward_indexed(&mb.obs, b, &mb.ix, s);
         mb.logp.resize(b, 0.0);
         mb.ent.resize(b, 0.0);
         match self.kind {
@@ -357,7 +363,7 @@ impl Learner {
                 &mut mb.dy,
             ),
         }
-        bank.backward(&mb.obs, &mb.dy, s, grad);
+        bank.backward_indexed(&mb.obs, &mb.dy, &mb.ix, s, grad);
     }
 
     /// This agent's part of one update (§5.1 steps 5–12), top to bottom: value targets and
@@ -523,6 +529,9 @@ impl Learner {
         let weights = self.critics.weight_ranges();
         let mut closs = vec![0.0f64; c];
         let mut cdy = Vec::new();
+        // Without a central state the critics read the actor's input: one gather and one
+        // nonzero index serve both.
+        let shared_input = std::ptr::eq(inp.critic_x, inp.obs) && dc == d;
         let mut steps = 0usize;
         let mut acc = ActorStats::default();
         let mut gnorm = 0.0;
@@ -544,8 +553,14 @@ impl Learner {
                 acc.clip_frac += st.clip_frac;
                 acc.entropy += mb.ent.iter().sum::<f64>() / b as f64;
                 // Critic bank step: all critics of the agent at once.
-                gather(inp.critic_x, dc, idx, &mut mb.cx);
-                self.critics.forward(&mb.cx, b, s);
+                let (cx, cix) = if shared_input {
+                    (&mb.obs, &mb.ix)
+                } else {
+                    gather(inp.critic_x, dc, idx, &mut mb.cx);
+                    mb.cix.build(&mb.cx, b, dc);
+                    (&mb.cx, &mb.cix)
+                };
+                self.critics.forward_indexed(cx, b, cix, s);
                 cdy.resize(c * b, 0.0);
                 for k in 0..c {
                     gather(&ret[k], 1, idx, &mut mb.targets);
@@ -555,7 +570,7 @@ impl Learner {
                         &mut cdy[k * b..(k + 1) * b],
                     );
                 }
-                self.critics.backward(&mb.cx, &cdy, s, &mut cgrad);
+                self.critics.backward_indexed(cx, &cdy, cix, s, &mut cgrad);
                 self.critic_opt.step_with_l2(
                     &mut self.critics.params,
                     &cgrad,

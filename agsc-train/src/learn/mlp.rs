@@ -128,10 +128,67 @@ pub struct BankScratch {
     da: Vec<f32>,
     da0: Vec<f32>,
     batch: usize,
+    /// The input index of [`MlpBank::forward`] / [`MlpBank::backward`] (the `_indexed` forms
+    /// take the caller's instead).
+    index: NzIndex,
+}
+
+/// The nonzero index of one batch `[B][d]`: per row, the columns and values of its nonzeros
+/// in increasing column order, the form the row-sparse first layer reads. Built once per
+/// batch and shared by every bank that reads the same input
+/// ([`MlpBank::forward_indexed`]: the actor and the critic bank of a minibatch, or the actor
+/// before and after an update).
+#[derive(Debug, Clone, Default)]
+pub struct NzIndex {
+    rows: usize,
+    width: usize,
     sparse: bool,
-    nz_start: Vec<u32>,
-    nz_idx: Vec<u32>,
-    nz_val: Vec<f32>,
+    /// Number of nonzeros (`idx` and `val` may be longer: they keep their largest length).
+    nnz: usize,
+    start: Vec<u32>,
+    idx: Vec<u32>,
+    val: Vec<f32>,
+}
+
+impl NzIndex {
+    /// Indexes the batch `x` of `b` rows of width `d`. The batch goes through the row-sparse
+    /// first layer if its fraction of nonzeros is below [`SPARSE_MAX_DENSITY`].
+    ///
+    /// Panics if `x` does not hold `b·d` values.
+    pub fn build(&mut self, x: &[f32], b: usize, d: usize) {
+        assert_eq!(x.len(), b * d, "indexed batch");
+        self.rows = b;
+        self.width = d;
+        if self.idx.len() < x.len() {
+            self.idx.resize(x.len(), 0);
+            self.val.resize(x.len(), 0.0);
+        }
+        self.start.clear();
+        self.start.push(0);
+        let mut n = 0;
+        // One pass, without branches: every value is written, the position advances past the
+        // nonzeros only.
+        for row in x.chunks_exact(d.max(1)) {
+            for (i, &v) in row.iter().enumerate() {
+                self.idx[n] = i as u32;
+                self.val[n] = v;
+                n += usize::from(v != 0.0);
+            }
+            self.start.push(n as u32);
+        }
+        self.nnz = n;
+        self.sparse = (n as f64) < SPARSE_MAX_DENSITY * (b * d) as f64;
+    }
+
+    /// Whether the batch is sparse enough for the row-sparse first layer.
+    pub fn is_sparse(&self) -> bool {
+        self.sparse
+    }
+
+    /// `(start, idx, val)` of the row-sparse kernels.
+    fn parts(&self) -> (&[u32], &[u32], &[f32]) {
+        (&self.start, &self.idx[..self.nnz], &self.val[..self.nnz])
+    }
 }
 
 /// `dst[m×n] (+)= lhs[m×k]·rhs[k×n]` on strided views (row stride, column stride), by the
@@ -350,13 +407,27 @@ impl MlpBank {
     }
 
     /// Forward pass for a batch of `b` rows; fills `s.a0`, `s.a` and `s.y` (`[C][B][out]`).
+    /// Indexes the nonzeros of `x` into `s` ([`Self::forward_indexed`] with an index of its
+    /// own).
     ///
     /// # Shapes
     /// `x`: `[b][d]`.
     ///
     /// Panics if `x` does not hold `b·d` values.
     pub fn forward(&self, x: &[f32], b: usize, s: &mut BankScratch) {
+        let mut ix = std::mem::take(&mut s.index);
+        ix.build(x, b, self.d);
+        self.forward_indexed(x, b, &ix, s);
+        s.index = ix;
+    }
+
+    /// [`Self::forward`] with the nonzero index `ix` of `x` built by the caller
+    /// ([`NzIndex::build`]); pair it with [`Self::backward_indexed`] on the same index.
+    ///
+    /// Panics if `x` does not hold `b·d` values or `ix` indexes another shape.
+    pub fn forward_indexed(&self, x: &[f32], b: usize, ix: &NzIndex, s: &mut BankScratch) {
         assert_eq!(x.len(), b * self.d, "bank input");
+        assert_eq!((ix.rows, ix.width), (b, self.d), "bank input index");
         flush_denormals();
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         let ch = c * h;
@@ -368,23 +439,9 @@ impl MlpBank {
         s.a.resize((o.depth - 1) * layer, 0.0);
         s.y.resize(c * b * out, 0.0);
         fill_rows(&mut s.a0, b, &p[o.b0..o.mid]);
-        let nnz = x.iter().filter(|&&v| v != 0.0).count();
-        s.sparse = (nnz as f64) < SPARSE_MAX_DENSITY * (b * d) as f64;
-        if s.sparse {
-            s.nz_start.clear();
-            s.nz_idx.clear();
-            s.nz_val.clear();
-            s.nz_start.push(0);
-            for row in x.chunks_exact(d) {
-                for (i, &v) in row.iter().enumerate() {
-                    if v != 0.0 {
-                        s.nz_idx.push(i as u32);
-                        s.nz_val.push(v);
-                    }
-                }
-                s.nz_start.push(s.nz_idx.len() as u32);
-            }
-            sparse_fwd(&s.nz_start, &s.nz_idx, &s.nz_val, &p[..o.b0], ch, &mut s.a0);
+        if ix.sparse {
+            let (start, idx, val) = ix.parts();
+            sparse_fwd(start, idx, val, &p[..o.b0], ch, &mut s.a0);
         } else {
             mm(b, ch, d, &mut s.a0, ch, true, x, d, 1, &p[..o.b0], ch, 1);
         }
@@ -421,12 +478,29 @@ impl MlpBank {
     ///
     /// Panics on a length mismatch.
     pub fn backward(&self, x: &[f32], dy: &[f32], s: &mut BankScratch, grad: &mut [f32]) {
+        let ix = std::mem::take(&mut s.index);
+        self.backward_indexed(x, dy, &ix, s, grad);
+        s.index = ix;
+    }
+
+    /// [`Self::backward`] after [`Self::forward_indexed`] with the same `x` and index `ix`.
+    ///
+    /// Panics on a length mismatch.
+    pub fn backward_indexed(
+        &self,
+        x: &[f32],
+        dy: &[f32],
+        ix: &NzIndex,
+        s: &mut BankScratch,
+        grad: &mut [f32],
+    ) {
         let b = s.batch;
         let (c, d, h, out) = (self.c, self.d, self.h, self.out);
         let ch = c * h;
         assert_eq!(x.len(), b * d, "bank input");
         assert_eq!(dy.len(), c * b * out, "bank output gradient");
         assert_eq!(grad.len(), self.params.len(), "bank gradient");
+        assert_eq!((ix.rows, ix.width), (b, d), "bank input index");
         let o = self.offsets();
         let layer = c * b * h;
         let p = &self.params;
@@ -500,16 +574,10 @@ impl MlpBank {
         }
         activate_back(&mut s.da0, &s.a0, self.hidden);
         // dW0 = Xᵀ·dZ0, db0 = Σ_b dZ0.
-        if s.sparse {
+        if ix.sparse {
             grad[..o.b0].fill(0.0);
-            sparse_bwd(
-                &s.nz_start,
-                &s.nz_idx,
-                &s.nz_val,
-                &s.da0,
-                ch,
-                &mut grad[..o.b0],
-            );
+            let (start, idx, val) = ix.parts();
+            sparse_bwd(start, idx, val, &s.da0, ch, &mut grad[..o.b0]);
         } else {
             mm(
                 d,
@@ -734,9 +802,9 @@ mod tests {
         let bank = MlpBank::new(1, d, 3, 1, Hidden::Tanh, 0);
         let mut s = BankScratch::default();
         bank.forward(&x, b, &mut s);
-        assert!(s.sparse);
+        assert!(s.index.is_sparse());
         bank.forward(&batch(b, d), b, &mut s);
-        assert!(!s.sparse);
+        assert!(!s.index.is_sparse());
         x
     }
 
