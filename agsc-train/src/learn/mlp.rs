@@ -165,14 +165,32 @@ impl NzIndex {
         }
         self.start.clear();
         self.start.push(0);
+        let (idx, val) = (&mut self.idx[..], &mut self.val[..]);
         let mut n = 0;
-        // One pass, without branches: every value is written, the position advances past the
-        // nonzeros only.
+        // One pass: a bit mask of the nonzeros of 16 columns at a time (the observations are
+        // mostly runs of zeros), then one push per set bit.
+        const LANES: usize = 16;
         for row in x.chunks_exact(d.max(1)) {
-            for (i, &v) in row.iter().enumerate() {
-                self.idx[n] = i as u32;
-                self.val[n] = v;
-                n += usize::from(v != 0.0);
+            let blocks = row.chunks_exact(LANES);
+            let tail = blocks.remainder();
+            for (c, block) in blocks.enumerate() {
+                let mut mask = block
+                    .iter()
+                    .enumerate()
+                    .fold(0u32, |m, (k, &v)| m | u32::from(v != 0.0) << k);
+                while mask != 0 {
+                    let k = mask.trailing_zeros() as usize;
+                    (idx[n], val[n]) = ((c * LANES + k) as u32, block[k]);
+                    n += 1;
+                    mask &= mask - 1;
+                }
+            }
+            let base = row.len() - tail.len();
+            for (k, &v) in tail.iter().enumerate() {
+                if v != 0.0 {
+                    (idx[n], val[n]) = ((base + k) as u32, v);
+                    n += 1;
+                }
             }
             self.start.push(n as u32);
         }
