@@ -1023,6 +1023,49 @@ fn adam_l2_body(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32;
     }
 }
 
+/// `acc + Σ x²` in f64, element by element in order (each square is exact in f64).
+#[inline(always)]
+fn sum_sq_from(x: &[f32], acc: f64) -> f64 {
+    x.iter().fold(acc, |a, &x| a + f64::from(x) * f64::from(x))
+}
+
+/// [`adam_l2_body`] with an independent job woven in: the in-order f64 sum of squares of
+/// `side`, continuing `acc`. The sum is a chain of dependent additions that alone runs at
+/// the adder's latency; cut into short pieces between blocks of the (memory-bound) Adam step,
+/// it runs in the step's shadow. Neither result depends on the other or on the cut.
+#[inline(always)]
+fn adam_l2_sum_sq_body(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    k: [f32; 6],
+    side: &[f32],
+    acc: &mut f64,
+) {
+    const BLOCK: usize = 64;
+    let n = p.len();
+    assert!(g.len() == n && m.len() == n && v.len() == n, "adam slices");
+    let blocks = n.div_ceil(BLOCK).max(1);
+    let mut sides = side.chunks(side.len().div_ceil(blocks).max(1));
+    let mut s = *acc;
+    let parts = p
+        .chunks_mut(BLOCK)
+        .zip(g.chunks(BLOCK))
+        .zip(m.chunks_mut(BLOCK))
+        .zip(v.chunks_mut(BLOCK));
+    for (((p, g), m), v) in parts {
+        adam_l2_body(p, g, m, v, k);
+        if let Some(x) = sides.next() {
+            s = sum_sq_from(x, s);
+        }
+    }
+    for x in sides {
+        s = sum_sq_from(x, s);
+    }
+    *acc = s;
+}
+
 elementwise!(
     /// One Adam step over flat slices: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
     /// `p ← p − step·m / (√v / √(1−β₂ᵗ) + eps)` with `k = [β₁, β₂, eps, step, √(1−β₂ᵗ)]`.
@@ -1033,6 +1076,22 @@ elementwise!(
     /// `k = [β₁, β₂, eps, step, √(1−β₂ᵗ), l2]`.
     pub fn adam_l2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: [f32; 6]) =
         adam_l2_body
+);
+elementwise!(
+    /// [`adam_l2`], and `acc ← acc + Σ side²` (f64, in index order: the same sum as a plain
+    /// loop over `side`) computed in the shadow of the step; `side` is any other slice, e.g.
+    /// another network's gradient whose global norm is wanted.
+    ///
+    /// Panics if `p`, `g`, `m` and `v` differ in length.
+    pub fn adam_l2_sum_sq(
+        p: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: [f32; 6],
+        side: &[f32],
+        acc: &mut f64,
+    ) = adam_l2_sum_sq_body
 );
 
 #[cfg(test)]
@@ -1204,6 +1263,30 @@ mod tests {
         let mut gs = vec![0.0; d * n];
         sparse_bwd(&start, &idx, &val, &dz, n, &mut gs);
         assert_eq!(gd, gs, "{set:?} weight gradient, n = {n}");
+    }
+
+    /// The Adam step with a sum of squares woven in is the plain step and the plain in-order
+    /// f64 sum, on every kernel set, for sides shorter and longer than the step.
+    #[test]
+    fn adam_with_a_sum_of_squares_equals_the_separate_passes() {
+        let before = active();
+        let k = [0.9, 0.999, 1e-8, 1e-3, 0.3, 1e-3];
+        for set in KernelSet::all_supported() {
+            force(set).unwrap();
+            for (n, side_len) in [(0, 5), (1000, 0), (1000, 77), (200, 3000), (64, 64)] {
+                let side = data(side_len, 9);
+                let want_sum = side.iter().fold(0.5, |a, &x| a + x as f64 * x as f64);
+                let (mut p1, g, mut m1) = (data(n, 1), data(n, 2), data(n, 3));
+                let mut v1: Vec<f32> = data(n, 4).iter().map(|x| x * x).collect();
+                let (mut p2, mut m2, mut v2) = (p1.clone(), m1.clone(), v1.clone());
+                adam_l2(&mut p1, &g, &mut m1, &mut v1, k);
+                let mut sum = 0.5;
+                adam_l2_sum_sq(&mut p2, &g, &mut m2, &mut v2, k, &side, &mut sum);
+                assert_eq!(sum.to_bits(), want_sum.to_bits(), "{set:?} {n} {side_len}");
+                assert_eq!((p1, m1, v1), (p2, m2, v2), "{set:?} {n} {side_len}");
+            }
+        }
+        force(before).unwrap();
     }
 
     #[test]

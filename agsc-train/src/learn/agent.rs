@@ -16,7 +16,7 @@ use super::losses::{
     explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
 };
 use super::mlp::{BankScratch, Hidden, MlpBank, NzIndex};
-use super::optim::{clip_norm, Adam};
+use super::optim::{clip_to, Adam};
 use super::LearnError;
 
 /// Vehicle type of an agent: the policy blob's (UAV: Beta actor over heading and speed; UGV:
@@ -509,8 +509,9 @@ impl Learner {
     }
 
     /// K epochs of minibatches (§5.4): per minibatch one actor step (clipped surrogate plus
-    /// entropy bonus, grad-norm clip, Adam), then one step of the whole critic bank (MSE on the
-    /// returns, optional L2). Fills the actor and critic statistics.
+    /// entropy bonus, grad-norm clip, Adam) and one step of the whole critic bank (MSE on the
+    /// returns, optional L2); the critics step first, with the actor's gradient norm woven in.
+    /// Fills the actor and critic statistics.
     #[allow(clippy::too_many_arguments)]
     fn ppo_epochs(
         &mut self,
@@ -529,6 +530,9 @@ impl Learner {
         let weights = self.critics.weight_ranges();
         let mut closs = vec![0.0f64; c];
         let mut cdy = Vec::new();
+        // The critics' scratch of their own: sharing the actor's, every critic pass grew (and
+        // zeroed) the narrower actor's buffers again.
+        let mut cs = BankScratch::default();
         // Without a central state the critics read the actor's input: one gather and one
         // nonzero index serve both.
         let shared_input = std::ptr::eq(inp.critic_x, inp.obs) && dc == d;
@@ -546,8 +550,6 @@ impl Learner {
                 let st = ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv, cfg.clip, &mut mb.coef);
                 let c_ent = -inp.entropy_coef / b as f64;
                 self.policy_backprop(&self.actor, mb, masked, c_ent, s, &mut agrad);
-                gnorm += clip_norm(&mut agrad, cfg.actor_grad_clip);
-                self.actor_opt.step(&mut self.actor.params, &agrad);
                 acc.surrogate += st.surrogate;
                 acc.approx_kl += st.approx_kl;
                 acc.clip_frac += st.clip_frac;
@@ -560,23 +562,31 @@ impl Learner {
                     mb.cix.build(&mb.cx, b, dc);
                     (&mb.cx, &mb.cix)
                 };
-                self.critics.forward_indexed(cx, b, cix, s);
+                self.critics.forward_indexed(cx, b, cix, &mut cs);
                 cdy.resize(c * b, 0.0);
                 for k in 0..c {
                     gather(&ret[k], 1, idx, &mut mb.targets);
                     closs[k] += mse(
-                        &s.y[k * b..(k + 1) * b],
+                        &cs.y[k * b..(k + 1) * b],
                         &mb.targets,
                         &mut cdy[k * b..(k + 1) * b],
                     );
                 }
-                self.critics.backward_indexed(cx, &cdy, cix, s, &mut cgrad);
-                self.critic_opt.step_with_l2(
+                self.critics
+                    .backward_indexed(cx, &cdy, cix, &mut cs, &mut cgrad);
+                // The actor's gradient norm is computed inside the critics' step (the two steps
+                // are independent, so their order does not matter); then the actor's clip and
+                // step.
+                let norm = self.critic_opt.step_with_l2_and_norm(
                     &mut self.critics.params,
                     &cgrad,
                     &weights,
                     cfg.critic_l2,
+                    &agrad,
                 );
+                gnorm += norm;
+                clip_to(&mut agrad, norm, cfg.actor_grad_clip);
+                self.actor_opt.step(&mut self.actor.params, &agrad);
                 steps += 1;
             }
         }

@@ -228,22 +228,72 @@ impl Adam<f32> {
         weights: &[Range<usize>],
         l2: f32,
     ) {
+        self.step_l2(params, grad, weights, l2, &[]);
+    }
+
+    /// [`Self::step_with_l2`], and the global L2 norm of `other` (another network's gradient)
+    /// computed in the shadow of the step: the value of [`grad_norm`]`(other)` bit for bit.
+    /// The norm alone is a chain of dependent additions at the adder's latency; woven into the
+    /// memory-bound step ([`kernels::adam_l2_sum_sq`]) it costs almost nothing.
+    ///
+    /// Panics if the lengths differ from the state's.
+    pub fn step_with_l2_and_norm(
+        &mut self,
+        params: &mut [f32],
+        grad: &[f32],
+        weights: &[Range<usize>],
+        l2: f32,
+        other: &[f32],
+    ) -> f64 {
+        self.step_l2(params, grad, weights, l2, other)
+    }
+
+    /// The step of [`Self::step_with_l2`]; returns the global norm of `other`, whose sum of
+    /// squares runs in order through the weight blocks, a share proportional to each.
+    fn step_l2(
+        &mut self,
+        params: &mut [f32],
+        grad: &[f32],
+        weights: &[Range<usize>],
+        l2: f32,
+        other: &[f32],
+    ) -> f64 {
         assert_eq!(params.len(), self.m.len(), "adam parameters");
         assert_eq!(grad.len(), self.m.len(), "adam gradient");
         let k = self.next_step().kernel_constants();
         let kl2 = [k[0], k[1], k[2], k[3], k[4], l2];
         let n = params.len();
-        let mut start = 0;
-        for r in weights.iter().cloned().chain(std::iter::once(n..n)) {
+        let total: usize = weights.iter().map(|r| r.len()).sum();
+        let (mut start, mut covered, mut side) = (0, 0, 0);
+        // −0 as `Iterator::sum` starts, so an empty `other` has `grad_norm`'s norm, −0, too.
+        let mut sum_sq = -0.0;
+        for (i, r) in weights
+            .iter()
+            .cloned()
+            .chain(std::iter::once(n..n))
+            .enumerate()
+        {
             // The unpenalised block before this weight block, then the weight block.
             let (p, g) = (&mut params[start..r.start], &grad[start..r.start]);
             let (m, v) = (&mut self.m[start..r.start], &mut self.v[start..r.start]);
             kernels::adam(p, g, m, v, k);
             let (p, g) = (&mut params[r.clone()], &grad[r.clone()]);
             let (m, v) = (&mut self.m[r.clone()], &mut self.v[r.clone()]);
-            kernels::adam_l2(p, g, m, v, kl2);
+            if other.is_empty() {
+                kernels::adam_l2(p, g, m, v, kl2);
+            } else {
+                covered += r.len();
+                let end = if i == weights.len() {
+                    other.len()
+                } else {
+                    other.len() * covered / total.max(1)
+                };
+                kernels::adam_l2_sum_sq(p, g, m, v, kl2, &other[side..end], &mut sum_sq);
+                side = end;
+            }
             start = r.end;
         }
+        sum_sq.sqrt()
     }
 }
 
@@ -271,16 +321,52 @@ pub fn grad_norm(grad: &[f32]) -> f64 {
 /// changes.
 pub fn clip_norm(grad: &mut [f32], max: f64) -> f64 {
     let n = grad_norm(grad);
-    if n > max && n.is_finite() {
-        let s = (max / n) as f32;
+    clip_to(grad, n, max);
+    n
+}
+
+/// The scaling of [`clip_norm`] for a gradient whose global norm `norm` is known (e.g. from
+/// [`Adam::step_with_l2_and_norm`]).
+pub fn clip_to(grad: &mut [f32], norm: f64, max: f64) {
+    if norm > max && norm.is_finite() {
+        let s = (max / norm) as f32;
         grad.iter_mut().for_each(|g| *g *= s);
     }
-    n
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The norm computed inside the step is `grad_norm`'s bit for bit, and the step is
+    /// `step_with_l2`'s, for sides longer and shorter than the step and across block shares.
+    #[test]
+    fn step_with_norm_equals_the_separate_passes() {
+        let val = |n: usize, seed: u32| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i as u32).wrapping_mul(2_654_435_761) ^ seed) as f32 / 4.0e9 - 0.5)
+                .collect()
+        };
+        let n = 1000;
+        let weights = [0..300, 310..900, 905..990];
+        for side_len in [0, 1, 7, 333, 5000] {
+            let side = val(side_len, 3);
+            let (mut p1, g) = (val(n, 1), val(n, 2));
+            let mut p2 = p1.clone();
+            let (mut a1, mut a2) = (Adam::new(n, 1e-3), Adam::new(n, 1e-3));
+            for _ in 0..2 {
+                a1.step_with_l2(&mut p1, &g, &weights, 1e-3);
+                let norm = a2.step_with_l2_and_norm(&mut p2, &g, &weights, 1e-3, &side);
+                assert_eq!(
+                    norm.to_bits(),
+                    grad_norm(&side).to_bits(),
+                    "side {side_len}"
+                );
+            }
+            assert_eq!(p1, p2);
+            assert_eq!(a1, a2);
+        }
+    }
     use crate::learn::losses::mse;
     use crate::learn::mlp::{BankScratch, Hidden, MlpBank};
     use crate::learn::oracle::nets::{
