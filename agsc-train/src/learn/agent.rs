@@ -271,6 +271,9 @@ struct ActorAdvantage {
 /// Reusable minibatch buffers.
 #[derive(Default)]
 struct Mb {
+    /// Nonzero index of all the update's observations (`UpdateInputs::obs`), built once; the
+    /// minibatches' indexes are gathered from it.
+    all_ix: NzIndex,
     obs: Vec<f32>,
     /// Nonzero index of `obs` (every actor pass of the minibatch, and the critics when they
     /// read the observations).
@@ -311,7 +314,7 @@ impl Learner {
         mb: &mut Mb,
     ) {
         gather(inp.obs, d, idx, &mut mb.obs);
-        mb.ix.build(&mb.obs, idx.len(), d);
+        mb.ix.gather(&mb.all_ix, idx);
         gather(inp.logp_old, 1, idx, &mut mb.logp_old);
         match self.kind {
             AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
@@ -392,6 +395,7 @@ impl Learner {
         }
         let theta_old = (self.lcf.is_some() && !cfg.lcf_frozen).then(|| self.actor.clone());
         let mut mb = Mb::default();
+        mb.all_ix.build(inp.obs, n, self.actor.d);
         self.ppo_epochs(cfg, inp, &actor.adv, &ret, &mut mb, &mut s, &mut stats);
         if let Some(old) = theta_old {
             stats.meta_c = self.lcf_meta_gradient(cfg, inp, &adv, &actor, &old, &mut mb, &mut s)?;

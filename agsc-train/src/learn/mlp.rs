@@ -198,6 +198,29 @@ impl NzIndex {
         self.sparse = (n as f64) < SPARSE_MAX_DENSITY * (b * d) as f64;
     }
 
+    /// The index of the batch made of rows `rows` of the batch `all` indexes (a minibatch of
+    /// a rollout buffer indexed once): the same index [`Self::build`] makes of the gathered
+    /// rows, by copying each row's nonzeros instead of scanning its columns.
+    ///
+    /// Panics if a row is out of range.
+    pub fn gather(&mut self, all: &NzIndex, rows: &[u32]) {
+        self.rows = rows.len();
+        self.width = all.width;
+        self.idx.clear();
+        self.val.clear();
+        self.start.clear();
+        self.start.push(0);
+        for &r in rows {
+            let r = r as usize;
+            let span = all.start[r] as usize..all.start[r + 1] as usize;
+            self.idx.extend_from_slice(&all.idx[span.clone()]);
+            self.val.extend_from_slice(&all.val[span]);
+            self.start.push(self.idx.len() as u32);
+        }
+        self.nnz = self.idx.len();
+        self.sparse = (self.nnz as f64) < SPARSE_MAX_DENSITY * (self.rows * self.width) as f64;
+    }
+
     /// Whether the batch is sparse enough for the row-sparse first layer.
     pub fn is_sparse(&self) -> bool {
         self.sparse
@@ -824,6 +847,30 @@ mod tests {
         bank.forward(&batch(b, d), b, &mut s);
         assert!(!s.index.is_sparse());
         x
+    }
+
+    /// An index gathered from a whole batch's index equals the index built from the gathered
+    /// rows (sparse and dense batches, repeated rows, widths with and without a partial mask).
+    #[test]
+    fn gathered_index_equals_built_index() {
+        for d in [7, 16, 37] {
+            for x in [batch(12, d), sparse_batch(12, d)] {
+                let mut all = NzIndex::default();
+                all.build(&x, 12, d);
+                let rows = [3u32, 0, 11, 3, 7];
+                let picked: Vec<f32> = rows
+                    .iter()
+                    .flat_map(|&r| x[r as usize * d..(r as usize + 1) * d].to_vec())
+                    .collect();
+                let mut built = NzIndex::default();
+                built.build(&picked, rows.len(), d);
+                let mut gathered = NzIndex::default();
+                gathered.gather(&all, &rows);
+                assert_eq!(built.parts(), gathered.parts(), "d = {d}");
+                assert_eq!(built.is_sparse(), gathered.is_sparse());
+                assert_eq!((built.rows, built.width), (gathered.rows, gathered.width));
+            }
+        }
     }
 
     /// The default depth is 2, a bank's depth follows from its parameter count (also after a
