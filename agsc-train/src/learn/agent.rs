@@ -15,8 +15,8 @@ use super::lcf::{lcf_scale, CoStreams, Lcf, LcfKind};
 use super::losses::{
     explained_variance, mse, ppo_coefficients, uav_backprop, ugv_backprop, ActorStats,
 };
-use super::mlp::{BankScratch, Hidden, MlpBank};
-use super::optim::{clip_norm, Adam};
+use super::mlp::{BankScratch, Hidden, MlpBank, NzIndex};
+use super::optim::{clip_to, Adam};
 use super::LearnError;
 
 /// Vehicle type of an agent: the policy blob's (UAV: Beta actor over heading and speed; UGV:
@@ -271,8 +271,16 @@ struct ActorAdvantage {
 /// Reusable minibatch buffers.
 #[derive(Default)]
 struct Mb {
+    /// Nonzero index of all the update's observations (`UpdateInputs::obs`), built once; the
+    /// minibatches' indexes are gathered from it.
+    all_ix: NzIndex,
     obs: Vec<f32>,
+    /// Nonzero index of `obs` (every actor pass of the minibatch, and the critics when they
+    /// read the observations).
+    ix: NzIndex,
     cx: Vec<f32>,
+    /// Nonzero index of `cx`.
+    cix: NzIndex,
     act_u: Vec<f32>,
     act_g: Vec<u8>,
     masks: Vec<bool>,
@@ -295,8 +303,8 @@ fn gather<T: Copy>(src: &[T], width: usize, idx: &[u32], out: &mut Vec<T>) {
 }
 
 impl Learner {
-    /// Gathers the minibatch `idx` of what every policy evaluation needs: observations, stored
-    /// log-probs and the actions (UGVs: with their masks).
+    /// Gathers the minibatch `idx` of what every policy evaluation needs: observations (and
+    /// their nonzero index), stored log-probs and the actions (UGVs: with their masks).
     fn gather_policy_batch(
         &self,
         inp: &UpdateInputs,
@@ -306,6 +314,7 @@ impl Learner {
         mb: &mut Mb,
     ) {
         gather(inp.obs, d, idx, &mut mb.obs);
+        mb.ix.gather(&mb.all_ix, idx);
         gather(inp.logp_old, 1, idx, &mut mb.logp_old);
         match self.kind {
             AgentKind::Uav => gather(inp.act_u, 2, idx, &mut mb.act_u),
@@ -319,7 +328,7 @@ impl Learner {
     /// Log-probs and entropies of the actor on a minibatch (fills `mb.logp`, `mb.ent`).
     fn policy_eval(&self, bank: &MlpBank, mb: &mut Mb, masked: bool, s: &mut BankScratch) {
         let b = mb.logp_old.len();
-        bank.forward(&mb.obs, b, s);
+        bank.forward_indexed(&mb.obs, b, &mb.ix, s);
         mb.logp.resize(b, 0.0);
         mb.ent.resize(b, 0.0);
         match self.kind {
@@ -357,7 +366,7 @@ impl Learner {
                 &mut mb.dy,
             ),
         }
-        bank.backward(&mb.obs, &mb.dy, s, grad);
+        bank.backward_indexed(&mb.obs, &mb.dy, &mb.ix, s, grad);
     }
 
     /// This agent's part of one update (§5.1 steps 5–12), top to bottom: value targets and
@@ -386,6 +395,7 @@ impl Learner {
         }
         let theta_old = (self.lcf.is_some() && !cfg.lcf_frozen).then(|| self.actor.clone());
         let mut mb = Mb::default();
+        mb.all_ix.build(inp.obs, n, self.actor.d);
         self.ppo_epochs(cfg, inp, &actor.adv, &ret, &mut mb, &mut s, &mut stats);
         if let Some(old) = theta_old {
             stats.meta_c = self.lcf_meta_gradient(cfg, inp, &adv, &actor, &old, &mut mb, &mut s)?;
@@ -503,8 +513,9 @@ impl Learner {
     }
 
     /// K epochs of minibatches (§5.4): per minibatch one actor step (clipped surrogate plus
-    /// entropy bonus, grad-norm clip, Adam), then one step of the whole critic bank (MSE on the
-    /// returns, optional L2). Fills the actor and critic statistics.
+    /// entropy bonus, grad-norm clip, Adam) and one step of the whole critic bank (MSE on the
+    /// returns, optional L2); the critics step first, with the actor's gradient norm woven in.
+    /// Fills the actor and critic statistics.
     #[allow(clippy::too_many_arguments)]
     fn ppo_epochs(
         &mut self,
@@ -523,6 +534,12 @@ impl Learner {
         let weights = self.critics.weight_ranges();
         let mut closs = vec![0.0f64; c];
         let mut cdy = Vec::new();
+        // The critics' scratch of their own: sharing the actor's, every critic pass grew (and
+        // zeroed) the narrower actor's buffers again.
+        let mut cs = BankScratch::default();
+        // Without a central state the critics read the actor's input: one gather and one
+        // nonzero index serve both.
+        let shared_input = std::ptr::eq(inp.critic_x, inp.obs) && dc == d;
         let mut steps = 0usize;
         let mut acc = ActorStats::default();
         let mut gnorm = 0.0;
@@ -537,31 +554,43 @@ impl Learner {
                 let st = ppo_coefficients(&mb.logp, &mb.logp_old, &mb.adv, cfg.clip, &mut mb.coef);
                 let c_ent = -inp.entropy_coef / b as f64;
                 self.policy_backprop(&self.actor, mb, masked, c_ent, s, &mut agrad);
-                gnorm += clip_norm(&mut agrad, cfg.actor_grad_clip);
-                self.actor_opt.step(&mut self.actor.params, &agrad);
                 acc.surrogate += st.surrogate;
                 acc.approx_kl += st.approx_kl;
                 acc.clip_frac += st.clip_frac;
                 acc.entropy += mb.ent.iter().sum::<f64>() / b as f64;
                 // Critic bank step: all critics of the agent at once.
-                gather(inp.critic_x, dc, idx, &mut mb.cx);
-                self.critics.forward(&mb.cx, b, s);
+                let (cx, cix) = if shared_input {
+                    (&mb.obs, &mb.ix)
+                } else {
+                    gather(inp.critic_x, dc, idx, &mut mb.cx);
+                    mb.cix.build(&mb.cx, b, dc);
+                    (&mb.cx, &mb.cix)
+                };
+                self.critics.forward_indexed(cx, b, cix, &mut cs);
                 cdy.resize(c * b, 0.0);
                 for k in 0..c {
                     gather(&ret[k], 1, idx, &mut mb.targets);
                     closs[k] += mse(
-                        &s.y[k * b..(k + 1) * b],
+                        &cs.y[k * b..(k + 1) * b],
                         &mb.targets,
                         &mut cdy[k * b..(k + 1) * b],
                     );
                 }
-                self.critics.backward(&mb.cx, &cdy, s, &mut cgrad);
-                self.critic_opt.step_with_l2(
+                self.critics
+                    .backward_indexed(cx, &cdy, cix, &mut cs, &mut cgrad);
+                // The actor's gradient norm is computed inside the critics' step (the two steps
+                // are independent, so their order does not matter); then the actor's clip and
+                // step.
+                let norm = self.critic_opt.step_with_l2_and_norm(
                     &mut self.critics.params,
                     &cgrad,
                     &weights,
                     cfg.critic_l2,
+                    &agrad,
                 );
+                gnorm += norm;
+                clip_to(&mut agrad, norm, cfg.actor_grad_clip);
+                self.actor_opt.step(&mut self.actor.params, &agrad);
                 steps += 1;
             }
         }
