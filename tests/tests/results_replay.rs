@@ -66,11 +66,12 @@ fn committed_action_files_reproduce_their_evaluations() {
 }
 
 /// The finished runs of the studies committed by `scripts/study`
-/// (`results/<study>/<campus>/<method>-seed<N>/`: the learning-quality screening and Table VI)
+/// (`results/<study>/<campus>/<method>-seed<N>/`: the learning-quality screening, the entropy
+/// study and Table VI)
 /// replay their deterministic episode to its `eval.json`.
 #[test]
 fn committed_study_runs_reproduce_their_evaluations() {
-    for (study, at_least) in [("learning-quality", 4), ("table6", 1)] {
+    for (study, at_least) in [("learning-quality", 10), ("entropy", 3), ("table6", 18)] {
         let checked = replay_study_runs(&results_dir().join(study));
         assert!(
             checked >= at_least,
