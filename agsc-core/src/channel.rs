@@ -133,6 +133,23 @@ fn min(a: f64, b: f64) -> f64 {
     }
 }
 
+/// The channel gains of one subchannel assignment (the [`LinkGeometry`] distances and fadings
+/// put through [`g2a_gain`] / [`g2g_gain`]), for callers that compute a gain once and use it in
+/// several links.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkGains {
+    /// G2A gain PoI i → UAV u.
+    pub g_iu: f64,
+    /// G2A gain PoI j → UAV u.
+    pub g_ju: f64,
+    /// G2A gain UAV u → UGV g.
+    pub g_ug: f64,
+    /// G2G gain PoI j → UGV g (fading included).
+    pub g_jg: f64,
+    /// G2G gain PoI i → UGV g, only with the paper's direct relay term.
+    pub g_ig: Option<f64>,
+}
+
 /// Evaluates the three links of one subchannel.
 ///
 /// * `γ_G2A = g_A(d_iu)·ρ^i / (N + g_A(d_ju)·ρ^i)`
@@ -140,14 +157,27 @@ fn min(a: f64, b: f64) -> f64 {
 ///   with `relay_direct_term` (paper profile)
 /// * `γ_G2G = ζ^{j,g}·ρ^i / N`
 pub fn noma_link(ch: &ChannelParams, geo: &LinkGeometry, relay_direct_term: bool) -> NomaLink {
+    let gains = LinkGains {
+        g_iu: g2a_gain(ch, geo.d_iu),
+        g_ju: g2a_gain(ch, geo.d_ju),
+        g_ug: g2a_gain(ch, geo.d_ug),
+        g_jg: g2g_gain(ch, geo.d_jg, geo.fading_jg),
+        g_ig: relay_direct_term.then(|| g2g_gain(ch, geo.d_ig, geo.fading_ig)),
+    };
+    noma_link_from_gains(ch, &gains)
+}
+
+/// [`noma_link`] from gains instead of distances (the direct relay term is present when
+/// `gains.g_ig` is).
+pub fn noma_link_from_gains(ch: &ChannelParams, gains: &LinkGains) -> NomaLink {
     let noise = ch.noise_power();
     let p = ch.poi_power;
-    let s_iu = g2a_gain(ch, geo.d_iu) * p;
-    let s_ju = g2a_gain(ch, geo.d_ju) * p;
-    let s_jg = g2g_gain(ch, geo.d_jg, geo.fading_jg) * p;
-    let mut relay_signal = g2a_gain(ch, geo.d_ug) * ch.uav_power;
-    if relay_direct_term {
-        relay_signal += g2g_gain(ch, geo.d_ig, geo.fading_ig) * p;
+    let s_iu = gains.g_iu * p;
+    let s_ju = gains.g_ju * p;
+    let s_jg = gains.g_jg * p;
+    let mut relay_signal = gains.g_ug * ch.uav_power;
+    if let Some(g_ig) = gains.g_ig {
+        relay_signal += g_ig * p;
     }
     let sinr_g2a = s_iu / (noise + s_ju);
     let sinr_relay = relay_signal / (noise + s_jg);

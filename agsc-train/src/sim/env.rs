@@ -25,11 +25,11 @@
 use std::sync::Arc;
 
 use agsc_core::action::{self, Candidate, UavLimits};
-use agsc_core::channel::{self, NomaLink};
+use agsc_core::channel::{self, LinkGains, NomaLink};
 use agsc_core::energy;
 use agsc_core::metrics::{self, AgentTotals, MetricDims, Metrics};
 use agsc_core::obs::{self, ObsParams, PoiState, VehicleState, WorldView};
-use agsc_core::params::{ChannelParams, ScenarioError};
+use agsc_core::params::ScenarioError;
 use agsc_core::Scenario;
 
 use super::campus::{CampusData, CampusError};
@@ -835,7 +835,7 @@ impl Env {
 
     /// The AG-NOMA link of UAV u (PoI i) relaying to UGV g (PoI j; i when g has none) on
     /// subchannel z, with the UAV–UGV gain `g_ug`: [`channel::noma_link`] of the slot's
-    /// distances, from gains computed once per slot where they repeat ([`link_from_gains`]).
+    /// distances, from gains computed once per slot where they repeat ([`channel::noma_link_from_gains`]).
     fn link(&mut self, u: usize, g: usize, z: usize, i: usize, j: usize, g_ug: f64) -> NomaLink {
         let kg = self.sc.num_uav + g;
         let jj = if j == usize::MAX { i } else { j };
@@ -850,7 +850,7 @@ impl Env {
             g_ig: direct
                 .then(|| channel::g2g_gain(&ch, self.poi_dist(kg, i), self.fading(i, g, z))),
         };
-        link_from_gains(&ch, &gains)
+        channel::noma_link_from_gains(&ch, &gains)
     }
 
     /// `g2a_gain(d(UAV u, PoI i))`, memoised per UAV and slot in `g2a_memo`.
@@ -969,47 +969,6 @@ impl Env {
     }
 }
 
-/// The channel gains of one subchannel assignment (the [`channel::LinkGeometry`] distances
-/// and fadings put through [`channel::g2a_gain`] / [`channel::g2g_gain`]).
-#[derive(Clone, Copy, Debug)]
-struct LinkGains {
-    /// G2A gain PoI i → UAV u.
-    g_iu: f64,
-    /// G2A gain PoI j → UAV u.
-    g_ju: f64,
-    /// G2A gain UAV u → UGV g.
-    g_ug: f64,
-    /// G2G gain PoI j → UGV g (fading included).
-    g_jg: f64,
-    /// G2G gain PoI i → UGV g, only with the paper's direct relay term.
-    g_ig: Option<f64>,
-}
-
-/// [`channel::noma_link`] from gains instead of distances: the same operations in the same
-/// order (tested bit for bit against it), so a gain computed once can serve several links.
-fn link_from_gains(ch: &ChannelParams, gains: &LinkGains) -> NomaLink {
-    let noise = ch.noise_power();
-    let p = ch.poi_power;
-    let s_iu = gains.g_iu * p;
-    let s_ju = gains.g_ju * p;
-    let s_jg = gains.g_jg * p;
-    let mut relay_signal = gains.g_ug * ch.uav_power;
-    if let Some(g_ig) = gains.g_ig {
-        relay_signal += g_ig * p;
-    }
-    let sinr_g2a = s_iu / (noise + s_ju);
-    let sinr_relay = relay_signal / (noise + s_jg);
-    let sinr_g2g = s_jg / noise;
-    NomaLink {
-        sinr_g2a,
-        sinr_relay,
-        sinr_g2g,
-        rate_g2a: channel::capacity(ch, sinr_g2a),
-        rate_relay: channel::capacity(ch, sinr_relay),
-        rate_g2g: channel::capacity(ch, sinr_g2g),
-    }
-}
-
 #[inline]
 fn splitmix64(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -1087,7 +1046,7 @@ mod tests {
         }
     }
 
-    /// `link_from_gains` is `channel::noma_link` bit for bit, on both profiles' channels, with
+    /// `channel::noma_link_from_gains` on separately computed gains is `channel::noma_link` bit for bit, on both profiles' channels, with
     /// and without the direct relay term and fading, from near-coincident to far geometries.
     #[test]
     fn link_from_gains_is_noma_link_bit_for_bit() {
@@ -1122,7 +1081,7 @@ mod tests {
                             g_jg: channel::g2g_gain(&ch, geo.d_jg, geo.fading_jg),
                             g_ig: direct.then(|| channel::g2g_gain(&ch, geo.d_ig, geo.fading_ig)),
                         };
-                        let got = link_from_gains(&ch, &gains);
+                        let got = channel::noma_link_from_gains(&ch, &gains);
                         let bits = |l: &NomaLink| {
                             [
                                 l.sinr_g2a,
