@@ -122,6 +122,16 @@ fn plan_local_resume_collect_slurm() {
     assert_eq!(&png[..4], b"\x89PNG");
     let svg = std::fs::read_to_string(a.join("results/plots/curve-purdue.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("transitions"));
+    // Per cell, the map of the median seed's deterministic episode; LCFs only for h-CoPO.
+    for m in ["ippo", "hi-madrl", "random"] {
+        let map = a.join(format!("results/plots/map-purdue-{m}-median.svg"));
+        let svg = std::fs::read_to_string(&map).unwrap_or_else(|e| panic!("{map:?}: {e}"));
+        assert!(svg.contains("(median λ det. of 2)"), "{m}");
+    }
+    assert!(a
+        .join("results/plots/lcf-purdue-hi-madrl-median.svg")
+        .is_file());
+    assert!(!a.join("results/plots/lcf-purdue-ippo-median.svg").exists());
 
     // Study b: job 3 is interrupted after 3 of its 5 updates (a checkpoint from a run with
     // a smaller budget), the others have not started. `study local` resumes it; every
@@ -156,7 +166,10 @@ fn plan_local_resume_collect_slurm() {
             );
         }
     }
-    for f in RESULTS {
+    for f in RESULTS
+        .iter()
+        .chain(&["results/plots/map-purdue-hi-madrl-median.svg"])
+    {
         assert_eq!(
             std::fs::read(a.join(f)).unwrap(),
             std::fs::read(b.join(f)).unwrap(),

@@ -444,31 +444,7 @@ pub mod cli {
         title: Option<String>,
         scenario: &ScenarioOverrides,
     ) -> Result<(), StudyError> {
-        let c = agsc_core::Campus::from_name(campus).ok_or_else(|| {
-            StudyError::Invalid(format!("--campus {campus}: expected purdue or ncsu"))
-        })?;
-        let mut env =
-            crate::scenario::load_env_with(c, agsc_core::Profile::Reference, None, scenario)
-                .map_err(|e| StudyError::Invalid(e.to_string()))?;
-        let sc = *env.scenario();
-        let file =
-            crate::sim::replay::read_action_file(actions, sc.num_uav, sc.num_ugv, sc.num_slots)
-                .map_err(|e| StudyError::Invalid(e.to_string()))?;
-        let r = crate::sim::replay::replay(&mut env, &file, actions)
-            .map_err(|e| StudyError::Invalid(e.to_string()))?;
-        let title = title.unwrap_or_else(|| {
-            format!(
-                "{} on {}: λ = {:.3}, ψ = {:.3}",
-                actions
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                sc.campus.name(),
-                r.metrics.lambda,
-                r.metrics.psi
-            )
-        });
-        plots::trajectory(&mut env, &file, out, &title)?;
+        plots::trajectory_file(campus, scenario, actions, out, title)?;
         eprintln!("wrote {}", out.display());
         Ok(())
     }

@@ -543,6 +543,47 @@ pub fn trajectory(
     ))
 }
 
+/// Replays an action file on `campus` with the scenario `overrides` (over the `reference`
+/// profile) and draws its map into `out` ([`trajectory`]). The default title names the file,
+/// the campus and the episode's λ and ψ. Returns the episode's metrics. This is
+/// `agsc plot trajectory`, and `study collect` draws its per-cell maps with it.
+///
+/// # Errors
+/// An unknown campus or bad override, an unreadable action file, a refused action, or a
+/// drawing error.
+pub fn trajectory_file(
+    campus: &str,
+    overrides: &crate::scenario::ScenarioOverrides,
+    actions: &Path,
+    out: &Path,
+    title: Option<String>,
+) -> Result<agsc_core::metrics::Metrics, StudyError> {
+    let c = agsc_core::Campus::from_name(campus).ok_or_else(|| {
+        StudyError::Invalid(format!("campus \"{campus}\" (expected purdue or ncsu)"))
+    })?;
+    let mut env = crate::scenario::load_env_with(c, agsc_core::Profile::Reference, None, overrides)
+        .map_err(|e| StudyError::Invalid(e.to_string()))?;
+    let sc = *env.scenario();
+    let file = crate::sim::replay::read_action_file(actions, sc.num_uav, sc.num_ugv, sc.num_slots)
+        .map_err(|e| StudyError::Invalid(e.to_string()))?;
+    let r = crate::sim::replay::replay(&mut env, &file, actions)
+        .map_err(|e| StudyError::Invalid(e.to_string()))?;
+    let title = title.unwrap_or_else(|| {
+        format!(
+            "{} on {}: λ = {:.3}, ψ = {:.3}",
+            actions
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            sc.campus.name(),
+            r.metrics.lambda,
+            r.metrics.psi
+        )
+    });
+    trajectory(&mut env, &file, out, &title)?;
+    Ok(r.metrics)
+}
+
 fn draw_map<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,

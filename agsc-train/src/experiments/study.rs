@@ -1618,6 +1618,8 @@ pub fn read_curve(run: &Path) -> Result<Vec<(u64, f64)>, StudyError> {
 pub struct Collected {
     /// Evaluated runs.
     pub records: Vec<RunRecord>,
+    /// The job of each record (same order).
+    pub record_jobs: Vec<Job>,
     /// Runs evaluated by this call.
     pub evaluated_now: usize,
     /// Jobs not trained yet (index, run dir).
@@ -1651,15 +1653,18 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
             _ => None,
         };
         match eval {
-            Some(eval) => c.records.push(RunRecord {
-                method: j.method.clone(),
-                task: j.task(),
-                campus: j.campus.clone(),
-                sweep_value: j.sweep_value,
-                seed: j.seed,
-                eval,
-                curve: read_curve(&run)?,
-            }),
+            Some(eval) => {
+                c.records.push(RunRecord {
+                    method: j.method.clone(),
+                    task: j.task(),
+                    campus: j.campus.clone(),
+                    sweep_value: j.sweep_value,
+                    seed: j.seed,
+                    eval,
+                    curve: read_curve(&run)?,
+                });
+                c.record_jobs.push(j.clone());
+            }
             None => c.missing.push((j.index, j.run_dir.clone())),
         }
     }
@@ -1682,7 +1687,8 @@ pub struct CollectSummary {
 /// `agsc study collect`: evaluates trained runs without an evaluation, aggregates every
 /// evaluated run ([`super::stats`]) and writes `DIR/results/`: `summary.json` (marl-eval
 /// layout), `stats.json` (every statistic), `cells.csv`, `curves.csv`, `improvements.csv`,
-/// `table.md`, and the figures under `plots/` (learning curves, sweep panels).
+/// `table.md`, and the figures under `plots/` (learning curves, sweep panels, and per cell of a
+/// study without a sweep the trajectory map and LCFs of its median and best seed: `cell_maps`).
 ///
 /// # Errors
 /// As [`gather`], or an unwritable output.
@@ -1716,12 +1722,88 @@ pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSu
     let plots = out.join("plots");
     files.extend(super::plots::learning_curves(&report.curves, &plots)?);
     files.extend(super::plots::sweep_figures(&study, &report.cells, &plots)?);
+    files.extend(cell_maps(dir, &c, &plots)?);
     Ok(CollectSummary {
         runs: c.records.len(),
         evaluated_now: c.evaluated_now,
         missing: c.missing,
         files,
     })
+}
+
+/// The runs that stand for a cell (task × method) of a study without a sweep: the seed whose
+/// deterministic λ is the median of the cell's (the lower middle one for an even count) and,
+/// when it is another run, the best. Returns (label, record index) pairs, cell by cell in the
+/// order the records come.
+pub fn representative_runs(records: &[RunRecord]) -> Vec<(&'static str, usize)> {
+    let mut cells: Vec<(&str, &str, Vec<usize>)> = Vec::new();
+    for (i, r) in records.iter().enumerate() {
+        if r.sweep_value.is_some() {
+            continue;
+        }
+        match cells
+            .iter_mut()
+            .find(|(t, m, _)| *t == r.task && *m == r.method)
+        {
+            Some(c) => c.2.push(i),
+            None => cells.push((&r.task, &r.method, vec![i])),
+        }
+    }
+    let mut out = Vec::new();
+    for (_, _, mut idx) in cells {
+        let det = |i: &usize| records[*i].eval.deterministic.lambda;
+        idx.sort_by(|a, b| {
+            det(a)
+                .total_cmp(&det(b))
+                .then(records[*a].seed.cmp(&records[*b].seed))
+        });
+        let median = idx[(idx.len() - 1) / 2];
+        out.push(("median", median));
+        let best = idx[idx.len() - 1];
+        if best != median {
+            out.push(("best", best));
+        }
+    }
+    out
+}
+
+/// `collect`'s maps: for each run of [`representative_runs`] that has an `actions.csv`, the
+/// trajectory map of its deterministic episode (`map-<task>-<method>-<label>.svg`) and, for a
+/// method with coordination angles, its LCFs over training (`lcf-<task>-<method>-<label>.svg`,
+/// Fig. 11(d)).
+fn cell_maps(dir: &Path, c: &Collected, plots: &Path) -> Result<Vec<PathBuf>, StudyError> {
+    use crate::learn::config::Coop;
+    let mut files = Vec::new();
+    for (label, i) in representative_runs(&c.records) {
+        let (r, j) = (&c.records[i], &c.record_jobs[i]);
+        let run = dir.join(&j.run_dir);
+        let actions = run.join("actions.csv");
+        if !actions.is_file() {
+            continue;
+        }
+        let n = c
+            .records
+            .iter()
+            .filter(|o| o.sweep_value.is_none() && o.task == r.task && o.method == r.method)
+            .count();
+        let stem = format!("{}-{}-{label}", r.task.replace('/', "_"), r.method);
+        let title = format!(
+            "{} on {}, seed {} ({label} λ det. of {n}): λ = {:.3}, ψ = {:.3}",
+            r.method, r.task, r.seed, r.eval.deterministic.lambda, r.eval.deterministic.psi
+        );
+        let map = plots.join(format!("map-{stem}.svg"));
+        super::plots::trajectory_file(&j.campus, &j.overrides, &actions, &map, Some(title))?;
+        files.push(map);
+        if j.config
+            .as_ref()
+            .is_some_and(|cfg| cfg.algo.coop() != Coop::None)
+        {
+            let lcf = plots.join(format!("lcf-{stem}.svg"));
+            super::plots::lcf_figure(&run, &lcf)?;
+            files.push(lcf);
+        }
+    }
+    Ok(files)
 }
 
 /// Pretty JSON text of a value with a final newline (serialising a `Value` cannot fail).
@@ -1942,5 +2024,44 @@ algo = "e-divert"
         let seeds: Vec<u64> = o.iter().map(|&i| p.jobs[i].seed).collect();
         assert_eq!(seeds[seeds.len() - 2..], [7, 7]);
         assert!(seeds[..seeds.len() - 2].windows(2).all(|w| w[0] <= w[1]));
+    }
+
+    #[test]
+    fn the_median_and_the_best_seed_stand_for_a_cell() {
+        let rec = |method: &str, task: &str, seed: u64, det: f64, sweep: Option<f64>| {
+            let m = MetricSet {
+                psi: 0.5,
+                sigma: 0.0,
+                xi: 0.1,
+                kappa: 0.5,
+                lambda: det,
+            };
+            RunRecord {
+                method: method.into(),
+                task: task.into(),
+                campus: task.into(),
+                sweep_value: sweep,
+                seed,
+                eval: JobEval {
+                    policy: "final".into(),
+                    deterministic: m,
+                    stochastic: vec![m],
+                },
+                curve: Vec::new(),
+            }
+        };
+        let r = vec![
+            rec("a", "purdue", 0, 5.0, None),
+            rec("a", "purdue", 1, 7.0, None),
+            rec("a", "purdue", 2, 2.0, None),
+            rec("a", "purdue", 3, 6.0, None),
+            rec("a", "ncsu", 0, 4.0, None),
+            rec("b", "purdue", 0, 3.0, Some(1.0)),
+        ];
+        // purdue/a sorted by λ det.: 2 (s2), 5 (s0), 6 (s3), 7 (s1): the lower middle is s0.
+        assert_eq!(
+            representative_runs(&r),
+            vec![("median", 0), ("best", 1), ("median", 4)]
+        );
     }
 }
