@@ -1089,7 +1089,7 @@ pub fn run_job(
     }
     let _lock = JobLock::acquire(&run, index)?;
     if let Some(cfg) = &job.edivert {
-        let outcome = train_edivert_job(dir, job, cfg, threads, progress)?;
+        let outcome = train_job::<edivert::trainer::EDivert>(dir, job, cfg, threads, progress)?;
         evaluate_edivert_run(&run, &study.eval)?;
         return Ok(outcome);
     }
@@ -1107,69 +1107,136 @@ pub fn run_job(
         pool.install(|| evaluate_baseline_job(&run, job))?;
         return Ok(JobOutcome::Baseline);
     };
-    let outcome = match job_state(dir, job) {
-        JobState::Done => return Ok(JobOutcome::AlreadyDone),
-        JobState::Trained => JobOutcome::Evaluated,
-        JobState::Partial(updates) => {
-            let (mut cfg, state) = checkpoint::read(&run.join(CHECKPOINT_FILE))?;
-            if !same_run(&cfg, config) {
-                return Err(StudyError::Job {
-                    index,
-                    message: format!(
-                        "{} holds a checkpoint of another configuration; move it away",
-                        run.display()
-                    ),
-                });
-            }
-            cfg.threads = threads;
-            cfg.steps = config.steps;
-            let env = rundir::template_env(&cfg)?;
-            let mut t = Trainer::restore(cfg, state, &env)?;
-            rundir::prepare_run_dir(&run, config)?;
-            rundir::truncate_log(&run.join("log.jsonl"), t.updates())?;
-            t.run(Some(&run), progress)?;
-            JobOutcome::Resumed(updates)
-        }
-        JobState::Fresh => {
-            let mut cfg = config.clone();
-            cfg.threads = threads;
-            let env = rundir::template_env(&cfg)?;
-            let mut t = Trainer::new(cfg, &env)?;
-            rundir::prepare_run_dir(&run, config)?;
-            let log = run.join("log.jsonl");
-            if log.exists() {
-                std::fs::remove_file(&log).map_err(io_err(&log))?;
-            }
-            t.run(Some(&run), progress)?;
-            JobOutcome::Trained
-        }
-    };
+    let outcome = train_job::<Trainer>(dir, job, config, threads, progress)?;
     evaluate_run(&run, &study.eval)?;
     Ok(outcome)
 }
 
-/// Trains (or resumes, or leaves alone when finished) the e-Divert job `job`.
-fn train_edivert_job(
+/// What the study runner needs of a trainer to train or resume a job in its run directory;
+/// the learners' [`Trainer`] and e-Divert's trainer provide it, so both resume the same way
+/// ([`train_job`]).
+trait JobTrainer: Sized {
+    /// The job's configuration.
+    type Config;
+    /// The trainer of a fresh run with `threads` worker threads.
+    fn fresh(config: &Self::Config, threads: usize) -> Result<Self, StudyError>;
+    /// The trainer restored from the checkpoint in `run`, with the planned budget and `threads`
+    /// worker threads; `None` when the checkpoint belongs to another configuration (up to what
+    /// a resume may change: budget, checkpoint period, threads).
+    fn resume(
+        run: &Path,
+        config: &Self::Config,
+        threads: usize,
+    ) -> Result<Option<Self>, StudyError>;
+    /// Writes the run's `config.toml`.
+    fn prepare(run: &Path, config: &Self::Config) -> Result<(), StudyError>;
+    /// Drops the log lines after `done` (written after the checkpoint, about to be redone).
+    fn truncate_log(log: &Path, done: u64) -> Result<(), StudyError>;
+    /// Updates (learners) or iterations (e-Divert) done.
+    fn done(&self) -> u64;
+    /// Trains to the budget, checkpointing into `run`.
+    fn train(&mut self, run: &Path, progress: bool) -> Result<(), StudyError>;
+}
+
+impl JobTrainer for Trainer {
+    type Config = TrainConfig;
+    fn fresh(config: &TrainConfig, threads: usize) -> Result<Self, StudyError> {
+        let cfg = TrainConfig {
+            threads,
+            ..config.clone()
+        };
+        let env = rundir::template_env(&cfg)?;
+        Ok(Trainer::new(cfg, &env)?)
+    }
+    fn resume(
+        run: &Path,
+        config: &TrainConfig,
+        threads: usize,
+    ) -> Result<Option<Self>, StudyError> {
+        let (mut cfg, state) = checkpoint::read(&run.join(CHECKPOINT_FILE))?;
+        if !same_run(&cfg, config) {
+            return Ok(None);
+        }
+        cfg.threads = threads;
+        cfg.steps = config.steps;
+        let env = rundir::template_env(&cfg)?;
+        Ok(Some(Trainer::restore(cfg, state, &env)?))
+    }
+    fn prepare(run: &Path, config: &TrainConfig) -> Result<(), StudyError> {
+        Ok(rundir::prepare_run_dir(run, config)?)
+    }
+    fn truncate_log(log: &Path, done: u64) -> Result<(), StudyError> {
+        Ok(rundir::truncate_log(log, done)?)
+    }
+    fn done(&self) -> u64 {
+        self.updates()
+    }
+    fn train(&mut self, run: &Path, progress: bool) -> Result<(), StudyError> {
+        Ok(self.run(Some(run), progress)?)
+    }
+}
+
+impl JobTrainer for edivert::trainer::EDivert {
+    type Config = EDivertConfig;
+    fn fresh(config: &EDivertConfig, threads: usize) -> Result<Self, StudyError> {
+        let cfg = EDivertConfig {
+            threads,
+            ..config.clone()
+        };
+        let env = edivert::trainer::template_env(&cfg)?;
+        Ok(Self::new(cfg, &env)?)
+    }
+    fn resume(
+        run: &Path,
+        config: &EDivertConfig,
+        threads: usize,
+    ) -> Result<Option<Self>, StudyError> {
+        use edivert::trainer as et;
+        let (mut cfg, state) = et::read_checkpoint(&run.join(CHECKPOINT_FILE))?;
+        let norm = |c: &EDivertConfig| EDivertConfig {
+            threads: 0,
+            steps: 0,
+            checkpoint_every: 0,
+            ..c.clone()
+        };
+        if norm(&cfg) != norm(config) {
+            return Ok(None);
+        }
+        cfg.threads = threads;
+        cfg.steps = config.steps;
+        let env = et::template_env(&cfg)?;
+        Ok(Some(Self::restore(cfg, state, &env)?))
+    }
+    fn prepare(run: &Path, config: &EDivertConfig) -> Result<(), StudyError> {
+        Ok(edivert::trainer::prepare_run_dir(run, config)?)
+    }
+    fn truncate_log(log: &Path, done: u64) -> Result<(), StudyError> {
+        Ok(edivert::trainer::truncate_log(log, done)?)
+    }
+    fn done(&self) -> u64 {
+        self.iterations()
+    }
+    fn train(&mut self, run: &Path, progress: bool) -> Result<(), StudyError> {
+        Ok(self.run(Some(run), progress)?)
+    }
+}
+
+/// Trains job `job` with `T`, resumes it from its checkpoint, or leaves it alone when the
+/// training is finished.
+fn train_job<T: JobTrainer>(
     dir: &Path,
     job: &Job,
-    config: &EDivertConfig,
+    config: &T::Config,
     threads: usize,
     progress: bool,
 ) -> Result<JobOutcome, StudyError> {
-    use edivert::trainer::{self as et, EDivert};
     let run = dir.join(&job.run_dir);
+    let log = run.join("log.jsonl");
     Ok(match job_state(dir, job) {
         JobState::Done => JobOutcome::AlreadyDone,
         JobState::Trained => JobOutcome::Evaluated,
-        JobState::Partial(iterations) => {
-            let (mut cfg, state) = et::read_checkpoint(&run.join(CHECKPOINT_FILE))?;
-            let norm = |c: &EDivertConfig| EDivertConfig {
-                threads: 0,
-                steps: 0,
-                checkpoint_every: 0,
-                ..c.clone()
-            };
-            if norm(&cfg) != norm(config) {
+        JobState::Partial(done) => {
+            let Some(mut t) = T::resume(&run, config, threads)? else {
                 return Err(StudyError::Job {
                     index: job.index,
                     message: format!(
@@ -1177,27 +1244,19 @@ fn train_edivert_job(
                         run.display()
                     ),
                 });
-            }
-            cfg.threads = threads;
-            cfg.steps = config.steps;
-            let env = et::template_env(&cfg)?;
-            let mut t = EDivert::restore(cfg, state, &env)?;
-            et::prepare_run_dir(&run, config)?;
-            et::truncate_log(&run.join("log.jsonl"), t.iterations())?;
-            t.run(Some(&run), progress)?;
-            JobOutcome::Resumed(iterations)
+            };
+            T::prepare(&run, config)?;
+            T::truncate_log(&log, t.done())?;
+            t.train(&run, progress)?;
+            JobOutcome::Resumed(done)
         }
         JobState::Fresh => {
-            let mut cfg = config.clone();
-            cfg.threads = threads;
-            let env = et::template_env(&cfg)?;
-            let mut t = EDivert::new(cfg, &env)?;
-            et::prepare_run_dir(&run, config)?;
-            let log = run.join("log.jsonl");
+            let mut t = T::fresh(config, threads)?;
+            T::prepare(&run, config)?;
             if log.exists() {
                 std::fs::remove_file(&log).map_err(io_err(&log))?;
             }
-            t.run(Some(&run), progress)?;
+            t.train(&run, progress)?;
             JobOutcome::Trained
         }
     })
