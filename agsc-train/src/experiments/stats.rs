@@ -249,6 +249,10 @@ pub struct Improvement {
     pub y: String,
     /// Metric.
     pub metric: String,
+    /// Which score of a run: the stochastic episodes' mean or the deterministic episode.
+    pub protocol: Protocol,
+    /// The one task compared, or `None` for all tasks both methods have runs on (stratified).
+    pub task: Option<String>,
     /// Tasks both methods have runs on.
     pub tasks: usize,
     /// P(X > Y).
@@ -410,46 +414,69 @@ fn cell_stats(records: &[RunRecord], opt: &StatsOptions) -> Vec<CellStat> {
     cells
 }
 
-/// The probability of improvement on λ (stochastic protocol) of every ordered method pair,
-/// over the tasks where both have runs.
+/// The probability of improvement on λ of every ordered method pair, on both protocols: over
+/// all the tasks where both have runs (stratified by task), and, when there are several such
+/// tasks, on each of them alone.
 fn improvements(records: &[RunRecord], opt: &StatsOptions) -> Vec<Improvement> {
     let methods = method_order(records);
     let tasks = task_order(records);
     let mut improvements = Vec::new();
-    for x in &methods {
-        for y in &methods {
-            if x == y {
-                continue;
-            }
-            let (mut xs, mut ys) = (Vec::new(), Vec::new());
-            for t in &tasks {
-                let pick = |m: &str| -> Vec<f64> {
-                    records
+    for protocol in [Protocol::Stochastic, Protocol::Deterministic] {
+        for x in &methods {
+            for y in &methods {
+                if x == y {
+                    continue;
+                }
+                let mut per_task = Vec::new();
+                for t in &tasks {
+                    let pick = |m: &str| -> Vec<f64> {
+                        records
+                            .iter()
+                            .filter(|r| r.method == m && &r.task == t)
+                            .filter_map(|r| protocol.score(r, "lambda"))
+                            .collect()
+                    };
+                    let (a, b) = (pick(x), pick(y));
+                    if !a.is_empty() && !b.is_empty() {
+                        per_task.push((t, a, b));
+                    }
+                }
+                if per_task.is_empty() {
+                    continue;
+                }
+                let mut scopes: Vec<Option<&String>> = vec![None];
+                if per_task.len() > 1 {
+                    scopes.extend(per_task.iter().map(|(t, _, _)| Some(*t)));
+                }
+                for scope in scopes {
+                    let (xs, ys): (Vec<Vec<f64>>, Vec<Vec<f64>>) = per_task
                         .iter()
-                        .filter(|r| r.method == m && &r.task == t)
-                        .filter_map(|r| Protocol::Stochastic.score(r, "lambda"))
-                        .collect()
-                };
-                let (a, b) = (pick(x), pick(y));
-                if !a.is_empty() && !b.is_empty() {
-                    xs.push(a);
-                    ys.push(b);
+                        .filter(|(t, _, _)| scope.is_none_or(|s| s == *t))
+                        .map(|(_, a, b)| (a.clone(), b.clone()))
+                        .unzip();
+                    // The pooled stochastic comparison keeps its historical stream name, so
+                    // its numbers do not change with the added scopes.
+                    let name = match (protocol, scope) {
+                        (Protocol::Stochastic, None) => format!("poi/{x}/{y}/lambda"),
+                        (p, None) => format!("poi/{x}/{y}/lambda/{}", p.name()),
+                        (p, Some(t)) => format!("poi/{x}/{y}/lambda/{}/{t}", p.name()),
+                    };
+                    let mut rng = cell_rng(opt.seed, &name);
+                    let (p, lo, hi) =
+                        probability_of_improvement(&xs, &ys, opt.reps, opt.conf, &mut rng);
+                    improvements.push(Improvement {
+                        x: x.clone(),
+                        y: y.clone(),
+                        metric: "lambda".into(),
+                        protocol,
+                        task: scope.cloned(),
+                        tasks: xs.len(),
+                        p,
+                        ci_low: lo,
+                        ci_high: hi,
+                    });
                 }
             }
-            if xs.is_empty() {
-                continue;
-            }
-            let mut rng = cell_rng(opt.seed, &format!("poi/{x}/{y}/lambda"));
-            let (p, lo, hi) = probability_of_improvement(&xs, &ys, opt.reps, opt.conf, &mut rng);
-            improvements.push(Improvement {
-                x: x.clone(),
-                y: y.clone(),
-                metric: "lambda".into(),
-                tasks: xs.len(),
-                p,
-                ci_low: lo,
-                ci_high: hi,
-            });
         }
     }
     improvements
@@ -602,13 +629,15 @@ pub fn curves_csv(points: &[CurvePoint]) -> String {
 
 /// Probability-of-improvement pairs as CSV.
 pub fn improvements_csv(imp: &[Improvement]) -> String {
-    let mut s = String::from("x,y,metric,tasks,p,ci_low,ci_high\n");
+    let mut s = String::from("x,y,metric,protocol,task,tasks,p,ci_low,ci_high\n");
     for i in imp {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{}\n",
             i.x,
             i.y,
             i.metric,
+            i.protocol.name(),
+            i.task.as_deref().unwrap_or("all"),
             i.tasks,
             num(i.p),
             num(i.ci_low),
@@ -638,9 +667,9 @@ fn pm(c: Option<&CellStat>) -> String {
 }
 
 /// The Markdown report: per task a table like the paper's (ψ σ ξ κ λ, mean ± std across
-/// seeds of the per-seed stochastic means; λ IQM with its interval; deterministic λ), the
-/// probability of improvement of the first method over each other, a sweep table if the study
-/// sweeps.
+/// seeds of the per-seed stochastic means; λ IQM with its interval; deterministic λ, mean ± std
+/// and IQM with its interval), the probability of improvement of the first method over each
+/// other (both protocols, pooled and per task), a sweep table if the study sweeps.
 pub fn markdown(
     study: &StudyFile,
     report: &Report,
@@ -696,15 +725,22 @@ fn markdown_intro(
 /// Task `t`'s table: one row per method with a λ cell.
 fn push_task_table(s: &mut String, report: &Report, methods: &[String], t: &str) {
     s.push_str(&format!("## {t}\n\n"));
-    s.push_str("| method | seeds | ψ | σ | ξ | κ | λ | λ IQM [95 % CI] | λ deterministic |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str(
+        "| method | seeds | ψ | σ | ξ | κ | λ | λ IQM [95 % CI] | λ deterministic | \
+         λ det. IQM [95 % CI] |\n",
+    );
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
     for m in methods {
         let lam = find(&report.cells, m, t, "lambda", Protocol::Stochastic)
             .or_else(|| find(&report.cells, m, t, "lambda", Protocol::Deterministic));
         let Some(l) = lam else { continue };
         let st = |metric: &str| pm(find(&report.cells, m, t, metric, Protocol::Stochastic));
+        let det = find(&report.cells, m, t, "lambda", Protocol::Deterministic);
+        let det_iqm = det.map_or("—".to_string(), |d| {
+            format!("{:.3} [{:.3}, {:.3}]", d.iqm, d.ci_low, d.ci_high)
+        });
         s.push_str(&format!(
-            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} |\n",
+            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} | {det_iqm} |\n",
             l.n,
             st("psi"),
             st("sigma"),
@@ -714,13 +750,14 @@ fn push_task_table(s: &mut String, report: &Report, methods: &[String], t: &str)
             l.iqm,
             l.ci_low,
             l.ci_high,
-            pm(find(&report.cells, m, t, "lambda", Protocol::Deterministic)),
+            pm(det),
         ));
     }
     s.push('\n');
 }
 
-/// The probability of improvement of method `first` over each other, if there is another.
+/// The probability of improvement of method `first` over each other, if there is another: on
+/// both protocols, over all tasks and per task.
 fn push_improvements(s: &mut String, report: &Report, first: &str) {
     let rows: Vec<&Improvement> = report
         .improvements
@@ -731,13 +768,22 @@ fn push_improvements(s: &mut String, report: &Report, first: &str) {
         return;
     }
     s.push_str(&format!(
-        "## Probability of improvement of {first} (λ, stochastic protocol)\n\n\
-         | over | tasks | P({first} > other) | 95 % CI |\n|---|---|---|---|\n"
+        "## Probability of improvement of {first} (λ)\n\n\
+         Stochastic: the runs' 50-episode means; deterministic: their deterministic episodes. \
+         \"all\" pools the tasks (stratified bootstrap).\n\n\
+         | over | protocol | task | P({first} > other) | 95 % CI |\n|---|---|---|---|---|\n"
     ));
     for i in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.3} | [{:.3}, {:.3}] |\n",
-            i.y, i.tasks, i.p, i.ci_low, i.ci_high
+            "| {} | {} | {} | {:.3} | [{:.3}, {:.3}] |\n",
+            i.y,
+            i.protocol.name(),
+            i.task
+                .clone()
+                .unwrap_or_else(|| format!("all ({})", i.tasks)),
+            i.p,
+            i.ci_low,
+            i.ci_high
         ));
     }
     s.push('\n');
@@ -920,6 +966,8 @@ mod tests {
                 &[(2048, 3.0), (4096, 4.0)],
             ),
             rec("b", "purdue", 0, &[0.0, 0.0], 1.0, &[(2048, 0.5)]),
+            rec("a", "ncsu", 0, &[1.0, 1.0], 3.5, &[]),
+            rec("b", "ncsu", 0, &[2.0, 2.0], 3.0, &[]),
         ];
         let opt = StatsOptions {
             reps: 200,
@@ -939,7 +987,26 @@ mod tests {
             .iter()
             .find(|i| i.x == "a" && i.y == "b")
             .unwrap();
-        assert!(close(ab.p, 1.0));
+        // Pooled over both campuses, stochastic: a wins on Purdue, loses on NCSU.
+        assert_eq!(
+            (ab.protocol, ab.task.as_deref(), ab.tasks),
+            (Protocol::Stochastic, None, 2)
+        );
+        assert!(close(ab.p, 0.5));
+        let p_ab = |protocol: Protocol, task: Option<&str>| {
+            r.improvements
+                .iter()
+                .find(|i| {
+                    i.x == "a" && i.y == "b" && i.protocol == protocol && i.task.as_deref() == task
+                })
+                .unwrap()
+                .p
+        };
+        assert!(close(p_ab(Protocol::Stochastic, Some("purdue")), 1.0));
+        assert!(close(p_ab(Protocol::Stochastic, Some("ncsu")), 0.0));
+        // Deterministically a wins on both.
+        assert!(close(p_ab(Protocol::Deterministic, None), 1.0));
+        assert!(close(p_ab(Protocol::Deterministic, Some("ncsu")), 1.0));
         let pts: Vec<&CurvePoint> = r.curves.iter().filter(|p| p.method == "a").collect();
         assert_eq!(pts.len(), 2);
         assert_eq!((pts[1].steps, pts[1].n), (4096, 2));
