@@ -680,7 +680,8 @@ pub fn markdown(
     let methods = method_order(records);
     let mut s = markdown_intro(study, records, missing, opt);
     for t in task_order(records) {
-        push_task_table(&mut s, report, &methods, &t);
+        push_task_table(&mut s, study, report, &methods, &t);
+        push_seed_table(&mut s, records, &methods, &t);
     }
     if let Some(first) = methods.first() {
         push_improvements(&mut s, report, first);
@@ -722,14 +723,31 @@ fn markdown_intro(
     s
 }
 
-/// Task `t`'s table: one row per method with a λ cell.
-fn push_task_table(s: &mut String, report: &Report, methods: &[String], t: &str) {
+/// Task `t`'s table: one row per method with a λ cell, and the paper's λ where the study file
+/// gives it (`[[method]] paper`).
+fn push_task_table(
+    s: &mut String,
+    study: &StudyFile,
+    report: &Report,
+    methods: &[String],
+    t: &str,
+) {
+    let paper = |m: &str| {
+        study
+            .methods
+            .iter()
+            .find(|x| x.name == m)
+            .and_then(|x| x.paper.get(t).copied())
+    };
+    let with_paper = methods.iter().any(|m| paper(m).is_some());
     s.push_str(&format!("## {t}\n\n"));
     s.push_str(
         "| method | seeds | ψ | σ | ξ | κ | λ | λ IQM [95 % CI] | λ deterministic | \
-         λ det. IQM [95 % CI] |\n",
+         λ det. IQM [95 % CI] |",
     );
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str(if with_paper { " paper λ |\n" } else { "\n" });
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|");
+    s.push_str(if with_paper { "---|\n" } else { "\n" });
     for m in methods {
         let lam = find(&report.cells, m, t, "lambda", Protocol::Stochastic)
             .or_else(|| find(&report.cells, m, t, "lambda", Protocol::Deterministic));
@@ -740,7 +758,7 @@ fn push_task_table(s: &mut String, report: &Report, methods: &[String], t: &str)
             format!("{:.3} [{:.3}, {:.3}]", d.iqm, d.ci_low, d.ci_high)
         });
         s.push_str(&format!(
-            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} | {det_iqm} |\n",
+            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} | {det_iqm} |",
             l.n,
             st("psi"),
             st("sigma"),
@@ -752,6 +770,47 @@ fn push_task_table(s: &mut String, report: &Report, methods: &[String], t: &str)
             l.ci_high,
             pm(det),
         ));
+        if with_paper {
+            s.push_str(&paper(m).map_or(" — |".to_string(), |v| format!(" {v:.3} |")));
+        }
+        s.push('\n');
+    }
+    s.push('\n');
+}
+
+/// Task `t`'s runs one by one: per method, each seed's λ (mean of its stochastic episodes, and
+/// its deterministic episode in brackets), seeds in ascending order.
+fn push_seed_table(s: &mut String, records: &[RunRecord], methods: &[String], t: &str) {
+    let mut rows = Vec::new();
+    for m in methods {
+        let mut runs: Vec<&RunRecord> = records
+            .iter()
+            .filter(|r| &r.method == m && r.task == t && r.sweep_value.is_none())
+            .collect();
+        if runs.is_empty() {
+            continue;
+        }
+        runs.sort_by_key(|r| r.seed);
+        let cells: Vec<String> = runs
+            .iter()
+            .map(|r| {
+                let stoch = Protocol::Stochastic
+                    .score(r, "lambda")
+                    .map_or("—".to_string(), |v| format!("{v:.2}"));
+                format!("{}: {stoch} ({:.2})", r.seed, r.eval.deterministic.lambda)
+            })
+            .collect();
+        rows.push(format!("| {m} | {} |\n", cells.join(" · ")));
+    }
+    if rows.is_empty() {
+        return;
+    }
+    s.push_str(&format!(
+        "Per seed on {t}, seed: λ of the stochastic episodes' mean (λ of the deterministic \
+         episode):\n\n| method | seeds |\n|---|---|\n"
+    ));
+    for r in rows {
+        s.push_str(&r);
     }
     s.push('\n');
 }
@@ -1028,5 +1087,46 @@ mod tests {
         assert!(csv
             .lines()
             .any(|l| l.starts_with("a,purdue,,lambda,stochastic,2,4,")));
+    }
+
+    #[test]
+    fn the_markdown_lists_every_seed_and_the_papers_value() {
+        let records = vec![
+            rec("a", "purdue", 1, &[5.0, 7.0], 6.5, &[]),
+            rec("a", "purdue", 0, &[1.0, 3.0], 2.5, &[]),
+            rec("b", "purdue", 0, &[0.0, 0.0], 1.0, &[]),
+        ];
+        let study: StudyFile = toml::from_str(
+            r#"
+name = "t"
+campuses = ["purdue"]
+seeds = [0, 1]
+steps = 2048
+[[method]]
+name = "a"
+algo = "ippo"
+paper = { purdue = 7.872 }
+[[method]]
+name = "b"
+algo = "ippo"
+"#,
+        )
+        .unwrap();
+        let opt = StatsOptions {
+            reps: 100,
+            seed: 0,
+            conf: 0.95,
+        };
+        let report = aggregate(&records, &opt);
+        let md = markdown(&study, &report, &records, 0, &opt);
+        assert!(
+            md.contains("| a | 0: 2.00 (2.50) · 1: 6.00 (6.50) |"),
+            "{md}"
+        );
+        assert!(md.contains("| b | 0: 0.00 (1.00) |"), "{md}");
+        let row_a = md.lines().find(|l| l.starts_with("| a | 2 |")).unwrap();
+        assert!(row_a.ends_with("| 7.872 |"), "{row_a}");
+        let row_b = md.lines().find(|l| l.starts_with("| b | 1 |")).unwrap();
+        assert!(row_b.ends_with("| — |"), "{row_b}");
     }
 }

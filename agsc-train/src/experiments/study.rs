@@ -156,6 +156,10 @@ pub struct MethodSpec {
     /// baseline whose seeds barely differ). Default: the study's `seeds`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seeds: Option<Vec<u64>>,
+    /// The paper's λ for this method per task (e.g. `paper = { purdue = 7.872 }`), shown beside
+    /// the measured cells of `table.md`; never used in a computation.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub paper: BTreeMap<String, f64>,
 }
 
 impl MethodSpec {
@@ -574,6 +578,17 @@ fn check_study(study: &StudyFile) -> Result<(), StudyError> {
                 "method name \"{}\" appears twice",
                 m.name
             )));
+        }
+        for (task, v) in &m.paper {
+            let campus = task.split('/').next().unwrap_or_default();
+            if !study.campuses.iter().any(|c| c == campus) || !v.is_finite() {
+                return Err(StudyError::Invalid(format!(
+                    "method \"{}\": paper value {task} = {v} (the key must be a task of the \
+                     study — one of its campuses, with the scenario tag if it has overrides — \
+                     and the value a finite λ)",
+                    m.name
+                )));
+            }
         }
     }
     Ok(())
@@ -2083,6 +2098,22 @@ algo = "e-divert"
         let seeds: Vec<u64> = o.iter().map(|&i| p.jobs[i].seed).collect();
         assert_eq!(seeds[seeds.len() - 2..], [7, 7]);
         assert!(seeds[..seeds.len() - 2].windows(2).all(|w| w[0] <= w[1]));
+    }
+
+    #[test]
+    fn paper_values_name_a_task_of_the_study() {
+        let ok = BASE.replace(
+            "name = \"b\"\n",
+            "name = \"b\"\npaper = { purdue = 7.872, ncsu = 7.158 }\n",
+        );
+        let p = plan(study(&ok)).unwrap();
+        let b = p.study.methods.iter().find(|m| m.name == "b").unwrap();
+        assert_eq!(b.paper.get("ncsu"), Some(&7.158));
+        // The values change no job.
+        assert_eq!(p.jobs, plan(study(BASE)).unwrap().jobs);
+        let typo = BASE.replace("name = \"b\"\n", "name = \"b\"\npaper = { pudue = 7.9 }\n");
+        let e = plan(study(&typo)).unwrap_err().to_string();
+        assert!(e.contains("\"b\"") && e.contains("pudue"), "{e}");
     }
 
     #[test]
