@@ -102,6 +102,21 @@ fn plan_local_resume_collect_slurm() {
     std::fs::write(&other, STUDY.replace("seeds = [0, 1]", "seeds = [5]")).unwrap();
     let e = agsc(&["study", "plan", &s(&other), "--out", &s(&a)]);
     assert!(String::from_utf8_lossy(&e.stderr).contains("different plan"));
+    // A method appended at the end grows the study; the planned jobs keep index and directory.
+    let grown = d.join("grown.toml");
+    let extra = "[[method]]\nname = \"ippo-k1\"\nalgo = \"ippo\"\nconfig = { k_epochs = 1 }\n";
+    std::fs::write(&grown, format!("{STUDY}{extra}")).unwrap();
+    let g = d.join("g");
+    ok(agsc(&["study", "plan", &s(&file), "--out", &s(&g)]));
+    let before = jobs(&g);
+    let out = ok(agsc(&["study", "plan", &s(&grown), "--out", &s(&g)]));
+    assert!(out.contains("8 runs"), "{out}");
+    let after = jobs(&g);
+    assert_eq!(after[..before.len()], before[..]);
+    assert!(after[before.len()..].iter().all(|j| j.method == "ippo-k1"));
+    // Going back to the smaller study would orphan runs: refused.
+    let e = agsc(&["study", "plan", &s(&file), "--out", &s(&g)]);
+    assert!(String::from_utf8_lossy(&e.stderr).contains("different plan"));
 
     ok(agsc(&["study", "local", &s(&a), "--jobs", "2"]));
     let status = ok(agsc(&["study", "status", &s(&a)]));

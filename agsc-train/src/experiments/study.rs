@@ -625,7 +625,8 @@ pub fn jobs_jsonl(jobs: &[Job]) -> String {
 }
 
 /// Writes `plan` into `dir` (`study.toml`, `jobs.jsonl`). Re-planning the same study into the
-/// same directory is a no-op; a different study is refused so no run is orphaned.
+/// same directory is a no-op; a study grown by jobs after the planned ones (a `[[method]]`
+/// appended to the file) adds them; any other change is refused so no run is orphaned.
 ///
 /// # Errors
 /// [`StudyError::Invalid`] when `dir` holds another plan, or an I/O error.
@@ -633,9 +634,13 @@ pub fn write_plan(plan: &Plan, dir: &Path) -> Result<(), StudyError> {
     let jobs = jobs_jsonl(&plan.jobs);
     let jobs_path = dir.join(JOBS_FILE);
     if let Ok(old) = std::fs::read_to_string(&jobs_path) {
-        if old != jobs {
+        // A study may grow by jobs appended after the planned ones (a method added at the end
+        // of the file): every planned job keeps its index and run directory.
+        if !jobs.starts_with(&old) {
             return Err(StudyError::Invalid(format!(
-                "{} already holds a different plan; plan into a new directory (or delete it)",
+                "{} already holds a different plan (a study may only grow by jobs after its \
+                 planned ones, e.g. a [[method]] added at the end); plan into a new directory \
+                 (or delete it)",
                 dir.display()
             )));
         }
