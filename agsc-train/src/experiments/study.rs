@@ -720,9 +720,24 @@ pub struct Projection {
     pub per_method: BTreeMap<String, f64>,
 }
 
+/// How much longer (or shorter) a run takes with `k_epochs` PPO epochs than with the 10 the
+/// throughputs were measured at: an update costs `c + k` epochs' worth, where the part that
+/// does not repeat per epoch (rollout, GAE, the EOI classifier, the LCF step) is worth
+/// c ≈ 3.4 epochs for the presets with the EOI classifier or extra critics and c ≈ 0.8 for
+/// `ippo` / `mappo` (10 updates on Purdue, one thread, k = 1 / 5 / 10: hi-madrl 7.1 / 13.4 /
+/// 21.9 CPU s, ippo 1.4 / 4.4 / 8.4).
+fn epochs_factor(c: &TrainConfig) -> f64 {
+    let fixed = match c.algo {
+        Algo::Ippo | Algo::Mappo => 0.8,
+        _ => 3.4,
+    };
+    (fixed + c.k_epochs as f64) / (fixed + 10.0)
+}
+
 /// Projects the compute of `jobs`: steps / throughput of the run's algorithm and campus, scaled
 /// by agents / 4 (the update cost is per agent) and by (width / 150)² (the hidden layers
-/// dominate the matmuls). `tps` overrides [`default_tps`] by algorithm name.
+/// dominate the matmuls) and by the number of PPO epochs (`epochs_factor`). `tps` overrides
+/// [`default_tps`] by algorithm name.
 pub fn project(jobs: &[Job], tps: &BTreeMap<String, f64>) -> Projection {
     let mut per_method = BTreeMap::new();
     let mut total = 0.0;
@@ -749,7 +764,7 @@ pub fn project(jobs: &[Job], tps: &BTreeMap<String, f64>) -> Projection {
             .unwrap_or_else(|| default_tps(c.algo, &j.campus));
         let agents = c.scenario().map(|s| s.num_agents()).unwrap_or(4) as f64;
         let width = (c.width as f64 / 150.0).powi(2).max(0.05);
-        let min = c.steps as f64 / base * (agents / 4.0) * width / 60.0;
+        let min = c.steps as f64 / base * (agents / 4.0) * width * epochs_factor(c) / 60.0;
         total += min;
         transitions += c.steps;
         *per_method.entry(j.method.clone()).or_insert(0.0) += min;
@@ -2033,6 +2048,10 @@ algo = "e-divert"
         fast.insert("ippo".to_string(), 2048.0);
         let pr = project(&p.jobs, &fast);
         assert!((pr.per_method["a"] - 4.0 / 60.0).abs() < 1e-12);
+        // Half the PPO epochs: (0.8 + 5) / (0.8 + 10) of the time for ippo.
+        let k5 = BASE.replace("envs = 4\n", "envs = 4\nk_epochs = 5\n");
+        let pr = project(&plan(study(&k5)).unwrap().jobs, &fast);
+        assert!((pr.per_method["a"] - 4.0 / 60.0 * 5.8 / 10.8).abs() < 1e-12);
     }
 
     #[test]
