@@ -313,3 +313,31 @@ fn linear_eoi_schedule_falls_to_zero_over_the_budget() {
         }
     }
 }
+
+/// `ugv_entropy_scale` weights only the UGVs' entropy term: from the same first rollout, one
+/// update leaves every UAV learner bit-identical to the unscaled run and moves every UGV actor.
+#[test]
+fn the_ugv_entropy_scale_changes_only_the_ugvs_update() {
+    let cfg = tiny(Campus::Purdue, Algo::HiMadrl);
+    let env = template_env(&cfg).unwrap();
+    let after_one_update = |scale: f64| {
+        let mut t = Trainer::new(
+            TrainConfig {
+                ugv_entropy_scale: scale,
+                ..cfg.clone()
+            },
+            &env,
+        )
+        .unwrap();
+        t.iterate().unwrap();
+        t.state().agents
+    };
+    let (a, b) = (after_one_update(1.0), after_one_update(50.0));
+    let sc = env.scenario();
+    for k in 0..sc.num_uav {
+        assert!(a[k] == b[k], "uav {k} changed");
+    }
+    for k in sc.num_uav..sc.num_uav + sc.num_ugv {
+        assert!(a[k] != b[k], "ugv {k} did not change");
+    }
+}

@@ -170,6 +170,10 @@ pub struct TrainConfig {
     pub entropy_coef: f64,
     /// Multiplicative entropy decay applied at the start of every update. Default 0.99.
     pub entropy_decay: f64,
+    /// Multiplier of the entropy coefficient in the UGVs' actor loss (their categorical over
+    /// the road candidates); the UAVs' Beta policies keep `entropy_coef`. Default 1 (the
+    /// reference's one coefficient for every agent).
+    pub ugv_entropy_scale: f64,
     /// Actor gradient clip (global L2 norm). Default 40.
     pub actor_grad_clip: f64,
     /// Use the action mask in the UGV update (ratio, entropy, meta-gradient) as in the rollout
@@ -269,6 +273,7 @@ impl Default for TrainConfig {
             critic_l2: 0.0,
             entropy_coef: 1e-3,
             entropy_decay: 0.99,
+            ugv_entropy_scale: 1.0,
             actor_grad_clip: 40.0,
             mask_in_update: true,
             eoi_coef: 0.003 / 32.0,
@@ -393,6 +398,15 @@ impl TrainConfig {
         }
     }
 
+    /// The entropy coefficient of an agent of `kind` when the (decayed) coefficient is `coef`:
+    /// `coef` for a UAV, `coef · ugv_entropy_scale` for a UGV.
+    pub fn entropy_coef_of(&self, kind: super::agent::AgentKind, coef: f64) -> f64 {
+        match kind {
+            super::agent::AgentKind::Uav => coef,
+            super::agent::AgentKind::Ugv => coef * self.ugv_entropy_scale,
+        }
+    }
+
     /// Factor on `actor_lr` and `critic_lr` for the update after `updates` updates.
     pub fn lr_factor(&self, updates: u64) -> f32 {
         match self.lr_schedule {
@@ -481,7 +495,7 @@ impl TrainConfig {
 
     fn validate_floats(&self) -> Result<(), ConfigError> {
         // (name, value, lowest, lowest included, highest)
-        let checks: [(&str, f64, f64, bool, f64); 15] = [
+        let checks: [(&str, f64, f64, bool, f64); 16] = [
             ("actor_lr", f64::from(self.actor_lr), 0.0, false, 1.0),
             ("critic_lr", f64::from(self.critic_lr), 0.0, false, 1.0),
             ("eoi_lr", f64::from(self.eoi_lr), 0.0, false, 1.0),
@@ -489,6 +503,13 @@ impl TrainConfig {
             ("critic_l2", f64::from(self.critic_l2), 0.0, true, 1.0e3),
             ("entropy_coef", self.entropy_coef, 0.0, true, 1.0e3),
             ("entropy_decay", self.entropy_decay, 0.0, false, 1.0),
+            (
+                "ugv_entropy_scale",
+                self.ugv_entropy_scale,
+                0.0,
+                true,
+                1.0e6,
+            ),
             ("actor_grad_clip", self.actor_grad_clip, 0.0, false, 1.0e9),
             ("eoi_coef", self.eoi_coef, 0.0, true, 1.0e3),
             ("eoi_coef_decay", self.eoi_coef_decay, 0.0, false, 1.0),
@@ -642,6 +663,7 @@ mod tests {
             ("critic_l2 = inf", "critic_l2"),
             ("eoi_lr = inf", "eoi_lr"),
             ("hcopo_phi_deg = nan", "hcopo_phi_deg"),
+            ("ugv_entropy_scale = -1.0", "ugv_entropy_scale"),
         ] {
             let c: TrainConfig = toml::from_str(text).unwrap();
             let e = c.validate().unwrap_err().to_string();

@@ -533,7 +533,7 @@ impl Trainer {
                         dones: &buf.dones,
                         perms: &perms,
                         meta_perms: &meta_perms,
-                        entropy_coef,
+                        entropy_coef: cfg.entropy_coef_of(a.kind, entropy_coef),
                     };
                     a.update(cfg, &inp)
                 })
@@ -854,7 +854,7 @@ fn shared_update(
                     dones: &g.dones,
                     perms: &g.perms,
                     meta_perms: &g.meta_perms,
-                    entropy_coef,
+                    entropy_coef: cfg.entropy_coef_of(a.kind, entropy_coef),
                 };
                 let st = a.update(cfg, &inp)?;
                 Ok((a, st))
