@@ -108,6 +108,13 @@ fn plan_local_resume_collect_slurm() {
     std::fs::write(&grown, format!("{STUDY}{extra}")).unwrap();
     let g = d.join("g");
     ok(agsc(&["study", "plan", &s(&file), "--out", &s(&g)]));
+    // A plan written before a configuration key existed (here: without ugv_entropy_scale)
+    // is the same plan once the key reads back at its default.
+    let path = g.join("jobs.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("\"ugv_entropy_scale\":1.0,"));
+    std::fs::write(&path, text.replace("\"ugv_entropy_scale\":1.0,", "")).unwrap();
+    ok(agsc(&["study", "plan", &s(&file), "--out", &s(&g)]));
     let before = jobs(&g);
     let out = ok(agsc(&["study", "plan", &s(&grown), "--out", &s(&g)]));
     assert!(out.contains("8 runs"), "{out}");

@@ -635,8 +635,14 @@ pub fn write_plan(plan: &Plan, dir: &Path) -> Result<(), StudyError> {
     let jobs_path = dir.join(JOBS_FILE);
     if let Ok(old) = std::fs::read_to_string(&jobs_path) {
         // A study may grow by jobs appended after the planned ones (a method added at the end
-        // of the file): every planned job keeps its index and run directory.
-        if !jobs.starts_with(&old) {
+        // of the file): every planned job keeps its index and run directory. Jobs compare as
+        // parsed, so a configuration key added to the trainer since (read back at its default)
+        // does not make a plan different.
+        let old: Result<Vec<Job>, _> = old.lines().map(serde_json::from_str::<Job>).collect();
+        let same_prefix = old
+            .as_ref()
+            .is_ok_and(|o| o.len() <= plan.jobs.len() && plan.jobs[..o.len()] == o[..]);
+        if !same_prefix {
             return Err(StudyError::Invalid(format!(
                 "{} already holds a different plan (a study may only grow by jobs after its \
                  planned ones, e.g. a [[method]] added at the end); plan into a new directory \
@@ -678,11 +684,12 @@ pub fn load(dir: &Path) -> Result<(StudyFile, Vec<Job>), StudyError> {
 }
 
 /// Throughput of `agsc bench train` per algorithm and campus (transitions/s, rollout + update,
-/// 2 UAVs + 2 UGVs, width 150, E = 32) with the CPU-independent kernels on the idle 2-core
-/// AVX2 machine (AMD EPYC, `BENCHMARKS-train.md`: hi-madrl 807, ippo 2,162 on Purdue; every
-/// preset with extra critics or the EOI classifier is counted at hi-madrl's rate). NCSU is
-/// scaled by the NCSU / Purdue ratio measured for hi-madrl (1,391 / 1,668). An AVX-512 machine
-/// is faster; `plan --tps ALGO=X` replaces these figures.
+/// 2 UAVs + 2 UGVs, width 150, E = 32, 10 PPO epochs) with the CPU-independent kernels on the
+/// 2-core AVX2 machine (AMD EPYC, `BENCHMARKS-train.md`, "Update overheads (session 8)", the
+/// quieter batch: hi-madrl 9.1–9.6 min per 1M on Purdue, ippo 3.7 min; every preset with extra
+/// critics or the EOI classifier is counted at hi-madrl's rate). NCSU is scaled by the NCSU /
+/// Purdue ratio measured for hi-madrl in the same table. An AVX-512 machine is faster;
+/// `plan --tps ALGO=X` replaces these figures.
 pub fn default_tps(algo: Algo, campus: &str) -> f64 {
     let purdue = match algo {
         Algo::Ippo | Algo::Mappo => IPPO_TPS,
@@ -695,12 +702,14 @@ pub fn default_tps(algo: Algo, campus: &str) -> f64 {
     }
 }
 
-/// `agsc bench train --algo hi-madrl` on Purdue, AVX2 machine (see [`default_tps`]).
-pub const HI_MADRL_TPS: f64 = 807.0;
-/// `agsc bench train --algo ippo` on Purdue, AVX2 machine (see [`default_tps`]).
-pub const IPPO_TPS: f64 = 2162.0;
-/// NCSU's throughput relative to Purdue's (more road-grid candidates and PoI work).
-pub const NCSU_OVER_PURDUE: f64 = 1391.0 / 1668.0;
+/// `agsc bench train --algo hi-madrl` on Purdue, AVX2 machine: 1M transitions in 9.5 min (see
+/// [`default_tps`]).
+pub const HI_MADRL_TPS: f64 = 1.0e6 / (9.5 * 60.0);
+/// `agsc bench train --algo ippo` on Purdue, AVX2 machine: 1M in 3.7 min (see [`default_tps`]).
+pub const IPPO_TPS: f64 = 1.0e6 / (3.7 * 60.0);
+/// NCSU's throughput relative to Purdue's (denser observations: more nonzeros in the sparse
+/// first layer): hi-madrl 10.4 against 13.4 min per 1M in the same benchmark batch.
+pub const NCSU_OVER_PURDUE: f64 = 10.4 / 13.4;
 
 /// e-Divert's `agsc bench train --algo e-divert` throughput (transitions/s, 5 workers, 2
 /// threads) on the idle 2-core AMD EPYC development machine (docs/baselines.md).
@@ -2040,9 +2049,9 @@ algo = "e-divert"
         assert!((pr.per_method["ed"] - 4.0 * 2048.0 / EDIVERT_TPS / 60.0).abs() < 1e-12);
         // Random: 0.01 s per episode, 51 episodes, 4 jobs.
         assert!((pr.per_method["rnd"] - 4.0 * 51.0 * 0.01 / 60.0).abs() < 1e-12);
-        // ippo purdue: 2048 / 2162 s for each of 2 seeds.
-        let ippo_purdue = 2.0 * 2048.0 / 2162.0 / 60.0;
-        let ippo_ncsu = 2.0 * 2048.0 / (2162.0 * 1391.0 / 1668.0) / 60.0;
+        // ippo purdue: 2048 / IPPO_TPS s for each of 2 seeds.
+        let ippo_purdue = 2.0 * 2048.0 / IPPO_TPS / 60.0;
+        let ippo_ncsu = 2.0 * 2048.0 / (IPPO_TPS * NCSU_OVER_PURDUE) / 60.0;
         assert!((pr.per_method["a"] - ippo_purdue - ippo_ncsu).abs() < 1e-12);
         let mut fast = BTreeMap::new();
         fast.insert("ippo".to_string(), 2048.0);
