@@ -185,6 +185,9 @@ pub enum Protocol {
     Stochastic,
     /// The deterministic episode (what flies).
     Deterministic,
+    /// The best training episode's λ (the reference's summary metric; λ only): not an
+    /// evaluation of one policy, shown for the comparison with the paper.
+    BestTrainingEpisode,
 }
 
 impl Protocol {
@@ -193,6 +196,7 @@ impl Protocol {
         match self {
             Protocol::Stochastic => "stochastic",
             Protocol::Deterministic => "deterministic",
+            Protocol::BestTrainingEpisode => "best-training-episode",
         }
     }
 
@@ -200,6 +204,7 @@ impl Protocol {
     pub fn score(self, r: &RunRecord, metric: &str) -> Option<f64> {
         match self {
             Protocol::Deterministic => r.eval.deterministic.get(metric),
+            Protocol::BestTrainingEpisode => r.best_training_lambda.filter(|_| metric == "lambda"),
             Protocol::Stochastic => {
                 let v: Vec<f64> = r
                     .eval
@@ -371,7 +376,11 @@ fn cell_stats(records: &[RunRecord], opt: &StatsOptions) -> Vec<CellStat> {
     let mut cells = Vec::new();
     for k in &order {
         let runs = &groups[k];
-        for protocol in [Protocol::Stochastic, Protocol::Deterministic] {
+        for protocol in [
+            Protocol::Stochastic,
+            Protocol::Deterministic,
+            Protocol::BestTrainingEpisode,
+        ] {
             for metric in MetricSet::NAMES {
                 let xs: Vec<f64> = runs
                     .iter()
@@ -668,7 +677,7 @@ fn pm(c: Option<&CellStat>) -> String {
 
 /// The Markdown report: per task a table like the paper's (ψ σ ξ κ λ, mean ± std across
 /// seeds of the per-seed stochastic means; λ IQM with its interval; deterministic λ, mean ± std
-/// and IQM with its interval), the probability of improvement of the first method over each
+/// and IQM with its interval; the best training episode's λ), the probability of improvement of the first method over each
 /// other (both protocols, pooled and per task), a sweep table if the study sweeps.
 pub fn markdown(
     study: &StudyFile,
@@ -743,10 +752,10 @@ fn push_task_table(
     s.push_str(&format!("## {t}\n\n"));
     s.push_str(
         "| method | seeds | ψ | σ | ξ | κ | λ | λ IQM [95 % CI] | λ deterministic | \
-         λ det. IQM [95 % CI] |",
+         λ det. IQM [95 % CI] | λ best training episode |",
     );
     s.push_str(if with_paper { " paper λ |\n" } else { "\n" });
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|");
     s.push_str(if with_paper { "---|\n" } else { "\n" });
     for m in methods {
         let lam = find(&report.cells, m, t, "lambda", Protocol::Stochastic)
@@ -754,11 +763,11 @@ fn push_task_table(
         let Some(l) = lam else { continue };
         let st = |metric: &str| pm(find(&report.cells, m, t, metric, Protocol::Stochastic));
         let det = find(&report.cells, m, t, "lambda", Protocol::Deterministic);
-        let det_iqm = det.map_or("—".to_string(), |d| {
+        let det_iqm = det.map_or("–".to_string(), |d| {
             format!("{:.3} [{:.3}, {:.3}]", d.iqm, d.ci_low, d.ci_high)
         });
         s.push_str(&format!(
-            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} | {det_iqm} |",
+            "| {m} | {} | {} | {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {} | {det_iqm} | {} |",
             l.n,
             st("psi"),
             st("sigma"),
@@ -769,9 +778,16 @@ fn push_task_table(
             l.ci_low,
             l.ci_high,
             pm(det),
+            pm(find(
+                &report.cells,
+                m,
+                t,
+                "lambda",
+                Protocol::BestTrainingEpisode
+            )),
         ));
         if with_paper {
-            s.push_str(&paper(m).map_or(" — |".to_string(), |v| format!(" {v:.3} |")));
+            s.push_str(&paper(m).map_or(" – |".to_string(), |v| format!(" {v:.3} |")));
         }
         s.push('\n');
     }
@@ -796,7 +812,7 @@ fn push_seed_table(s: &mut String, records: &[RunRecord], methods: &[String], t:
             .map(|r| {
                 let stoch = Protocol::Stochastic
                     .score(r, "lambda")
-                    .map_or("—".to_string(), |v| format!("{v:.2}"));
+                    .map_or("–".to_string(), |v| format!("{v:.2}"));
                 format!("{}: {stoch} ({:.2})", r.seed, r.eval.deterministic.lambda)
             })
             .collect();
@@ -1002,6 +1018,7 @@ mod tests {
                 stochastic: lam.iter().map(|&l| m(l)).collect(),
             },
             curve: curve.to_vec(),
+            best_training_lambda: None,
         }
     }
 
@@ -1091,11 +1108,13 @@ mod tests {
 
     #[test]
     fn the_markdown_lists_every_seed_and_the_papers_value() {
-        let records = vec![
+        let mut records = vec![
             rec("a", "purdue", 1, &[5.0, 7.0], 6.5, &[]),
             rec("a", "purdue", 0, &[1.0, 3.0], 2.5, &[]),
             rec("b", "purdue", 0, &[0.0, 0.0], 1.0, &[]),
         ];
+        records[0].best_training_lambda = Some(9.0);
+        records[1].best_training_lambda = Some(8.0);
         let study: StudyFile = toml::from_str(
             r#"
 name = "t"
@@ -1125,8 +1144,24 @@ algo = "ippo"
         );
         assert!(md.contains("| b | 0: 0.00 (1.00) |"), "{md}");
         let row_a = md.lines().find(|l| l.starts_with("| a | 2 |")).unwrap();
-        assert!(row_a.ends_with("| 7.872 |"), "{row_a}");
+        assert!(row_a.ends_with("| 8.500 ± 0.707 | 7.872 |"), "{row_a}");
         let row_b = md.lines().find(|l| l.starts_with("| b | 1 |")).unwrap();
-        assert!(row_b.ends_with("| — |"), "{row_b}");
+        assert!(row_b.ends_with("| – | – |"), "{row_b}");
+        let best = find(
+            &report.cells,
+            "a",
+            "purdue",
+            "lambda",
+            Protocol::BestTrainingEpisode,
+        );
+        assert_eq!(best.map(|c| c.n), Some(2));
+        assert!(find(
+            &report.cells,
+            "a",
+            "purdue",
+            "psi",
+            Protocol::BestTrainingEpisode
+        )
+        .is_none());
     }
 }

@@ -1685,20 +1685,34 @@ pub struct RunRecord {
     pub eval: JobEval,
     /// Training curve: (transitions, mean λ over the round's E episodes).
     pub curve: Vec<(u64, f64)>,
+    /// λ of the best training episode (the reference's summary metric; `best_lambda` of the
+    /// log's last line), for runs that log one.
+    pub best_training_lambda: Option<f64>,
 }
 
-/// The training curve of a run from its `log.jsonl`: one point per finished round.
+/// A run's training log as the statistics read it: the curve (one point per finished round)
+/// and the best training episode's λ (the last line's `best_lambda`, when finite and positive).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainingLog {
+    /// (transitions, mean λ over the round's E episodes).
+    pub curve: Vec<(u64, f64)>,
+    /// λ of the best training episode so far at the last line.
+    pub best_lambda: Option<f64>,
+}
+
+/// Reads `log.jsonl` of a run ([`TrainingLog`]); a run without a log (a baseline) has an empty
+/// one.
 ///
 /// # Errors
 /// An unreadable log or a line that is not JSON (naming the line).
-pub fn read_curve(run: &Path) -> Result<Vec<(u64, f64)>, StudyError> {
+pub fn read_training_log(run: &Path) -> Result<TrainingLog, StudyError> {
     let p = run.join("log.jsonl");
     let text = match std::fs::read_to_string(&p) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(TrainingLog::default()),
         Err(e) => return Err(StudyError::Io { path: p, source: e }),
     };
-    let mut out = Vec::new();
+    let mut out = TrainingLog::default();
     for (n, line) in text.lines().enumerate() {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| StudyError::Parse {
             path: p.clone(),
@@ -1710,8 +1724,12 @@ pub fn read_curve(run: &Path) -> Result<Vec<(u64, f64)>, StudyError> {
             .and_then(|e| e.get("lambda_mean"))
             .and_then(|l| l.as_f64());
         if let (Some(s), Some(l)) = (steps, lam) {
-            out.push((s, l));
+            out.curve.push((s, l));
         }
+        out.best_lambda = v
+            .get("best_lambda")
+            .and_then(|b| b.as_f64())
+            .filter(|b| b.is_finite() && *b > 0.0);
     }
     Ok(out)
 }
@@ -1757,6 +1775,7 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
         };
         match eval {
             Some(eval) => {
+                let log = read_training_log(&run)?;
                 c.records.push(RunRecord {
                     method: j.method.clone(),
                     task: j.task(),
@@ -1764,7 +1783,8 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
                     sweep_value: j.sweep_value,
                     seed: j.seed,
                     eval,
-                    curve: read_curve(&run)?,
+                    curve: log.curve,
+                    best_training_lambda: log.best_lambda,
                 });
                 c.record_jobs.push(j.clone());
             }
@@ -2150,6 +2170,26 @@ algo = "e-divert"
     }
 
     #[test]
+    fn the_training_log_gives_the_curve_and_the_best_episode() {
+        let d = std::env::temp_dir().join(format!("agsc-trlog-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(
+            d.join("log.jsonl"),
+            "{\"total_steps\":2048,\"episode\":null,\"best_lambda\":null}\n\
+             {\"total_steps\":4096,\"episode\":{\"lambda_mean\":1.5},\"best_lambda\":2.5}\n",
+        )
+        .unwrap();
+        let log = read_training_log(&d).unwrap();
+        assert_eq!(log.curve, vec![(4096, 1.5)]);
+        assert_eq!(log.best_lambda, Some(2.5));
+        std::fs::write(d.join("log.jsonl"), "{\"total_steps\":1,\n").unwrap();
+        let e = read_training_log(&d).unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
+        assert_eq!(read_training_log(&d).unwrap(), TrainingLog::default());
+    }
+
+    #[test]
     fn the_median_and_the_best_seed_stand_for_a_cell() {
         let rec = |method: &str, task: &str, seed: u64, det: f64, sweep: Option<f64>| {
             let m = MetricSet {
@@ -2171,6 +2211,7 @@ algo = "e-divert"
                     stochastic: vec![m],
                 },
                 curve: Vec::new(),
+                best_training_lambda: None,
             }
         };
         let r = vec![
