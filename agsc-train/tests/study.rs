@@ -566,3 +566,75 @@ config = { workers = 2, worker_steps = 10, batch = 8, buffer = 500, learning_sta
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("k_epochs") && err.contains("PPO"), "{err}");
 }
+
+/// `scripts/study`, the committed-results workflow: a first machine trains the study and copies
+/// each run's small files and the aggregate into RESULTS_DIR; a second machine with a fresh
+/// study directory restores those runs (nothing trains again) and writes the same aggregate.
+#[test]
+fn scripts_study_restores_committed_runs_and_writes_the_aggregate() {
+    let d = tmp("script");
+    let file = d.join("t.toml");
+    let study = STUDY
+        .replace("seeds = [0, 1]", "seeds = [0]")
+        .replace("[[method]]\nname = \"hi-madrl\"\nalgo = \"hi-madrl\"\n", "");
+    std::fs::write(&file, &study).unwrap();
+    let results = d.join("results");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/study");
+    let run = |study_dir: &Path| -> String {
+        let o = Command::new(&script)
+            .args([s(&file), s(&results), s(study_dir)])
+            .env("AGSC", env!("CARGO_BIN_EXE_agsc"))
+            .output()
+            .expect("run scripts/study");
+        assert!(
+            o.status.success(),
+            "scripts/study failed: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let first = run(&d.join("machine-a"));
+    assert!(first.contains("0 committed runs restored"), "{first}");
+    for m in ["ippo", "random"] {
+        let r = results.join(format!("purdue/{m}-seed0"));
+        assert!(
+            r.join("eval.json").is_file() && r.join("actions.csv").is_file(),
+            "{m}"
+        );
+    }
+    assert!(results.join("purdue/ippo-seed0/log.jsonl.gz").is_file());
+    let table = std::fs::read_to_string(results.join("aggregate/table.md")).unwrap();
+    assert!(table.contains("| ippo | 1 |"), "{table}");
+    assert!(results
+        .join("aggregate/plots/map-purdue-ippo-median.svg")
+        .is_file());
+    let snapshot = |root: &Path| -> Vec<(String, Vec<u8>)> {
+        let mut files = Vec::new();
+        let mut stack = vec![root.to_path_buf()];
+        while let Some(dir) = stack.pop() {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let name = p.strip_prefix(root).unwrap().display().to_string();
+                    files.push((name, std::fs::read(&p).unwrap()));
+                }
+            }
+        }
+        files.sort();
+        files
+    };
+    let before = snapshot(&results);
+    let second = run(&d.join("machine-b"));
+    assert!(second.contains("2 committed runs restored"), "{second}");
+    assert!(
+        second.contains("2 jobs done") || !second.contains("Trained"),
+        "{second}"
+    );
+    assert!(!d
+        .join("machine-b/runs/ippo/purdue/default/s0/checkpoint.bin")
+        .exists());
+    assert_eq!(snapshot(&results), before);
+}
