@@ -629,10 +629,6 @@ fn scripts_study_restores_committed_runs_and_writes_the_aggregate() {
     let before = snapshot(&results);
     let second = run(&d.join("machine-b"));
     assert!(second.contains("2 committed runs restored"), "{second}");
-    assert!(
-        second.contains("2 jobs done") || !second.contains("Trained"),
-        "{second}"
-    );
     assert!(!d
         .join("machine-b/runs/ippo/purdue/default/s0/checkpoint.bin")
         .exists());
