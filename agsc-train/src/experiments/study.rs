@@ -1856,9 +1856,9 @@ pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSu
 
 /// The runs that stand for a cell (task × method) of a study without a sweep: the seed whose
 /// deterministic λ is the median of the cell's (the lower middle one for an even count) and,
-/// when it is another run, the best. Returns (label, record index) pairs, cell by cell in the
-/// order the records come.
-pub fn representative_runs(records: &[RunRecord]) -> Vec<(&'static str, usize)> {
+/// when it is another run, the best. Returns (label, record index, the cell's number of runs),
+/// cell by cell in the order the records come.
+pub fn representative_runs(records: &[RunRecord]) -> Vec<(&'static str, usize, usize)> {
     let mut cells: Vec<(&str, &str, Vec<usize>)> = Vec::new();
     for (i, r) in records.iter().enumerate() {
         if r.sweep_value.is_some() {
@@ -1881,10 +1881,10 @@ pub fn representative_runs(records: &[RunRecord]) -> Vec<(&'static str, usize)> 
                 .then(records[*a].seed.cmp(&records[*b].seed))
         });
         let median = idx[(idx.len() - 1) / 2];
-        out.push(("median", median));
+        out.push(("median", median, idx.len()));
         let best = idx[idx.len() - 1];
         if best != median {
-            out.push(("best", best));
+            out.push(("best", best, idx.len()));
         }
     }
     out
@@ -1897,18 +1897,13 @@ pub fn representative_runs(records: &[RunRecord]) -> Vec<(&'static str, usize)> 
 fn cell_maps(dir: &Path, c: &Collected, plots: &Path) -> Result<Vec<PathBuf>, StudyError> {
     use crate::learn::config::Coop;
     let mut files = Vec::new();
-    for (label, i) in representative_runs(&c.records) {
+    for (label, i, n) in representative_runs(&c.records) {
         let (r, j) = (&c.records[i], &c.record_jobs[i]);
         let run = dir.join(&j.run_dir);
         let actions = run.join("actions.csv");
         if !actions.is_file() {
             continue;
         }
-        let n = c
-            .records
-            .iter()
-            .filter(|o| o.sweep_value.is_none() && o.task == r.task && o.method == r.method)
-            .count();
         let stem = format!("{}-{}-{label}", r.task.replace('/', "_"), r.method);
         let title = format!(
             "{} on {}, seed {} ({label} λ det. of {n}): λ = {:.3}, ψ = {:.3}",
@@ -2225,7 +2220,7 @@ algo = "e-divert"
         // purdue/a sorted by λ det.: 2 (s2), 5 (s0), 6 (s3), 7 (s1): the lower middle is s0.
         assert_eq!(
             representative_runs(&r),
-            vec![("median", 0), ("best", 1), ("median", 4)]
+            vec![("median", 0, 4), ("best", 1, 4), ("median", 4, 1)]
         );
     }
 }
