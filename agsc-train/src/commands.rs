@@ -139,6 +139,13 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     if a.sample_seed.is_some() && a.runtime == Runtime::Trainer {
         anyhow::bail!("--sample-seed needs --runtime f32 or int8 (the onboard sampler)");
     }
+    if a.det_rule != DetRuleOpt::CircularMean && (a.runtime != Runtime::Trainer || a.run.is_none())
+    {
+        anyhow::bail!(
+            "--det-rule needs --run DIR and --runtime trainer: the onboard runtime flies the \
+             rule its blob states, and the baselines have no policy to summarise"
+        );
+    }
     match (&a.run, a.algo) {
         (Some(run), _) => eval_run(run, &a),
         (None, Some(AlgoOpt::EDivert)) => anyhow::bail!(
@@ -192,6 +199,12 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
     let edivert = edivert::trainer::is_run_dir(run)?;
     let r = match a.runtime {
         Runtime::Trainer if edivert => {
+            if a.det_rule != DetRuleOpt::CircularMean {
+                anyhow::bail!(
+                    "{}: --det-rule summarises Beta policies; e-Divert's actors are deterministic",
+                    run.display()
+                );
+            }
             if !a.scenario.is_empty() {
                 anyhow::bail!(
                     "{}: scenario flags are not supported for e-Divert runs; an e-Divert \
@@ -206,9 +219,14 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
              blobs do not support; use --runtime trainer",
             run.display()
         ),
-        Runtime::Trainer => {
-            eval::eval_run_dir_with(run, a.policy, a.episodes, save_actions, &a.scenario)?
-        }
+        Runtime::Trainer => eval::eval_run_dir_with(
+            run,
+            a.policy,
+            a.episodes,
+            save_actions,
+            &a.scenario,
+            a.det_rule.rule(),
+        )?,
         onboard => {
             if !a.scenario.is_empty() {
                 anyhow::bail!(
@@ -498,6 +516,29 @@ pub(crate) fn bench_env(a: BenchEnvArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// `agsc eval --det-rule`: which deterministic summary of the UAV policy the deterministic
+/// episode flies (the trainer runtime only; [`agsc_train::learn::rollout::DetRule`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetRuleOpt {
+    /// Circular-mean heading, Beta-mean speed: what the blobs, the firmware and `agsc fly` fly.
+    CircularMean,
+    /// Beta mean of both components (the blob v2 rule).
+    Mean,
+    /// Beta mode of both components.
+    Mode,
+}
+
+impl DetRuleOpt {
+    fn rule(self) -> agsc_train::learn::rollout::DetRule {
+        use agsc_train::learn::rollout::DetRule;
+        match self {
+            DetRuleOpt::CircularMean => DetRule::CircularMean,
+            DetRuleOpt::Mean => DetRule::Mean,
+            DetRuleOpt::Mode => DetRule::Mode,
+        }
+    }
 }
 
 /// Which implementation flies the actors in `agsc eval`.

@@ -166,6 +166,11 @@ struct EvalArgs {
     /// Write the deterministic episode as an action file (replayable with `agsc replay`).
     #[arg(long)]
     save_actions: Option<PathBuf>,
+    /// With --runtime trainer: the deterministic rule of the UAVs in the deterministic
+    /// episode; the default is the one the blobs, the firmware and `agsc fly` compute, the
+    /// others are for comparing rules on a trained run.
+    #[arg(long, value_enum, default_value_t = commands::DetRuleOpt::CircularMean)]
+    det_rule: commands::DetRuleOpt,
     /// Evaluate in a changed scenario: on top of the run's (the vehicle counts must stay),
     /// or, with --algo, the scenario the baseline plans and flies in (any vehicle counts).
     #[command(flatten)]

@@ -381,6 +381,61 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
         serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
     };
     assert_eq!(ev_of("final"), ev_of("checkpoint"));
+    // --det-rule: the default is the flown rule; another rule flies other actions, which the
+    // saved action file records (it replays to the reported numbers); the onboard runtime
+    // refuses it (a blob states its own rule).
+    let det_with = |rule: &str, save: &Path| {
+        let o = agsc(&[
+            "eval",
+            "--run",
+            a.to_str().unwrap(),
+            "--det-rule",
+            rule,
+            "--episodes",
+            "0",
+            "--json",
+            "--save-actions",
+            save.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let flown = det_with("circular-mean", &a.join("cm.csv"));
+    assert_eq!(flown["lambda"], ev["lambda"]);
+    assert_eq!(
+        std::fs::read(a.join("cm.csv")).unwrap(),
+        std::fs::read(&actions).unwrap()
+    );
+    let mode = det_with("mode", &a.join("mode.csv"));
+    assert_ne!(
+        std::fs::read(a.join("mode.csv")).unwrap(),
+        std::fs::read(&actions).unwrap(),
+        "the Beta mode flew the circular mean's actions"
+    );
+    let o = agsc(&[
+        "replay",
+        "--campus",
+        "purdue",
+        "--actions",
+        a.join("mode.csv").to_str().unwrap(),
+        "--json",
+    ]);
+    let rp: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(rp["lambda"], mode["lambda"]);
+    let o = agsc(&[
+        "eval",
+        "--run",
+        a.to_str().unwrap(),
+        "--det-rule",
+        "mean",
+        "--runtime",
+        "f32",
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("--det-rule"),
+        "{}",
+        stderr(&o)
+    );
     std::fs::remove_dir_all(&a).unwrap();
     std::fs::remove_dir_all(&b).unwrap();
 }

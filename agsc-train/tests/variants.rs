@@ -16,7 +16,7 @@ use agsc_train::learn::eval::{episode, eval_run_dir};
 use agsc_train::learn::gae::{gae, GaeParams};
 use agsc_train::learn::losses::explained_variance;
 use agsc_train::learn::mlp::BankScratch;
-use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
+use agsc_train::learn::rollout::{actor_outputs, choose, Decision, DetRule, EnvActions};
 use agsc_train::learn::train::{critic_union_states, union_states, Trainer};
 use agsc_train::onboard::fly_episode;
 use agsc_train::run::{self, template_env, Which};
@@ -230,14 +230,21 @@ fn variants_train_evaluate_and_export() {
             let mut e = env.clone();
             let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(7);
             // A stochastic episode, re-walked state by state, comparing at each one.
-            let file = episode(&run.agents, &mut e, 0, Some(&mut rng)).unwrap();
+            let file = episode(&run.agents, &mut e, 0, Decision::Sample(&mut rng)).unwrap();
             e.reset(0);
             let sc = *e.scenario();
             let mut worst = 0.0f32;
             for row in &file.rows {
                 let ys = actor_outputs(&run.agents, std::slice::from_ref(&e));
                 let mut det = EnvActions::default();
-                choose(&run.agents, &ys, &e, 0, None, &mut det);
+                choose(
+                    &run.agents,
+                    &ys,
+                    &e,
+                    0,
+                    Decision::Deterministic(DetRule::CircularMean),
+                    &mut det,
+                );
                 for (k, p) in policies.iter().enumerate() {
                     let mask: &[bool] = if k < sc.num_uav {
                         &[]

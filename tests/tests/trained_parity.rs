@@ -18,7 +18,7 @@ use agsc_core::blob::Precision;
 use agsc_core::Campus;
 use agsc_infer::{Action, Policy, Scratch};
 use agsc_train::export::export_run;
-use agsc_train::learn::rollout::{actor_outputs, choose, EnvActions};
+use agsc_train::learn::rollout::{actor_outputs, choose, Decision, DetRule, EnvActions};
 use agsc_train::onboard::{eval_onboard, nudged_episode};
 use agsc_train::run::{self, Which};
 use rand::SeedableRng;
@@ -67,7 +67,14 @@ fn trained_policies_run_the_same_onboard() {
             env.reset(ep);
             while !env.done() {
                 let ys = actor_outputs(&run.agents, std::slice::from_ref(&env));
-                choose(&run.agents, &ys, &env, 0, None, &mut det);
+                choose(
+                    &run.agents,
+                    &ys,
+                    &env,
+                    0,
+                    Decision::Deterministic(DetRule::CircularMean),
+                    &mut det,
+                );
                 for k in 0..sc.num_agents() {
                     let obs = env.observation(k);
                     if k < sc.num_uav {
@@ -110,7 +117,14 @@ fn trained_policies_run_the_same_onboard() {
                         }
                     }
                 }
-                choose(&run.agents, &ys, &env, 0, Some(&mut rng), &mut sto);
+                choose(
+                    &run.agents,
+                    &ys,
+                    &env,
+                    0,
+                    Decision::Sample(&mut rng),
+                    &mut sto,
+                );
                 env.step(&sto.uav, &sto.ugv).unwrap();
             }
         }

@@ -55,6 +55,17 @@ pub fn uav_logp_entropy(y: &[f32], actions: &[f32], logp: &mut [f64], ent: &mut 
     }
 }
 
+/// The mode `(α−1)/(α+β−2)` of a Beta(α, β) with α, β ≥ 1 (what [`uav_alpha_beta`] gives),
+/// clamped to [0, 1]; 0.5 for the uniform Beta(1, 1), which has no single mode.
+pub fn beta_mode_f64(alpha: f64, beta: f64) -> f64 {
+    let d = alpha + beta - 2.0;
+    if d <= 1e-12 {
+        0.5
+    } else {
+        ((alpha - 1.0) / d).clamp(0.0, 1.0)
+    }
+}
+
 /// Scalar Beta log-density (f64), for x in (0, 1) and α, β > 0.
 pub fn beta_log_prob_f64(alpha: f64, beta: f64, x: f64) -> f64 {
     (alpha - 1.0) * x.ln() + (beta - 1.0) * (-x).ln_1p() - ln_beta_f64(alpha, beta)
@@ -160,6 +171,24 @@ mod tests {
             (got - want).abs() <= tol * want.abs().max(1.0),
             "{what}: got {got}, want {want}"
         );
+    }
+
+    #[test]
+    fn the_beta_mode_is_where_the_density_peaks() {
+        for &(a, b) in &[(1.5, 4.0), (7.0, 2.0), (1.0, 3.0), (3.0, 3.0), (1.02, 1.01)] {
+            let m = beta_mode_f64(a, b);
+            // The density on a fine grid never exceeds the density at the mode.
+            let peak = beta_log_prob_f64(a, b, m.clamp(1e-9, 1.0 - 1e-9));
+            for i in 1..10_000 {
+                let x = i as f64 / 10_000.0;
+                assert!(
+                    beta_log_prob_f64(a, b, x) <= peak + 1e-12,
+                    "({a}, {b}) at {x}"
+                );
+            }
+        }
+        assert_eq!(beta_mode_f64(1.0, 1.0), 0.5);
+        assert_eq!(beta_mode_f64(1.0, 3.0), 0.0);
     }
 
     #[test]

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::agent::{mix_seed, Learner};
-use super::rollout::{actor_outputs, choose, EnvActions};
+use super::rollout::{actor_outputs, choose, Decision, DetRule, EnvActions};
 use super::train::TrainError;
 use crate::run::{TrainedRun, Which};
 use crate::sim::replay::{ActionFile, ActionRow};
@@ -42,7 +42,8 @@ pub struct EvalReport {
     pub lambda_std: Option<f64>,
 }
 
-/// Runs one episode from a reset with `seed`; stochastic if `rng` is given. Returns the actions.
+/// Runs one episode from a reset with `seed`, its actions decided by `rule` (sampled from the
+/// policy on `rng`, or deterministic). Returns the actions.
 ///
 /// # Errors
 /// A refused action (cannot happen for policy actions, which respect the masks).
@@ -50,7 +51,7 @@ pub fn episode(
     agents: &[Learner],
     env: &mut Env,
     seed: u64,
-    mut rng: Option<&mut ChaCha8Rng>,
+    mut rule: Decision<'_>,
 ) -> Result<ActionFile, StepError> {
     env.reset(seed);
     let sc = *env.scenario();
@@ -58,7 +59,7 @@ pub fn episode(
     let mut a = EnvActions::default();
     loop {
         let ys = actor_outputs(agents, std::slice::from_ref(env));
-        choose(agents, &ys, env, 0, rng.as_deref_mut(), &mut a);
+        choose(agents, &ys, env, 0, rule.reborrow(), &mut a);
         rows.push(ActionRow {
             uav: a.uav.clone(),
             ugv: a.ugv.clone(),
@@ -88,9 +89,23 @@ pub fn evaluate(
     n: usize,
     seed: u64,
 ) -> Result<(EvalReport, ActionFile), TrainError> {
+    evaluate_with(agents, template, n, seed, DetRule::default())
+}
+
+/// [`evaluate`] with the deterministic episode decided by `rule` instead of the flown rule.
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn evaluate_with(
+    agents: &[Learner],
+    template: &Env,
+    n: usize,
+    seed: u64,
+    rule: DetRule,
+) -> Result<(EvalReport, ActionFile), TrainError> {
     check_episodes(n)?;
     let mut env = template.clone();
-    let file = episode(agents, &mut env, 0, None)?;
+    let file = episode(agents, &mut env, 0, Decision::Deterministic(rule))?;
     let m = env.metrics();
     let returns = env.returns().to_vec();
     // Grows with the episodes actually run; `n` only bounds it.
@@ -98,7 +113,7 @@ pub fn evaluate(
     for ep in 0..n {
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed, 2022));
         rng.set_stream(ep as u64);
-        episode(agents, &mut env, ep as u64 + 1, Some(&mut rng))?;
+        episode(agents, &mut env, ep as u64 + 1, Decision::Sample(&mut rng))?;
         lambdas.push(env.metrics().lambda);
     }
     let (lambda_mean, lambda_std) = mean_std(&lambdas);
@@ -132,12 +147,19 @@ pub fn eval_run_dir(
     episodes: usize,
     save_actions: Option<&std::path::Path>,
 ) -> Result<EvalReport, TrainError> {
-    eval_run_dir_with(dir, which, episodes, save_actions, &Default::default())
+    eval_run_dir_with(
+        dir,
+        which,
+        episodes,
+        save_actions,
+        &Default::default(),
+        DetRule::default(),
+    )
 }
 
 /// [`eval_run_dir`] in a scenario changed by `overrides` on top of the run's own (e.g. another
-/// SINR threshold or UAV height). The numbers of UAVs and UGVs must stay those the run was
-/// trained for: they fix the observation size.
+/// SINR threshold or UAV height), the deterministic episode decided by `rule`. The numbers of
+/// UAVs and UGVs must stay those the run was trained for: they fix the observation size.
 ///
 /// # Errors
 /// As [`eval_run_dir`], or [`TrainError::Mismatch`] when the overrides change the vehicle
@@ -148,9 +170,10 @@ pub fn eval_run_dir_with(
     episodes: usize,
     save_actions: Option<&std::path::Path>,
     overrides: &crate::scenario::ScenarioOverrides,
+    rule: DetRule,
 ) -> Result<EvalReport, TrainError> {
     let run = crate::run::load(dir, which)?;
-    eval_run_with(&run, episodes, save_actions, overrides)
+    eval_run_with(&run, episodes, save_actions, overrides, rule)
 }
 
 /// [`eval_run_dir_with`] on a run already loaded: the environment of the changed scenario is
@@ -163,6 +186,7 @@ pub fn eval_run_with(
     episodes: usize,
     save_actions: Option<&std::path::Path>,
     overrides: &crate::scenario::ScenarioOverrides,
+    rule: DetRule,
 ) -> Result<EvalReport, TrainError> {
     let trained = run.cfg.scenario()?;
     let mut cfg = run.cfg.clone();
@@ -177,7 +201,7 @@ pub fn eval_run_with(
         )));
     }
     let env = crate::run::env_on(&cfg, run.env.campus())?;
-    let (report, file) = evaluate(&run.agents, &env, episodes, run.cfg.seed)?;
+    let (report, file) = evaluate_with(&run.agents, &env, episodes, run.cfg.seed, rule)?;
     if let Some(p) = save_actions {
         write_actions(p, &file)?;
     }

@@ -91,17 +91,51 @@ pub fn actor_outputs(agents: &[Learner], envs: &[Env]) -> Vec<Vec<f32>> {
         .collect()
 }
 
-/// Chooses env `e`'s actions from the actor outputs: stochastic (Beta samples clamped to
-/// `[1e-6, 1 − 1e-6]`, masked categorical samples) when `rng` is given, else deterministic
-/// (heading: circular mean of its Beta, speed: Beta mean — `agsc_infer::mlp::
-/// beta_circular_mean` on the raw outputs, what the exported blobs fly; UGV: masked argmax; log-probs are then
-/// those of the chosen actions too).
+/// How [`choose`] decides: draw from the policy, or summarise it deterministically.
+#[derive(Debug)]
+pub enum Decision<'a> {
+    /// Beta samples clamped to `[1e-6, 1 − 1e-6]` and masked categorical samples, from `rng`.
+    Sample(&'a mut ChaCha8Rng),
+    /// A deterministic rule; the UGVs take the masked argmax under every rule.
+    Deterministic(DetRule),
+}
+
+impl Decision<'_> {
+    /// The same decision for one more step (a shorter borrow of the generator).
+    pub fn reborrow(&mut self) -> Decision<'_> {
+        match self {
+            Decision::Sample(r) => Decision::Sample(r),
+            Decision::Deterministic(d) => Decision::Deterministic(*d),
+        }
+    }
+}
+
+/// A deterministic summary of a UAV's two Beta distributions (heading `a₀`, speed `a₁`).
+/// [`DetRule::CircularMean`] is what the exported blobs, the firmware and `agsc fly` compute;
+/// the others exist so that `agsc eval --det-rule` can compare rules on trained runs
+/// (RESULTS.md, "The flown action rule").
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum DetRule {
+    /// Heading: the circular mean of its Beta (`agsc_infer::mlp::beta_circular_mean`); speed:
+    /// the Beta mean `α/(α+β)`. The flown rule (blob head `BetaCircularMean`).
+    #[default]
+    CircularMean,
+    /// Both components: the Beta mean (blob head `BetaMean`, blob versions ≤ 2), which
+    /// ignores that heading 0 and heading 1 are the same direction.
+    Mean,
+    /// Both components: the Beta mode `(α−1)/(α+β−2)` ([`super::dist::beta_mode_f64`]), the
+    /// most likely value — on the circle as on the interval, since `a₀ ↦ 2π·a₀` is linear.
+    Mode,
+}
+
+/// Chooses env `e`'s actions from the actor outputs ([`Decision`]); the log-probs are those
+/// of the chosen actions under the policy, whichever way they were chosen.
 pub fn choose(
     agents: &[Learner],
     ys: &[Vec<f32>],
     env: &Env,
     e: usize,
-    mut rng: Option<&mut ChaCha8Rng>,
+    mut decision: Decision<'_>,
     out: &mut EnvActions,
 ) {
     super::mlp::flush_denormals();
@@ -120,18 +154,21 @@ pub fn choose(
                 let mut act = [0.0f64; 2];
                 for (j, aj) in act.iter_mut().enumerate() {
                     let (al, be) = uav_alpha_beta(row, j);
-                    let x = match rng.as_deref_mut() {
+                    let x = match &mut decision {
                         // The onboard runtime's sampler (`agsc_infer::sample`): one
                         // implementation of the Beta draw for training, evaluation and flight;
                         // it clamps to [SAMPLE_EPS, 1 − SAMPLE_EPS] = the BETA_SAMPLE_EPS range.
-                        Some(r) => agsc_infer::sample::beta(al as f32, be as f32, r),
+                        Decision::Sample(r) => agsc_infer::sample::beta(al as f32, be as f32, r),
                         // The rule the exported blobs fly (`Head::BetaCircularMean`): the
                         // heading's circular mean, the speed's Beta mean; one implementation.
-                        None if j == 0 => {
+                        Decision::Deterministic(DetRule::CircularMean) if j == 0 => {
                             let a = row.len() / 2;
                             agsc_infer::mlp::beta_circular_mean(row[0], row[a])
                         }
-                        None => ((al / (al + be)) as f32).clamp(0.0, 1.0),
+                        Decision::Deterministic(DetRule::Mode) => {
+                            super::dist::beta_mode_f64(al, be) as f32
+                        }
+                        Decision::Deterministic(_) => ((al / (al + be)) as f32).clamp(0.0, 1.0),
                     };
                     out.act_u.push(x);
                     *aj = x as f64;
@@ -146,11 +183,13 @@ pub fn choose(
                 let mask = env.mask(g);
                 probs.resize(w, 0.0f32);
                 masked_probs(row, mask, &mut probs);
-                let choice = match rng.as_deref_mut() {
+                let choice = match &mut decision {
                     // The onboard runtime's masked categorical (one uniform against the
                     // cumulative softmax weights); a non-finite logit (a diverged actor) stays.
-                    Some(r) => agsc_infer::sample::masked_categorical(row, mask, r).unwrap_or(0),
-                    None => {
+                    Decision::Sample(r) => {
+                        agsc_infer::sample::masked_categorical(row, mask, r).unwrap_or(0)
+                    }
+                    Decision::Deterministic(_) => {
                         let mut best = None::<(usize, f32)>;
                         for (j, (&p, &ok)) in probs.iter().zip(mask).enumerate() {
                             if ok && best.is_none_or(|(_, bp)| p > bp) {
@@ -322,7 +361,7 @@ impl VecEnv {
             .zip(acts.par_iter_mut())
             .enumerate()
             .map(|(e, ((env, rng), out))| {
-                choose(agents, &ys, env, e, Some(rng), out);
+                choose(agents, &ys, env, e, Decision::Sample(rng), out);
                 env.step(&out.uav, &out.ugv)
             })
             .collect();
