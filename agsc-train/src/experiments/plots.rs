@@ -156,8 +156,24 @@ fn bounds(fig: &LineFigure) -> (f64, f64, f64, f64) {
     (x0 - px, x1 + px, y0 - py, y1 + py)
 }
 
-/// Width of the legend column to the right of every chart, pixels.
+/// Width of the legend column to the right of every chart, pixels (at least: a line chart's
+/// widens to its longest label, [`legend_width`]).
 const LEGEND_W: u32 = 200;
+
+/// The legend column wide enough for every label at the legend's font (the key takes 38 px, a
+/// margin 12 px), and never narrower than [`LEGEND_W`].
+fn legend_width<'a>(labels: impl Iterator<Item = &'a str>) -> u32 {
+    font();
+    let style = ("sans-serif", 14).into_font();
+    labels
+        .map(|l| {
+            style
+                .box_size(l)
+                .map_or(8 * l.chars().count() as u32, |(w, _)| w)
+        })
+        .map(|w| 38 + w + 12)
+        .fold(LEGEND_W, u32::max)
+}
 
 /// How a legend entry is drawn.
 enum Key {
@@ -218,10 +234,11 @@ fn tick_label(x: f64) -> String {
 fn draw_lines<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     fig: &LineFigure,
+    legend_w: u32,
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(s)?;
     let (w, _) = root.dim_in_pixel();
-    let (plot, side) = root.split_horizontally(w.saturating_sub(LEGEND_W));
+    let (plot, side) = root.split_horizontally(w.saturating_sub(legend_w));
     let (x0, x1, y0, y1) = bounds(fig);
     let mut chart = ChartBuilder::on(&plot)
         .caption(&fig.title, ("sans-serif", 22))
@@ -294,14 +311,14 @@ fn draw_lines<DB: DrawingBackend>(
     side_legend(&side, &entries)
 }
 
-/// Draws a line chart into `path` (`.svg` or `.png`, 900 × 560).
+/// Draws a line chart into `path` (`.svg` or `.png`, a 900 × 560 chart and the legend column
+/// beside it, as wide as its longest label needs).
 ///
 /// # Errors
 /// [`StudyError::Plot`] for another extension or a backend error.
 pub fn line_figure(path: &Path, fig: &LineFigure) -> Result<(), StudyError> {
-    render!(path, (900 + LEGEND_W, 560), |root: &_| draw_lines(
-        root, fig
-    ))
+    let lw = legend_width(fig.lines.iter().map(|l| l.label.as_str()));
+    render!(path, (900 + lw, 560), |root: &_| draw_lines(root, fig, lw))
 }
 
 /// The axis label of a metric.
@@ -332,6 +349,34 @@ fn file_safe(t: &str) -> String {
     t.replace(['/', ' '], "_")
 }
 
+/// Half-width of the moving window the learning curves are drawn with: a curve of `n` points
+/// (the steps at which every seed logged an episode) is averaged over `2·(n / 100) + 1` of them
+/// — 7 points, ≈ 22k transitions, for the ≈ 310 points of a 1M-transition `hi-madrl` cell; none
+/// below 100 points. The title states the window; `curves.csv` keeps every point
+/// unsmoothed, the window only makes the trend readable through the episodes' noise.
+fn curve_half_window(n: usize) -> usize {
+    n / 100
+}
+
+/// The centred moving mean of `v` over `2·half + 1` points, the window cut at the ends (so
+/// the first and last points average fewer); non-finite values are left out of every window.
+fn centred_mean(v: &[f64], half: usize) -> Vec<f64> {
+    (0..v.len())
+        .map(|i| {
+            let w = &v[i.saturating_sub(half)..(i + half + 1).min(v.len())];
+            let (sum, n) = w
+                .iter()
+                .filter(|x| x.is_finite())
+                .fold((0.0, 0usize), |(s, n), &x| (s + x, n + 1));
+            if n == 0 {
+                f64::NAN
+            } else {
+                sum / n as f64
+            }
+        })
+        .collect()
+}
+
 /// One learning-curve figure per task: IQM of the training λ against transitions, one line per
 /// method with its 95 % band. Returns the files written (`curve-<task>.{svg,png}`).
 ///
@@ -350,6 +395,7 @@ pub fn learning_curves(points: &[CurvePoint], dir: &Path) -> Result<Vec<PathBuf>
     }
     let mut out = Vec::new();
     for t in tasks {
+        let mut span_max = 0.0f64;
         let lines: Vec<Line> = methods
             .iter()
             .filter_map(|m| {
@@ -357,15 +403,38 @@ pub fn learning_curves(points: &[CurvePoint], dir: &Path) -> Result<Vec<PathBuf>
                     .iter()
                     .filter(|p| p.task == t && p.method == *m)
                     .collect();
-                (!pts.is_empty()).then(|| Line {
-                    label: format!("{m} (n = {})", pts[0].n),
-                    points: pts.iter().map(|p| (p.steps as f64, p.iqm)).collect(),
-                    interval: Some(pts.iter().map(|p| (p.ci_low, p.ci_high)).collect()),
+                (!pts.is_empty()).then(|| {
+                    let half = curve_half_window(pts.len());
+                    if let (Some(a), Some(b)) = (pts.first(), pts.last()) {
+                        let spacing = (b.steps - a.steps) as f64 / (pts.len() - 1).max(1) as f64;
+                        span_max = span_max.max(spacing * (2 * half + 1) as f64);
+                    }
+                    let iqm: Vec<f64> = pts.iter().map(|p| p.iqm).collect();
+                    let lo: Vec<f64> = pts.iter().map(|p| p.ci_low).collect();
+                    let hi: Vec<f64> = pts.iter().map(|p| p.ci_high).collect();
+                    let (iqm, lo, hi) = (
+                        centred_mean(&iqm, half),
+                        centred_mean(&lo, half),
+                        centred_mean(&hi, half),
+                    );
+                    Line {
+                        label: format!("{m} (n = {})", pts[0].n),
+                        points: pts.iter().map(|p| p.steps as f64).zip(iqm).collect(),
+                        interval: Some(lo.into_iter().zip(hi).collect()),
+                    }
                 })
             })
             .collect();
+        let smoothing = if lines.iter().any(|l| curve_half_window(l.points.len()) > 0) {
+            format!(
+                " (moving mean over ≈ {} transitions)",
+                tick_label((span_max / 1e3).round() * 1e3)
+            )
+        } else {
+            String::new()
+        };
         let fig = LineFigure {
-            title: format!("Training efficiency on {t}"),
+            title: format!("Training efficiency on {t}{smoothing}"),
             x_label: "transitions".into(),
             y_label: "training λ (IQM over seeds, 95 % band)".into(),
             lines,
@@ -759,18 +828,39 @@ pub fn lcf_figure(run: &Path, path: &Path) -> Result<(), StudyError> {
         Shift,
     >| {
         let (a, b) = root.split_vertically(450);
-        draw_lines(&a, &top)?;
+        draw_lines(&a, &top, LEGEND_W)?;
         if bottom.lines.is_empty() {
             Ok(())
         } else {
-            draw_lines(&b, &bottom)
+            draw_lines(&b, &bottom, LEGEND_W)
         }
     })
 }
 
 #[cfg(test)]
 mod tests {
-    use super::tick_label;
+    use super::{centred_mean, curve_half_window, legend_width, tick_label, LEGEND_W};
+
+    #[test]
+    fn curves_are_drawn_through_a_centred_window() {
+        let v = [1.0, 2.0, 3.0, 10.0, f64::NAN, 5.0];
+        assert_eq!(centred_mean(&v, 0)[..4], v[..4]);
+        let m = centred_mean(&v, 1);
+        assert_eq!(m[0], 1.5); // the window is cut at the start
+        assert_eq!(m[1], 2.0);
+        assert_eq!(m[3], 6.5); // the NaN is left out
+        assert_eq!(m[4], 7.5);
+        assert_eq!(m[5], 5.0);
+        assert_eq!((curve_half_window(99), curve_half_window(489)), (0, 4));
+    }
+
+    #[test]
+    fn a_long_legend_label_widens_the_legend_instead_of_being_cut() {
+        let short = legend_width(["ippo (n = 5)"].into_iter());
+        let long = legend_width(["hi-madrl-ent-const-k5-ugv10 (n = 5)"].into_iter());
+        assert_eq!(short, LEGEND_W);
+        assert!(long > LEGEND_W + 60, "{long}");
+    }
 
     #[test]
     fn ticks_read_as_people_write_them() {
