@@ -579,22 +579,7 @@ fn scripts_study_restores_committed_runs_and_writes_the_aggregate() {
         .replace("[[method]]\nname = \"hi-madrl\"\nalgo = \"hi-madrl\"\n", "");
     std::fs::write(&file, &study).unwrap();
     let results = d.join("results");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/study");
-    let run = |study_dir: &Path| -> String {
-        let o = Command::new(&script)
-            .args([s(&file), s(&results), s(study_dir)])
-            .env("AGSC", env!("CARGO_BIN_EXE_agsc"))
-            .output()
-            .expect("run scripts/study");
-        assert!(
-            o.status.success(),
-            "scripts/study failed: {}{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        );
-        String::from_utf8_lossy(&o.stdout).into_owned()
-    };
-    let first = run(&d.join("machine-a"));
+    let first = run_script(&file, &results, &d.join("machine-a"));
     assert!(first.contains("0 committed runs restored"), "{first}");
     for m in ["ippo", "random"] {
         let r = results.join(format!("purdue/{m}-seed0"));
@@ -609,28 +594,100 @@ fn scripts_study_restores_committed_runs_and_writes_the_aggregate() {
     assert!(results
         .join("aggregate/plots/map-purdue-ippo-median.svg")
         .is_file());
-    let snapshot = |root: &Path| -> Vec<(String, Vec<u8>)> {
-        let mut files = Vec::new();
-        let mut stack = vec![root.to_path_buf()];
-        while let Some(dir) = stack.pop() {
-            for e in std::fs::read_dir(&dir).unwrap() {
-                let p = e.unwrap().path();
-                if p.is_dir() {
-                    stack.push(p);
-                } else {
-                    let name = p.strip_prefix(root).unwrap().display().to_string();
-                    files.push((name, std::fs::read(&p).unwrap()));
-                }
-            }
-        }
-        files.sort();
-        files
-    };
     let before = snapshot(&results);
-    let second = run(&d.join("machine-b"));
+    let second = run_script(&file, &results, &d.join("machine-b"));
     assert!(second.contains("2 committed runs restored"), "{second}");
     assert!(!d
         .join("machine-b/runs/ippo/purdue/default/s0/checkpoint.bin")
         .exists());
+    assert_eq!(snapshot(&results), before);
+}
+
+/// Runs `scripts/study FILE RESULTS STUDY_DIR` with this build's binary; returns its stdout.
+fn run_script(file: &Path, results: &Path, study_dir: &Path) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/study");
+    let o = Command::new(&script)
+        .args([s(file), s(results), s(study_dir)])
+        .env("AGSC", env!("CARGO_BIN_EXE_agsc"))
+        .output()
+        .expect("run scripts/study");
+    assert!(
+        o.status.success(),
+        "scripts/study failed: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Every file under `root` with its bytes, sorted by path.
+fn snapshot(root: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let name = p.strip_prefix(root).unwrap().display().to_string();
+                files.push((name, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+#[test]
+fn scripts_study_keeps_the_values_of_a_sweep_apart() {
+    // Each value of a sweep is its own committed directory; restoring puts each back into its
+    // own job, so no value is marked done with another's result.
+    let d = tmp("script-sweep");
+    let file = d.join("sweep.toml");
+    std::fs::write(
+        &file,
+        r#"
+name = "sweep"
+campuses = ["purdue"]
+seeds = [0]
+steps = 800
+[eval]
+episodes = 2
+[sweep]
+parameter = "num_uv"
+values = [1, 2]
+[[method]]
+name = "random"
+algo = "random"
+"#,
+    )
+    .unwrap();
+    let results = d.join("results");
+    let first = run_script(&file, &results, &d.join("machine-a"));
+    assert!(first.contains("2 finished runs"), "{first}");
+    let eval = |label: &str| {
+        std::fs::read_to_string(results.join(format!("purdue/random-{label}-seed0/eval.json")))
+            .unwrap_or_else(|e| panic!("{label}: {e}"))
+    };
+    assert_ne!(eval("u1-g1"), eval("u2-g2"));
+    assert!(!results.join("purdue/random-seed0").exists());
+    let before = snapshot(&results);
+    let second = run_script(&file, &results, &d.join("machine-b"));
+    assert!(second.contains("2 committed runs restored"), "{second}");
+    for (label, n) in [("u1-g1", 1), ("u2-g2", 2)] {
+        let restored = std::fs::read_to_string(
+            d.join(format!("machine-b/runs/random/purdue/{label}/s0/eval.json")),
+        )
+        .unwrap();
+        assert_eq!(restored, eval(label), "{label}");
+        let actions = std::fs::read_to_string(d.join(format!(
+            "machine-b/runs/random/purdue/{label}/s0/actions.csv"
+        )))
+        .unwrap();
+        // One UAV column pair per UAV: the restored file is the one of its own value.
+        let header = actions.lines().next().unwrap();
+        assert_eq!(header.matches("uav").count(), 2 * n, "{label}: {header}");
+    }
     assert_eq!(snapshot(&results), before);
 }

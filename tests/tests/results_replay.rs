@@ -7,7 +7,9 @@
 use std::path::{Path, PathBuf};
 
 use agsc_core::{Campus, Profile};
-use agsc_train::scenario::load_env;
+use agsc_train::baselines::edivert::config::EDivertConfig;
+use agsc_train::learn::config::TrainConfig;
+use agsc_train::scenario::{load_env, load_env_with, ScenarioOverrides};
 use agsc_train::sim::replay::{read_action_file, replay};
 
 fn results_dir() -> PathBuf {
@@ -71,7 +73,12 @@ fn committed_action_files_reproduce_their_evaluations() {
 /// replay their deterministic episode to its `eval.json`.
 #[test]
 fn committed_study_runs_reproduce_their_evaluations() {
-    for (study, at_least) in [("learning-quality", 10), ("entropy", 3), ("table6", 18)] {
+    for (study, at_least) in [
+        ("learning-quality", 10),
+        ("entropy", 3),
+        ("table6", 18),
+        ("fig-uv", 84),
+    ] {
         let checked = replay_study_runs(&results_dir().join(study));
         assert!(
             checked >= at_least,
@@ -80,7 +87,9 @@ fn committed_study_runs_reproduce_their_evaluations() {
     }
 }
 
-/// Replays every run under `root` (`<campus>/<run>/`); returns how many.
+/// Replays every run under `root` (`<campus>/<run>/`), each in its own scenario (a baseline's
+/// `baseline.json` and a learner's `config.toml` record the overrides it ran with; a sweep
+/// value is one); returns how many.
 fn replay_study_runs(root: &std::path::Path) -> usize {
     let mut checked = 0;
     for (campus, name) in [(Campus::Purdue, "purdue"), (Campus::Ncsu, "ncsu")] {
@@ -88,11 +97,29 @@ fn replay_study_runs(root: &std::path::Path) -> usize {
         let Ok(entries) = std::fs::read_dir(&dir) else {
             continue;
         };
-        let mut env = load_env(campus, Profile::Reference, None).unwrap();
-        let sc = *env.scenario();
         let mut runs: Vec<PathBuf> = entries.map(|e| e.unwrap().path()).collect();
         runs.sort();
         for run in runs {
+            let of_baseline = std::fs::read_to_string(run.join("baseline.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|b| b.get("scenario").cloned())
+                .map(|s| serde_json::from_value::<ScenarioOverrides>(s).unwrap());
+            let of_learner = || {
+                let cfg = run.join("config.toml");
+                cfg.is_file()
+                    .then(|| match TrainConfig::from_toml_file(&cfg) {
+                        Ok(c) => c.scenario,
+                        Err(_) => {
+                            EDivertConfig::from_toml_file(&cfg)
+                                .unwrap_or_else(|e| panic!("{}: {e}", cfg.display()))
+                                .scenario
+                        }
+                    })
+            };
+            let overrides = of_baseline.or_else(of_learner).unwrap_or_default();
+            let mut env = load_env_with(campus, Profile::Reference, None, &overrides).unwrap();
+            let sc = *env.scenario();
             let path = run.join("actions.csv");
             let text = std::fs::read_to_string(run.join("eval.json"))
                 .unwrap_or_else(|e| panic!("{}: {e}", run.display()));
