@@ -586,7 +586,7 @@ fn endless_inputs_are_refused_after_a_bounded_read() {
 /// once and then wait forever), and with no server `fly` gives up after `--timeout`.
 #[test]
 fn fly_with_zero_slots_or_no_server_returns() {
-    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-seed0");
+    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-example");
     let blob = std::env::temp_dir().join(format!("agsc-cli-fly-{}.blob", std::process::id()));
     let o = agsc(&[
         "export",
@@ -660,7 +660,7 @@ fn sitl_help_and_the_contract_agree() {
 fn fly_refuses_a_blob_of_another_campus_than_the_servers() {
     use std::io::{BufRead, BufReader};
     use std::process::Stdio;
-    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-seed0");
+    let run = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/ncsu/hi-madrl-example");
     let blob = std::env::temp_dir().join(format!("agsc-cli-ncsu-{}.blob", std::process::id()));
     let o = agsc(&[
         "export",

@@ -1,5 +1,5 @@
 //! Trainer ↔ vehicle parity on the **trained** policies committed under
-//! `results/<campus>/hi-madrl-seed0/final-policy.bin` (random-initialised actors are covered by
+//! `results/<campus>/hi-madrl-example/final-policy.bin` (random-initialised actors are covered by
 //! `onboard_parity.rs`). Observations come from stochastic episodes of the trained policy itself,
 //! i.e. from the states it actually visits.
 //!
@@ -31,7 +31,7 @@ fn run_dir(campus: Campus) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../results")
         .join(campus.name())
-        .join("hi-madrl-seed0")
+        .join("hi-madrl-example")
 }
 
 #[test]
