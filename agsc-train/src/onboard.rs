@@ -295,5 +295,6 @@ pub fn eval_run(
         episodes,
         lambda_mean,
         lambda_std,
+        uniform_heading_slots: None,
     })
 }

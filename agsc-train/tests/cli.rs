@@ -348,10 +348,15 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
             "psi",
             "returns",
             "sigma",
+            "uniform_heading_slots",
             "xi"
         ]
     );
     assert_eq!(ev["episodes"], 3);
+    // One count per UAV, each at most the episode's 100 slots.
+    let uniform = ev["uniform_heading_slots"].as_array().unwrap();
+    assert_eq!(uniform.len(), 2);
+    assert!(uniform.iter().all(|c| c.as_u64().is_some_and(|c| c <= 100)));
     let o = agsc(&[
         "replay",
         "--campus",

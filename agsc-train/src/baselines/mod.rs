@@ -205,6 +205,7 @@ fn report(env: &Env, lambdas: &[f64]) -> EvalReport {
         episodes: lambdas.len(),
         lambda_mean,
         lambda_std,
+        uniform_heading_slots: None,
     }
 }
 

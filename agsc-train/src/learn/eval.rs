@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::agent::{mix_seed, Learner};
+use super::dist::uav_alpha_beta;
 use super::rollout::{actor_outputs, choose, Decision, DetRule, EnvActions};
 use super::train::TrainError;
 use crate::run::{TrainedRun, Which};
@@ -40,6 +41,12 @@ pub struct EvalReport {
     pub lambda_mean: Option<f64>,
     /// Unbiased standard deviation of λ over the stochastic episodes (null if fewer than 2).
     pub lambda_std: Option<f64>,
+    /// Trainer runtime only: per UAV, the slots of the deterministic episode in which its
+    /// heading distribution has no preferred direction (resultant length below
+    /// `agsc_infer::mlp::CIRCULAR_MIN_RESULTANT`, e.g. Beta(1, 1)). Sampling flies a random
+    /// walk there; any deterministic rule has to pick one direction (RESULTS.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub uniform_heading_slots: Option<Vec<usize>>,
 }
 
 /// Runs one episode from a reset with `seed`, its actions decided by `rule` (sampled from the
@@ -51,7 +58,22 @@ pub fn episode(
     agents: &[Learner],
     env: &mut Env,
     seed: u64,
+    rule: Decision<'_>,
+) -> Result<ActionFile, StepError> {
+    episode_with(agents, env, seed, rule, |_| {})
+}
+
+/// [`episode`], showing `on_step` every slot's actor outputs (one row per agent, before the
+/// actions are chosen).
+///
+/// # Errors
+/// As [`episode`].
+pub fn episode_with(
+    agents: &[Learner],
+    env: &mut Env,
+    seed: u64,
     mut rule: Decision<'_>,
+    mut on_step: impl FnMut(&[Vec<f32>]),
 ) -> Result<ActionFile, StepError> {
     env.reset(seed);
     let sc = *env.scenario();
@@ -59,6 +81,7 @@ pub fn episode(
     let mut a = EnvActions::default();
     loop {
         let ys = actor_outputs(agents, std::slice::from_ref(env));
+        on_step(&ys);
         choose(agents, &ys, env, 0, rule.reborrow(), &mut a);
         rows.push(ActionRow {
             uav: a.uav.clone(),
@@ -105,7 +128,15 @@ pub fn evaluate_with(
 ) -> Result<(EvalReport, ActionFile), TrainError> {
     check_episodes(n)?;
     let mut env = template.clone();
-    let file = episode(agents, &mut env, 0, Decision::Deterministic(rule))?;
+    let num_uav = template.scenario().num_uav;
+    let mut uniform = vec![0usize; num_uav];
+    let file = episode_with(agents, &mut env, 0, Decision::Deterministic(rule), |ys| {
+        for (k, count) in uniform.iter_mut().enumerate() {
+            let (al, be) = uav_alpha_beta(&ys[k], 0);
+            let (_, r) = agsc_infer::mlp::circular_mean_and_resultant(al as f32, be as f32);
+            *count += usize::from(r < agsc_infer::mlp::CIRCULAR_MIN_RESULTANT);
+        }
+    })?;
     let m = env.metrics();
     let returns = env.returns().to_vec();
     // Grows with the episodes actually run; `n` only bounds it.
@@ -130,6 +161,7 @@ pub fn evaluate_with(
             episodes: n,
             lambda_mean,
             lambda_std,
+            uniform_heading_slots: Some(uniform),
         },
         file,
     ))

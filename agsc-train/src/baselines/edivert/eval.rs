@@ -213,6 +213,7 @@ impl Actors {
                 episodes: n,
                 lambda_mean: (n > 0).then_some(mean),
                 lambda_std: (n > 1).then_some(var.sqrt()),
+                uniform_heading_slots: None,
             },
             file,
         ))
