@@ -24,6 +24,7 @@ use agsc_core::blob::Precision;
 use agsc_core::Campus;
 use agsc_train::baselines::edivert;
 use agsc_train::learn::config::TrainConfig;
+use agsc_train::learn::rollout::DetRule;
 use agsc_train::learn::{eval, train};
 use agsc_train::sim::replay;
 use agsc_train::{bench, sitl};
@@ -139,8 +140,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     if a.sample_seed.is_some() && a.runtime == Runtime::Trainer {
         anyhow::bail!("--sample-seed needs --runtime f32 or int8 (the onboard sampler)");
     }
-    if a.det_rule != DetRuleOpt::CircularMean && (a.runtime != Runtime::Trainer || a.run.is_none())
-    {
+    if a.det_rule != DetRule::CircularMean && (a.runtime != Runtime::Trainer || a.run.is_none()) {
         anyhow::bail!(
             "--det-rule needs --run DIR and --runtime trainer: the onboard runtime flies the \
              rule its blob states, and the baselines have no policy to summarise"
@@ -199,7 +199,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
     let edivert = edivert::trainer::is_run_dir(run)?;
     let r = match a.runtime {
         Runtime::Trainer if edivert => {
-            if a.det_rule != DetRuleOpt::CircularMean {
+            if a.det_rule != DetRule::CircularMean {
                 anyhow::bail!(
                     "{}: --det-rule summarises Beta policies; e-Divert's actors are deterministic",
                     run.display()
@@ -225,7 +225,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
             a.episodes,
             save_actions,
             &a.scenario,
-            a.det_rule.rule(),
+            a.det_rule,
         )?,
         onboard => {
             if !a.scenario.is_empty() {
@@ -516,29 +516,6 @@ pub(crate) fn bench_env(a: BenchEnvArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// `agsc eval --det-rule`: which deterministic summary of the UAV policy the deterministic
-/// episode flies (the trainer runtime only; [`agsc_train::learn::rollout::DetRule`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum DetRuleOpt {
-    /// Circular-mean heading, Beta-mean speed: what the blobs, the firmware and `agsc fly` fly.
-    CircularMean,
-    /// Beta mean of both components (the blob v2 rule).
-    Mean,
-    /// Beta mode of both components.
-    Mode,
-}
-
-impl DetRuleOpt {
-    fn rule(self) -> agsc_train::learn::rollout::DetRule {
-        use agsc_train::learn::rollout::DetRule;
-        match self {
-            DetRuleOpt::CircularMean => DetRule::CircularMean,
-            DetRuleOpt::Mean => DetRule::Mean,
-            DetRuleOpt::Mode => DetRule::Mode,
-        }
-    }
 }
 
 /// Which implementation flies the actors in `agsc eval`.

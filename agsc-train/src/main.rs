@@ -169,8 +169,8 @@ struct EvalArgs {
     /// With --runtime trainer: the deterministic rule of the UAVs in the deterministic
     /// episode; the default is the one the blobs, the firmware and `agsc fly` compute, the
     /// others are for comparing rules on a trained run.
-    #[arg(long, value_enum, default_value_t = commands::DetRuleOpt::CircularMean)]
-    det_rule: commands::DetRuleOpt,
+    #[arg(long, value_enum, default_value_t = agsc_train::learn::rollout::DetRule::CircularMean)]
+    det_rule: agsc_train::learn::rollout::DetRule,
     /// Evaluate in a changed scenario: on top of the run's (the vehicle counts must stay),
     /// or, with --algo, the scenario the baseline plans and flies in (any vehicle counts).
     #[command(flatten)]

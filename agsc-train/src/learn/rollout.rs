@@ -114,17 +114,18 @@ impl Decision<'_> {
 /// [`DetRule::CircularMean`] is what the exported blobs, the firmware and `agsc fly` compute;
 /// the others exist so that `agsc eval --det-rule` can compare rules on trained runs
 /// (RESULTS.md, "The flown action rule").
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum DetRule {
     /// Heading: the circular mean of its Beta (`agsc_infer::mlp::beta_circular_mean`); speed:
-    /// the Beta mean `α/(α+β)`. The flown rule (blob head `BetaCircularMean`).
+    /// the Beta mean α/(α+β). The flown rule: what the blobs, the firmware and `agsc fly`
+    /// compute (blob head `BetaCircularMean`).
     #[default]
     CircularMean,
     /// Both components: the Beta mean (blob head `BetaMean`, blob versions ≤ 2), which
     /// ignores that heading 0 and heading 1 are the same direction.
     Mean,
-    /// Both components: the Beta mode `(α−1)/(α+β−2)` ([`super::dist::beta_mode_f64`]), the
-    /// most likely value — on the circle as on the interval, since `a₀ ↦ 2π·a₀` is linear.
+    /// Both components: the Beta mode (α−1)/(α+β−2), the most likely value — on the circle as
+    /// on the interval, since a₀ ↦ 2π·a₀ is linear (`dist::beta_mode_f64`).
     Mode,
 }
 
