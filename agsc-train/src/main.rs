@@ -144,8 +144,9 @@ struct EvalArgs {
     /// max_generations, patience, tolerance).
     #[arg(long, requires = "algo")]
     config: Option<PathBuf>,
-    /// Which actors: the final ones (final-policy.bin), the best training episode's
-    /// (best-policy.bin, the reference's "best model") or the latest checkpoint's.
+    /// Which actors: the final ones (final-policy.bin), the best-validated ones
+    /// (validated-policy.bin), the best training episode's (best-policy.bin, the reference's
+    /// "best model") or the latest checkpoint's.
     #[arg(long, value_enum, default_value_t = Which::Final)]
     policy: Which,
     /// Who flies the episodes: the trainer's networks, or the onboard runtime on the f32 /

@@ -54,6 +54,8 @@ k_epochs = 1
 minibatch = 32
 w_epochs = 1
 checkpoint_every = 1
+validate_every = 2
+validation_episodes = 2
 [eval]
 episodes = 2
 [[method]]
@@ -140,6 +142,12 @@ fn plan_local_resume_collect_slurm() {
         "{table}"
     );
     assert!(table.contains("| random | 2 |"), "{table}");
+    // The learners' validated policies are cells of their own; baselines have none.
+    assert!(
+        table.contains("| ippo-validated | 2 |") && table.contains("| hi-madrl-validated | 2 |"),
+        "{table}"
+    );
+    assert!(!table.contains("random-validated"), "{table}");
     let png = std::fs::read(a.join("results/plots/curve-purdue.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
     let svg = std::fs::read_to_string(a.join("results/plots/curve-purdue.svg")).unwrap();
@@ -178,7 +186,12 @@ fn plan_local_resume_collect_slurm() {
     ok(agsc(&["study", "local", &s(&b)]));
     ok(agsc(&["study", "collect", &s(&b), "--bootstrap", "200"]));
     for j in jobs(&a) {
-        for f in ["eval.json", "actions.csv"] {
+        let validated = ["eval-validated.json", "actions-validated.csv"];
+        for f in ["eval.json", "actions.csv"].iter().chain(&validated) {
+            if j.method == "random" && validated.contains(f) {
+                assert!(!a.join(&j.run_dir).join(f).exists());
+                continue;
+            }
             let p = Path::new(&j.run_dir).join(f);
             assert_eq!(
                 std::fs::read(a.join(&p)).unwrap(),

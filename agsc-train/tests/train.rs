@@ -228,6 +228,107 @@ fn resume_from_a_checkpoint_is_bit_identical() {
     }
 }
 
+/// The validations of a run's log lines, in order: (update, score, kept).
+fn validations(dir: &std::path::Path) -> Vec<(u64, f64, bool)> {
+    std::fs::read_to_string(dir.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let val = v.get("validation")?;
+            Some((
+                v["update"].as_u64().unwrap(),
+                val["score"].as_f64().unwrap(),
+                val["kept"].as_bool().unwrap(),
+            ))
+        })
+        .collect()
+}
+
+/// `validated-policy.bin` holds the actors of the first validation with the highest score, its
+/// deterministic λ is what `agsc eval` measures on it, and a run resumed from a checkpoint —
+/// also one whose validated policy was written after that checkpoint — ends with the same file.
+#[test]
+fn validation_keeps_the_best_checkpoint_and_resumes_exactly() {
+    use agsc_train::run::snapshot;
+    let template = env();
+    let cfg = TrainConfig {
+        steps: 4 * 16 * 6,
+        validate_every: 1,
+        validation_episodes: 2,
+        checkpoint_every: 2,
+        ..small(Algo::Ippo)
+    };
+    let base = std::env::temp_dir().join(format!("agsc-validate-{}", std::process::id()));
+    let (a, b) = (base.join("a"), base.join("b"));
+    for d in [&a, &b] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    Trainer::new(cfg.clone(), &template)
+        .unwrap()
+        .run(Some(&a), false)
+        .unwrap();
+    let vals = validations(&a);
+    assert_eq!(vals.len(), 6);
+    let mut best = f64::NEG_INFINITY;
+    let mut kept_at = 0;
+    for &(u, score, kept) in &vals {
+        assert!(score.is_finite());
+        assert_eq!(kept, score > best, "update {u}");
+        if kept {
+            best = score;
+            kept_at = u;
+        }
+    }
+    let file = a.join("validated-policy.bin");
+    let (_, snap) = snapshot::read(&file).unwrap();
+    assert_eq!((snap.updates, snap.episode_lambda), (kept_at, Some(best)));
+    let line = std::fs::read_to_string(a.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|v| v["update"].as_u64() == Some(kept_at))
+        .unwrap();
+    let run = agsc_train::run::load(&a, agsc_train::run::Which::Validated).unwrap();
+    let (report, _) = evaluate(&run.agents, &template, 0, 0).unwrap();
+    assert_eq!(
+        report.lambda,
+        line["validation"]["lambda_det"].as_f64().unwrap()
+    );
+    // Half the budget, then a resume to the full one with the finished run's validated policy
+    // planted (a crash after writing it and before the checkpoint that follows).
+    let half = TrainConfig {
+        steps: 4 * 16 * 3,
+        ..cfg.clone()
+    };
+    Trainer::new(half, &template)
+        .unwrap()
+        .run(Some(&b), false)
+        .unwrap();
+    for planted in [false, true] {
+        let c = base.join(format!("c{planted}"));
+        std::fs::create_dir_all(&c).unwrap();
+        for f in ["checkpoint.bin", "log.jsonl", "validated-policy.bin"] {
+            std::fs::copy(b.join(f), c.join(f)).unwrap();
+        }
+        if planted {
+            std::fs::copy(&file, c.join("validated-policy.bin")).unwrap();
+        }
+        let (_, state) = checkpoint::read(&c.join("checkpoint.bin")).unwrap();
+        let mut t = Trainer::restore(cfg.clone(), state, &template).unwrap();
+        t.run(Some(&c), false).unwrap();
+        assert_eq!(
+            std::fs::read(c.join("validated-policy.bin")).unwrap(),
+            std::fs::read(&file).unwrap(),
+            "planted {planted}"
+        );
+        if !planted {
+            assert_eq!(validations(&c), vals);
+        }
+    }
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
 #[test]
 fn corrupt_or_truncated_checkpoints_are_rejected() {
     let template = env();

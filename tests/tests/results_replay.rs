@@ -120,24 +120,35 @@ fn replay_study_runs(root: &std::path::Path) -> usize {
             let overrides = of_baseline.or_else(of_learner).unwrap_or_default();
             let mut env = load_env_with(campus, Profile::Reference, None, &overrides).unwrap();
             let sc = *env.scenario();
-            let path = run.join("actions.csv");
-            let text = std::fs::read_to_string(run.join("eval.json"))
-                .unwrap_or_else(|e| panic!("{}: {e}", run.display()));
-            let eval: serde_json::Value = serde_json::from_str(&text).unwrap();
-            assert_eq!(eval["stochastic"].as_array().map(Vec::len), Some(50));
-            let file = read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
-            let m = replay(&mut env, &file, &path).unwrap().metrics;
-            for (key, got) in [
-                ("psi", m.psi),
-                ("sigma", m.sigma),
-                ("xi", m.xi),
-                ("kappa", m.kappa),
-                ("lambda", m.lambda),
-            ] {
-                let want = eval["deterministic"][key].as_f64().unwrap();
-                assert_eq!(got, want, "{}: {key}", path.display());
+            // The final (or baseline) policy's episode, and the validated policy's where the
+            // run kept one.
+            let pairs = [
+                ("actions.csv", "eval.json"),
+                ("actions-validated.csv", "eval-validated.json"),
+            ];
+            for (i, (actions, eval_file)) in pairs.into_iter().enumerate() {
+                let path = run.join(actions);
+                if i > 0 && !run.join(eval_file).exists() {
+                    continue;
+                }
+                let text = std::fs::read_to_string(run.join(eval_file))
+                    .unwrap_or_else(|e| panic!("{}: {e}", run.display()));
+                let eval: serde_json::Value = serde_json::from_str(&text).unwrap();
+                assert_eq!(eval["stochastic"].as_array().map(Vec::len), Some(50));
+                let file = read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
+                let m = replay(&mut env, &file, &path).unwrap().metrics;
+                for (key, got) in [
+                    ("psi", m.psi),
+                    ("sigma", m.sigma),
+                    ("xi", m.xi),
+                    ("kappa", m.kappa),
+                    ("lambda", m.lambda),
+                ] {
+                    let want = eval["deterministic"][key].as_f64().unwrap();
+                    assert_eq!(got, want, "{}: {key}", path.display());
+                }
+                checked += 1;
             }
-            checked += 1;
         }
     }
     checked

@@ -21,7 +21,7 @@
 //!
 //! [eval]
 //! episodes = 50                # stochastic test episodes (the paper's protocol)
-//! policy = "final"             # or "best"; the deterministic episode is always evaluated
+//! policy = "final"             # or "validated" / "best"; the deterministic episode is always evaluated
 //!
 //! [[method]]
 //! name = "hi-madrl"            # label in tables and directory names
@@ -53,7 +53,7 @@ use crate::baselines::Baseline;
 use crate::learn::checkpoint::{self, CHECKPOINT_FILE};
 use crate::learn::config::{Algo, TrainConfig};
 use crate::learn::train::{self, Trainer};
-use crate::run::{self as rundir, Which, FINAL_POLICY_FILE};
+use crate::run::{self as rundir, Which, FINAL_POLICY_FILE, VALIDATED_POLICY_FILE};
 use crate::scenario::ScenarioOverrides;
 
 /// File names inside a study directory.
@@ -64,6 +64,11 @@ pub const JOBS_FILE: &str = "jobs.jsonl";
 pub const EVAL_FILE: &str = "eval.json";
 /// The deterministic evaluation episode as an action file, inside the run directory.
 pub const ACTIONS_FILE: &str = "actions.csv";
+/// The evaluation of the run's validated policy ([`evaluate_validated`]), inside its run
+/// directory.
+pub const VALIDATED_EVAL_FILE: &str = "eval-validated.json";
+/// The validated policy's deterministic episode as an action file.
+pub const VALIDATED_ACTIONS_FILE: &str = "actions-validated.csv";
 const LOCK_FILE: &str = ".agsc-job.lock";
 
 /// A study file (see the module documentation).
@@ -133,8 +138,9 @@ impl EvalProtocol {
         match self.policy.as_str() {
             "final" => Ok(Which::Final),
             "best" => Ok(Which::Best),
+            "validated" => Ok(Which::Validated),
             other => Err(StudyError::Invalid(format!(
-                "[eval] policy = \"{other}\": expected \"final\" or \"best\""
+                "[eval] policy = \"{other}\": expected \"final\", \"validated\" or \"best\""
             ))),
         }
     }
@@ -862,7 +868,9 @@ pub struct JobEval {
 /// Evaluates a trained run with the study's protocol, writes `eval.json` and the deterministic
 /// episode's `actions.csv`. The episodes are those of `agsc eval --runtime f32`
 /// ([`crate::onboard::evaluate`]): the exported f32 blobs flown by the onboard runtime,
-/// deterministically and with sample seeds `0..episodes` — what the vehicles fly.
+/// deterministically and with sample seeds `0..episodes` — what the vehicles fly. When the
+/// protocol evaluates the final policy and the run kept a validated one, that one is evaluated
+/// the same way first ([`evaluate_validated`]).
 ///
 /// # Errors
 /// A missing or corrupt policy, or an unwritable file.
@@ -876,6 +884,45 @@ pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, Stud
             which = Which::Checkpoint;
         }
     }
+    evaluate_validated(run, protocol)?;
+    let out = evaluate_policy(run, which, protocol, ACTIONS_FILE)?;
+    // eval.json last: it marks the job done.
+    write_eval(&run.join(EVAL_FILE), &out)?;
+    Ok(out)
+}
+
+/// The evaluation of a run's `validated-policy.bin` (the best-validated actors,
+/// docs/algorithms.md §9) with the study's protocol: read from [`VALIDATED_EVAL_FILE`], or
+/// computed and written there (its deterministic episode to [`VALIDATED_ACTIONS_FILE`]) when
+/// the run has the policy and the protocol evaluates the final one. `None` for runs without a
+/// validated policy (older runs, e-Divert, baselines) and for other protocols.
+///
+/// # Errors
+/// A corrupt file or policy, or an unwritable file.
+pub fn evaluate_validated(
+    run: &Path,
+    protocol: &EvalProtocol,
+) -> Result<Option<JobEval>, StudyError> {
+    if let Some(e) = read_eval_file(&run.join(VALIDATED_EVAL_FILE))? {
+        return Ok(Some(e));
+    }
+    if protocol.which()? != Which::Final || !run.join(VALIDATED_POLICY_FILE).exists() {
+        return Ok(None);
+    }
+    let mut out = evaluate_policy(run, Which::Validated, protocol, VALIDATED_ACTIONS_FILE)?;
+    out.policy = "validated".into();
+    write_eval(&run.join(VALIDATED_EVAL_FILE), &out)?;
+    Ok(Some(out))
+}
+
+/// Flies the actors `which` of `run` with the protocol (module docs of [`evaluate_run`]) and
+/// writes the deterministic episode to `actions` in the run directory.
+fn evaluate_policy(
+    run: &Path,
+    which: Which,
+    protocol: &EvalProtocol,
+    actions: &str,
+) -> Result<JobEval, StudyError> {
     // What the vehicles fly: the f32 blobs `agsc export` writes, flown by the onboard runtime;
     // stochastic episode s is the one drawn with sample seed s (`agsc fly --sample-seed s`).
     let rp = rundir::load(run, which)?;
@@ -891,22 +938,21 @@ pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, Stud
             run.display()
         )))
     })?;
-    let actions = flown.deterministic.actions;
-    let deterministic = MetricSet::of(&flown.deterministic.metrics);
-    let stochastic = flown.sampled.iter().map(MetricSet::of).collect();
-    let out = JobEval {
-        policy: protocol.policy.clone(),
-        deterministic,
-        stochastic,
-    };
     write_atomic(
-        &run.join(ACTIONS_FILE),
-        crate::sim::replay::format_action_file(&actions).as_bytes(),
+        &run.join(actions),
+        crate::sim::replay::format_action_file(&flown.deterministic.actions).as_bytes(),
     )?;
-    let json = serde_json::to_string_pretty(&out)
-        .map_err(|e| StudyError::Invalid(format!("eval.json: {e}")))?;
-    write_atomic(&run.join(EVAL_FILE), json.as_bytes())?;
-    Ok(out)
+    Ok(JobEval {
+        policy: protocol.policy.clone(),
+        deterministic: MetricSet::of(&flown.deterministic.metrics),
+        stochastic: flown.sampled.iter().map(MetricSet::of).collect(),
+    })
+}
+
+fn write_eval(path: &Path, e: &JobEval) -> Result<(), StudyError> {
+    let json = serde_json::to_string_pretty(e)
+        .map_err(|err| StudyError::Invalid(format!("{}: {err}", path.display())))?;
+    write_atomic(path, json.as_bytes())
 }
 
 /// File with a baseline job's full report (GA parameters, plan times, tours), beside
@@ -978,16 +1024,22 @@ pub fn evaluate_baseline_job(run: &Path, job: &Job) -> Result<JobEval, StudyErro
 /// # Errors
 /// A corrupt file.
 pub fn read_eval(run: &Path) -> Result<Option<JobEval>, StudyError> {
-    let p = run.join(EVAL_FILE);
-    match std::fs::read_to_string(&p) {
+    read_eval_file(&run.join(EVAL_FILE))
+}
+
+fn read_eval_file(p: &Path) -> Result<Option<JobEval>, StudyError> {
+    match std::fs::read_to_string(p) {
         Ok(t) => serde_json::from_str(&t)
             .map(Some)
             .map_err(|e| StudyError::Parse {
-                path: p,
+                path: p.to_path_buf(),
                 message: e.to_string(),
             }),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(StudyError::Io { path: p, source: e }),
+        Err(e) => Err(StudyError::Io {
+            path: p.to_path_buf(),
+            source: e,
+        }),
     }
 }
 
@@ -1345,6 +1397,9 @@ fn same_run(a: &TrainConfig, b: &TrainConfig) -> bool {
         threads: 0,
         steps: 0,
         checkpoint_every: 1,
+        // Validation reads the actors and never the training streams.
+        validate_every: 0,
+        validation_episodes: 0,
         ..c.clone()
     };
     norm(a) == norm(b)
@@ -1734,6 +1789,9 @@ pub fn read_training_log(run: &Path) -> Result<TrainingLog, StudyError> {
     Ok(out)
 }
 
+/// Appended to a method's name for the records of its validated policies.
+pub const VALIDATED_SUFFIX: &str = "-validated";
+
 /// What `collect` found.
 #[derive(Debug, Clone, Default)]
 pub struct Collected {
@@ -1741,6 +1799,9 @@ pub struct Collected {
     pub records: Vec<RunRecord>,
     /// The job of each record (same order).
     pub record_jobs: Vec<Job>,
+    /// The validated policies of the learner runs that kept one ([`evaluate_validated`]), as
+    /// records of the method `<method>-validated` without a training curve.
+    pub validated: Vec<RunRecord>,
     /// Runs evaluated by this call.
     pub evaluated_now: usize,
     /// Jobs not trained yet (index, run dir).
@@ -1776,6 +1837,20 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
         match eval {
             Some(eval) => {
                 let log = read_training_log(&run)?;
+                if j.config.is_some() {
+                    if let Some(v) = evaluate_validated(&run, &study.eval)? {
+                        c.validated.push(RunRecord {
+                            method: format!("{}{VALIDATED_SUFFIX}", j.method),
+                            task: j.task(),
+                            campus: j.campus.clone(),
+                            sweep_value: j.sweep_value,
+                            seed: j.seed,
+                            eval: v,
+                            curve: Vec::new(),
+                            best_training_lambda: None,
+                        });
+                    }
+                }
                 c.records.push(RunRecord {
                     method: j.method.clone(),
                     task: j.task(),
@@ -1819,7 +1894,10 @@ pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSu
     use super::stats;
     let (study, c) = gather(dir)?;
     let out = dir.join("results");
-    let report = stats::aggregate(&c.records, opt);
+    // The validated policies are cells of their own beside the final ones (tables, intervals,
+    // improvement pairs); maps and curves stay the final policies'.
+    let all: Vec<RunRecord> = c.records.iter().chain(&c.validated).cloned().collect();
+    let report = stats::aggregate(&all, opt);
     let mut files = Vec::new();
     let mut put = |name: &str, body: String| -> Result<(), StudyError> {
         let p = out.join(name);
@@ -1827,7 +1905,7 @@ pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSu
         files.push(p);
         Ok(())
     };
-    put("summary.json", pretty(&stats::marl_eval_json(&c.records)))?;
+    put("summary.json", pretty(&stats::marl_eval_json(&all)))?;
     put(
         "stats.json",
         pretty(&serde_json::to_value(&report).unwrap_or_default()),
@@ -1840,7 +1918,7 @@ pub fn collect(dir: &Path, opt: &super::stats::StatsOptions) -> Result<CollectSu
     )?;
     put(
         "table.md",
-        stats::markdown(&study, &report, &c.records, c.missing.len(), opt),
+        stats::markdown(&study, &report, &all, c.missing.len(), opt),
     )?;
     let plots = out.join("plots");
     files.extend(super::plots::learning_curves(&report.curves, &plots)?);

@@ -220,6 +220,15 @@ pub struct TrainConfig {
     pub value_norm_beta: f64,
     /// Write a checkpoint every this many updates (and always at the end). Default 10.
     pub checkpoint_every: u64,
+    /// Validate the actors every this many updates (0: never; only when training into a run
+    /// directory): one deterministic episode and `validation_episodes` sampled ones, on sampling
+    /// streams of their own (the training streams are untouched, so training is the same with
+    /// or without it). The actors with the best score, min(deterministic λ, mean sampled λ), are
+    /// kept as `validated-policy.bin` (docs/algorithms.md §9). Default 10.
+    pub validate_every: u64,
+    /// Sampled episodes per validation (at most [`MAX_VALIDATION_EPISODES`]; 0: the
+    /// deterministic episode alone decides). Default 10.
+    pub validation_episodes: usize,
     /// Worker threads (0 = all cores). Default 0. More than the machine's cores is refused
     /// unless `allow_threads_above_cores` is set; never more than [`MAX_THREADS`].
     pub threads: usize,
@@ -249,6 +258,8 @@ pub const MAX_T_HORIZON: usize = 65_536;
 pub const MAX_WIDTH: usize = 2048;
 /// Most epochs per update (`k_epochs`, `w_epochs`).
 pub const MAX_EPOCHS: usize = 1000;
+/// Most sampled episodes per validation (`validation_episodes`).
+pub const MAX_VALIDATION_EPISODES: usize = 1000;
 /// Most worker threads, even with `allow_threads_above_cores`.
 pub const MAX_THREADS: usize = 256;
 
@@ -292,6 +303,8 @@ impl Default for TrainConfig {
             lcf_frozen: false,
             value_norm_beta: 0.99999,
             checkpoint_every: 10,
+            validate_every: 10,
+            validation_episodes: 10,
             threads: 0,
             allow_threads_above_cores: false,
             share_params: false,
@@ -481,6 +494,12 @@ impl TrainConfig {
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every must be at least 1".into());
+        }
+        if self.validation_episodes > MAX_VALIDATION_EPISODES {
+            return bad(format!(
+                "validation_episodes = {} is above the limit of {MAX_VALIDATION_EPISODES}",
+                self.validation_episodes
+            ));
         }
         if self.algo.coop() == Coop::Hcopo {
             crate::learn::lcf::Lcf::hcopo(
@@ -685,6 +704,7 @@ mod tests {
             ("envs = 1048576\nt_horizon = 1048576", "envs"),
             ("k_epochs = 1000000", "k_epochs"),
             ("threads = 100000", "threads"),
+            ("validation_episodes = 1000000", "validation_episodes"),
             (
                 "threads = 100000\nallow_threads_above_cores = true",
                 "threads",

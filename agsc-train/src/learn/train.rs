@@ -39,7 +39,7 @@ use super::LearnError;
 use crate::run::snapshot::{self, Snapshot};
 use crate::run::{
     prepare_run_dir, template_env, truncate_log, LockError, RunError, RunLock, BEST_POLICY_FILE,
-    FINAL_POLICY_FILE,
+    FINAL_POLICY_FILE, VALIDATED_POLICY_FILE,
 };
 use crate::sim::replay::ActionRow;
 use crate::sim::{Env, SimError, StepError};
@@ -145,10 +145,32 @@ pub struct UpdateLog {
     pub update_s: f64,
     /// Transitions per second over rollout + update.
     pub transitions_per_s: f64,
+    /// The validation after this update (every `validate_every` updates of a run written to
+    /// a directory; absent otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationLog>,
     /// The kernel set that computed this update ([`super::kernels`]; every set gives the same
     /// numbers, so like the timings this says where the run went, not what it computed).
     pub kernels: &'static str,
 }
+
+/// One validation of the actors (`validate_every`, docs/algorithms.md §9).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ValidationLog {
+    /// λ of the deterministic episode (the flown rule).
+    pub lambda_det: f64,
+    /// Mean λ of the sampled validation episodes (null if `validation_episodes = 0`).
+    pub lambda_mean: Option<f64>,
+    /// min(`lambda_det`, `lambda_mean`): what selects `validated-policy.bin`.
+    pub score: f64,
+    /// Whether this validation beat every earlier one (and its actors were kept).
+    pub kept: bool,
+}
+
+/// Stream key of the validation episodes' sampling (`mix_seed(seed, VALIDATION_STREAM)`): apart
+/// from the training streams and from `agsc eval`'s test episodes, and the same at every
+/// validation, so checkpoints are compared on the same draws.
+pub const VALIDATION_STREAM: u64 = 0x7661_6c69_6461_7465;
 
 /// A training run in memory.
 pub struct Trainer {
@@ -171,6 +193,8 @@ pub struct Trainer {
     last_episode: Option<EpisodeLog>,
     /// Actors of a round that set a new best return, not yet written by [`Self::run`].
     new_best: Option<Snapshot>,
+    /// Best validation score so far (of `validated-policy.bin`; −∞ before the first).
+    best_validation: f64,
     pool: std::sync::Arc<rayon::ThreadPool>,
 }
 
@@ -242,6 +266,7 @@ impl Trainer {
             best_lambda: f64::NEG_INFINITY,
             last_episode: None,
             new_best: None,
+            best_validation: f64::NEG_INFINITY,
         })
     }
 
@@ -571,7 +596,33 @@ impl Trainer {
             rollout_s,
             update_s,
             transitions_per_s: self.cfg.t_horizon as f64 / (rollout_s + update_s),
+            validation: None,
             kernels: super::kernels::active().name(),
+        })
+    }
+
+    /// Validates the current actors: the deterministic episode and `validation_episodes`
+    /// sampled ones ([`VALIDATION_STREAM`]), through the same evaluation as `agsc eval`.
+    /// `kept` is left false; [`Self::run`] decides it.
+    ///
+    /// # Errors
+    /// A refused step (cannot happen for policy actions).
+    pub fn validate(&self) -> Result<ValidationLog, TrainError> {
+        let seed = mix_seed(self.cfg.seed, VALIDATION_STREAM);
+        let (report, _) = super::eval::evaluate(
+            &self.agents,
+            &self.venv.envs[0],
+            self.cfg.validation_episodes,
+            seed,
+        )?;
+        let score = report
+            .lambda_mean
+            .map_or(report.lambda, |m| m.min(report.lambda));
+        Ok(ValidationLog {
+            lambda_det: report.lambda,
+            lambda_mean: report.lambda_mean,
+            score,
+            kept: false,
         })
     }
 
@@ -618,6 +669,16 @@ impl Trainer {
             b.set_position(self.updates * self.cfg.t_horizon as u64);
             b
         });
+        if let Some(d) = dir {
+            // A resumed run continues the selection from the policy it kept. If that file is
+            // newer than the checkpoint (a crash in between), the replayed validations up to it
+            // score no higher than it, so the run ends with the file an uninterrupted run would.
+            let p = d.join(VALIDATED_POLICY_FILE);
+            if p.exists() {
+                let (_, snap) = snapshot::read(&p)?;
+                self.best_validation = snap.episode_lambda.unwrap_or(f64::NEG_INFINITY);
+            }
+        }
         let mut kept = self.updates;
         if let Some(what) = self.non_finite_parameter() {
             return Err(TrainError::NonFinite {
@@ -627,7 +688,7 @@ impl Trainer {
             });
         }
         while self.updates < total {
-            let line = self.iterate()?;
+            let mut line = self.iterate()?;
             // Nothing of an update with a non-finite loss or parameter reaches the disk.
             let bad_stats = line.agents.iter().enumerate().find_map(|(k, a)| {
                 let finite = a.actor_loss.is_finite()
@@ -643,6 +704,29 @@ impl Trainer {
                     kept,
                 });
             }
+            let validated = match dir {
+                Some(_)
+                    if self.cfg.validate_every > 0
+                        && self.updates.is_multiple_of(self.cfg.validate_every) =>
+                {
+                    let mut v = self.validate()?;
+                    v.kept = v.score > self.best_validation;
+                    let keep = v.kept.then(|| {
+                        self.best_validation = v.score;
+                        Snapshot::of(
+                            &self.agents,
+                            self.total_steps,
+                            self.updates,
+                            self.rounds,
+                            None,
+                            Some(v.score),
+                        )
+                    });
+                    line.validation = Some(v);
+                    keep
+                }
+                _ => None,
+            };
             if let Some((p, f)) = &mut log {
                 let s = serde_json::to_string(&line).unwrap_or_default();
                 writeln!(f, "{s}").map_err(|source| TrainError::Io {
@@ -662,6 +746,9 @@ impl Trainer {
                 // a resumed run never skips writing a best it has already counted.
                 if let Some(snap) = self.new_best.take() {
                     snapshot::write(&d.join(BEST_POLICY_FILE), &self.cfg, &snap)?;
+                }
+                if let Some(snap) = validated {
+                    snapshot::write(&d.join(VALIDATED_POLICY_FILE), &self.cfg, &snap)?;
                 }
                 if self.updates.is_multiple_of(self.cfg.checkpoint_every) || self.updates == total {
                     self.save(d)?;

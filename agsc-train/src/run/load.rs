@@ -38,8 +38,8 @@ pub fn load(dir: &Path, which: Which) -> Result<TrainedRun, RunError> {
     let path = dir.join(which.file_name());
     if which != Which::Checkpoint && !path.exists() && dir.join(CHECKPOINT_FILE).exists() {
         return Err(RunError::Mismatch(format!(
-            "{}: no such file (the run has not written it yet, or predates policy files); \
-             use --policy checkpoint for the actors of its checkpoint",
+            "{}: no such file (the run has not written it yet, or predates policy files or \
+             validation); use --policy checkpoint for the actors of its checkpoint",
             path.display()
         )));
     }
@@ -49,7 +49,7 @@ pub fn load(dir: &Path, which: Which) -> Result<TrainedRun, RunError> {
             let env = template_env(&cfg)?;
             (cfg, env, state.agents)
         }
-        Which::Best | Which::Final => {
+        Which::Best | Which::Validated | Which::Final => {
             let (cfg, snap) = snapshot::read(&path)?;
             let env = template_env(&cfg)?;
             let sc = env.scenario();

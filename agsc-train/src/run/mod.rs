@@ -11,6 +11,7 @@
 //! | [`LOG_FILE`] `log.jsonl` | one line per update (e-Divert: per iteration) | diagnostics; cut back to the checkpoint on `--resume` ([`truncate_log`]) |
 //! | [`CHECKPOINT_FILE`] `checkpoint.bin` | every `checkpoint_every` updates | everything, for `--resume` ([`crate::learn::checkpoint`]) |
 //! | [`BEST_POLICY_FILE`] `best-policy.bin` | whenever a round's best training episode beats every earlier one | the reference's `model/train/best_model` (docs/algorithms.md §9): actors at the end of the round whose best stochastic episode had the highest extrinsic return ([`snapshot`]) |
+//! | [`VALIDATED_POLICY_FILE`] `validated-policy.bin` | whenever a validation (every `validate_every` updates) scores above every earlier one | the actors after that update; score min(deterministic λ, mean sampled λ) on sampling streams of their own (docs/algorithms.md §9, [`snapshot`]) |
 //! | [`FINAL_POLICY_FILE`] `final-policy.bin` | at the end of training | the actors after the last update ([`snapshot`]) |
 //! | [`LOCK_FILE`] `.lock` | while a trainer runs | the advisory lock and its holder ([`lock`]) |
 //!
@@ -40,7 +41,7 @@ pub mod snapshot;
 pub use crate::learn::checkpoint::{CheckpointError, CHECKPOINT_FILE};
 pub use load::{load, TrainedRun};
 pub use lock::{LockError, RunLock, LOCK_FILE};
-pub use snapshot::{Which, BEST_POLICY_FILE, FINAL_POLICY_FILE};
+pub use snapshot::{Which, BEST_POLICY_FILE, FINAL_POLICY_FILE, VALIDATED_POLICY_FILE};
 
 /// File name of the run's configuration inside a run directory.
 pub const CONFIG_FILE: &str = "config.toml";

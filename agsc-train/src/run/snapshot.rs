@@ -1,12 +1,13 @@
-//! Policy snapshots (`best-policy.bin`, `final-policy.bin`): the actors of a run without
+//! Policy snapshots (`best-policy.bin`, `validated-policy.bin`, `final-policy.bin`): the actors of a run without
 //! critics, optimiser states or rollout state, small enough to keep beside results (≈ 1.1 MB
 //! for 2 UAVs + 2 UGVs at width 150, against ≈ 18 MB for a resumable checkpoint). Which file
 //! holds which actors, and when it is written, is the table of [`crate::run`]; [`Which`] picks
 //! one of them.
 //!
-//! `agsc eval` and `agsc export` take `--policy final|best|checkpoint` (default `final`: the
-//! best-episode selection of the reference rewards one lucky stochastic episode, and in our 1M
-//! runs the final actors evaluate as well or better; `RESULTS.md`).
+//! `agsc eval` and `agsc export` take `--policy final|validated|best|checkpoint` (default
+//! `final`, the paper's protocol: the best-episode selection of the reference rewards one lucky
+//! stochastic episode, and in our 1M runs the final actors evaluate as well or better;
+//! `validated` is the checkpoint that validated best during training, `RESULTS.md`).
 //!
 //! # File format
 //! The checkpoint envelope (module [`checkpoint`]) with magic `b"AGSCPLCY"`:
@@ -27,6 +28,8 @@ const VERSION: u32 = 1;
 
 /// File name of the best-episode policy inside a run directory.
 pub const BEST_POLICY_FILE: &str = "best-policy.bin";
+/// File name of the best-validated policy inside a run directory.
+pub const VALIDATED_POLICY_FILE: &str = "validated-policy.bin";
 /// File name of the end-of-training policy inside a run directory.
 pub const FINAL_POLICY_FILE: &str = "final-policy.bin";
 
@@ -37,6 +40,9 @@ pub enum Which {
     Best,
     /// `final-policy.bin`: the actors after the last update.
     Final,
+    /// `validated-policy.bin`: the actors with the best validation score during training
+    /// (`validate_every`, docs/algorithms.md §9).
+    Validated,
     /// `checkpoint.bin`: the actors of the latest checkpoint (also of an unfinished run).
     Checkpoint,
 }
@@ -47,6 +53,7 @@ impl Which {
         match self {
             Self::Best => BEST_POLICY_FILE,
             Self::Final => FINAL_POLICY_FILE,
+            Self::Validated => VALIDATED_POLICY_FILE,
             Self::Checkpoint => CHECKPOINT_FILE,
         }
     }
@@ -75,9 +82,10 @@ pub struct Snapshot {
     /// Outer rounds finished.
     pub rounds: u64,
     /// Extrinsic return of the episode that triggered a best snapshot (`None` for the final
-    /// policy).
+    /// and the validated policy).
     pub episode_return: Option<f64>,
-    /// λ of that episode (`None` for the final policy).
+    /// λ of that episode; for the validated policy its validation score, min(deterministic λ,
+    /// mean sampled λ) (`None` for the final policy).
     pub episode_lambda: Option<f64>,
     /// Actors in agent order.
     pub actors: Vec<ActorSnapshot>,

@@ -53,6 +53,13 @@ pub struct Actors {
 /// A missing or corrupt file (naming it), or actors that do not fit the scenario.
 pub fn load(dir: &Path, which: Which) -> Result<Actors, EDivertError> {
     let path = dir.join(which.file_name());
+    if which == Which::Validated {
+        return Err(EDivertError::Mismatch(format!(
+            "{}: e-Divert runs are not validated during training; use --policy final, best or \
+             checkpoint",
+            dir.display()
+        )));
+    }
     if which != Which::Checkpoint
         && !path.exists()
         && dir.join(Which::Checkpoint.file_name()).exists()
@@ -70,7 +77,7 @@ pub fn load(dir: &Path, which: Which) -> Result<Actors, EDivertError> {
             let a = st.learners.into_iter().map(|l| (l.kind, l.actor)).collect();
             (cfg, a)
         }
-        Which::Best | Which::Final => {
+        Which::Best | Which::Validated | Which::Final => {
             let (cfg, snap) = read_policy(&path)?;
             (cfg, snap.actors)
         }
