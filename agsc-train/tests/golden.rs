@@ -30,6 +30,9 @@ fn config(campus: Campus, algo: Algo) -> TrainConfig {
         eoi_minibatch: 64,
         seed: 5,
         threads: 2,
+        // The schedule these constants were produced with (the default until 2026-12-22);
+        // it touches no kernel, and keeping it keeps the constants comparable across sessions.
+        entropy_decay: 0.99,
         ..TrainConfig::default()
     }
 }

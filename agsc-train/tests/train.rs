@@ -400,6 +400,9 @@ fn a_short_run_beats_the_random_policy() {
             // A larger step size than the paper's 2e-4 so that 20k transitions show learning.
             actor_lr: 1e-3,
             critic_lr: 1e-3,
+            // The schedule the margins above were measured with (the default until
+            // 2026-12-22; 40 updates decay it to 0.67 × its start).
+            entropy_decay: 0.99,
             seed,
             ..TrainConfig::default()
         };

@@ -168,7 +168,9 @@ pub struct TrainConfig {
     pub critic_l2: f32,
     /// Initial entropy coefficient. Default 1e-3.
     pub entropy_coef: f64,
-    /// Multiplicative entropy decay applied at the start of every update. Default 0.99.
+    /// Multiplicative entropy decay applied at the start of every update. Default 1 (a
+    /// constant bonus; the reference decays it × 0.99 per update to ≈ 7e-6 at 1M, which lost
+    /// to the constant one over 5 seeds per campus, docs/algorithms.md §15).
     pub entropy_decay: f64,
     /// Multiplier of the entropy coefficient in the UGVs' actor loss (their categorical over
     /// the road candidates); the UAVs' Beta policies keep `entropy_coef`. Default 1 (the
@@ -283,7 +285,7 @@ impl Default for TrainConfig {
             lr_schedule: LrSchedule::Constant,
             critic_l2: 0.0,
             entropy_coef: 1e-3,
-            entropy_decay: 0.99,
+            entropy_decay: 1.0,
             ugv_entropy_scale: 1.0,
             actor_grad_clip: 40.0,
             mask_in_update: true,

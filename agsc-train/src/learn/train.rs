@@ -5,7 +5,7 @@
 //!     64 vectorised steps (E = 32) of stochastic actions      -> fragment of 2048 transitions
 //!         (at an episode end: bookkeeping, explicit reset of all envs)
 //!     update:
-//!         entropy_coef *= 0.99;  ω_in by its schedule (× eoi_coef_decay by default)
+//!         entropy_coef *= entropy_decay (1 by default; the reference 0.99);  ω_in by its schedule
 //!         [i-EOI]  train p_μ on o′, r̃ = r + ω_in·p_μ(k | o^k)
 //!         [MAPPO]  critic input = union (max-pooled) state
 //!         per agent, in parallel: GAE per stream, A / A_CO, K PPO epochs, W LCF epochs
