@@ -6,11 +6,31 @@
 
 use std::path::{Path, PathBuf};
 
+use agsc_core::metrics::Metrics;
 use agsc_core::{Campus, Profile};
 use agsc_train::baselines::edivert::config::EDivertConfig;
 use agsc_train::learn::config::TrainConfig;
 use agsc_train::scenario::{load_env, load_env_with, ScenarioOverrides};
 use agsc_train::sim::replay::{read_action_file, replay};
+
+/// ψ σ ξ κ λ of a replayed episode equal, bit for bit, the recorded ones in `want` (an
+/// evaluation's object with those keys), for the action file `path`.
+fn assert_metrics(m: &Metrics, want: &serde_json::Value, path: &Path) {
+    for (key, got) in [
+        ("psi", m.psi),
+        ("sigma", m.sigma),
+        ("xi", m.xi),
+        ("kappa", m.kappa),
+        ("lambda", m.lambda),
+    ] {
+        assert_eq!(
+            got,
+            want[key].as_f64().unwrap(),
+            "{}: {key}",
+            path.display()
+        );
+    }
+}
 
 fn results_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../results")
@@ -41,17 +61,7 @@ fn committed_action_files_reproduce_their_evaluations() {
             let eval: serde_json::Value = serde_json::from_str(&text).unwrap();
             let file = read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
             let out = replay(&mut env, &file, &path).unwrap();
-            let m = out.metrics;
-            for (key, got) in [
-                ("psi", m.psi),
-                ("sigma", m.sigma),
-                ("xi", m.xi),
-                ("kappa", m.kappa),
-                ("lambda", m.lambda),
-            ] {
-                let want = eval[key].as_f64().unwrap();
-                assert_eq!(got, want, "{}: {key}", path.display());
-            }
+            assert_metrics(&out.metrics, &eval, &path);
             let want: Vec<f64> = eval["returns"]
                 .as_array()
                 .unwrap()
@@ -137,16 +147,7 @@ fn replay_study_runs(root: &std::path::Path) -> usize {
                 assert_eq!(eval["stochastic"].as_array().map(Vec::len), Some(50));
                 let file = read_action_file(&path, sc.num_uav, sc.num_ugv, sc.num_slots).unwrap();
                 let m = replay(&mut env, &file, &path).unwrap().metrics;
-                for (key, got) in [
-                    ("psi", m.psi),
-                    ("sigma", m.sigma),
-                    ("xi", m.xi),
-                    ("kappa", m.kappa),
-                    ("lambda", m.lambda),
-                ] {
-                    let want = eval["deterministic"][key].as_f64().unwrap();
-                    assert_eq!(got, want, "{}: {key}", path.display());
-                }
+                assert_metrics(&m, &eval["deterministic"], &path);
                 checked += 1;
             }
         }
