@@ -375,6 +375,19 @@ fn a_short_run_beats_random() {
         None,
     )
     .unwrap();
+    // e-Divert keeps no validated policy: asking for one names the choices it has.
+    let e = agsc_train::baselines::edivert::eval::eval_run_dir(
+        &dir,
+        agsc_train::run::Which::Validated,
+        0,
+        None,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("not validated") && e.contains("--policy final"),
+        "{e}"
+    );
     let stochastic = r.lambda_mean.unwrap();
     eprintln!(
         "random λ {random:.3}; e-Divert after 20k transitions: deterministic {:.3}, \
