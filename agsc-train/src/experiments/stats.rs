@@ -714,13 +714,17 @@ fn markdown_intro(
     if !study.description.is_empty() {
         s.push_str(&format!("{}\n\n", study.description));
     }
+    let validated = records
+        .iter()
+        .filter(|r| r.method.ends_with(super::study::VALIDATED_SUFFIX))
+        .count();
     s.push_str(&format!(
         "{} evaluated runs ({} not finished), {} transitions each (baselines do not train). \
          Evaluation: the `{}` policy, {} stochastic test episodes per run (a seed's score is \
          their mean) plus the deterministic episode; a baseline's seed picks its block of \
          episodes / GA seeds. Cells: mean ± std across seeds; IQM with a {:.0} % \
          stratified-bootstrap interval ({} resamples, seed {}).\n\n",
-        records.len(),
+        records.len() - validated,
         missing,
         study.steps,
         study.eval.policy,
@@ -729,6 +733,13 @@ fn markdown_intro(
         opt.reps,
         opt.seed
     ));
+    if validated > 0 {
+        s.push_str(&format!(
+            "The `<method>-validated` cells are the validated policies of {validated} of these \
+             runs (`validated-policy.bin`: the actors that validated best during training, \
+             evaluated the same way).\n\n"
+        ));
+    }
     s
 }
 

@@ -585,6 +585,13 @@ fn check_study(study: &StudyFile) -> Result<(), StudyError> {
                 m.name
             )));
         }
+        if m.name.ends_with(VALIDATED_SUFFIX) {
+            return Err(StudyError::Invalid(format!(
+                "method name \"{}\": names ending in \"{VALIDATED_SUFFIX}\" are the cells of \
+                 the validated policies (`collect`)",
+                m.name
+            )));
+        }
         for (task, v) in &m.paper {
             let campus = task.split('/').next().unwrap_or_default();
             if !study.campuses.iter().any(|c| c == campus) || !v.is_finite() {
@@ -2111,6 +2118,11 @@ algo = "e-divert"
         assert!(e.to_string().contains("t_horizon"), "{e}");
         let e = plan(study(&BASE.replace("name = \"b\"", "name = \"a\""))).unwrap_err();
         assert!(e.to_string().contains("twice"), "{e}");
+        let e = plan(study(
+            &BASE.replace("name = \"b\"", "name = \"b-validated\""),
+        ))
+        .unwrap_err();
+        assert!(e.to_string().contains("validated policies"), "{e}");
         let e = plan(study(&BASE.replace("\"ncsu\"", "\"mit\""))).unwrap_err();
         assert!(e.to_string().contains("mit"), "{e}");
         assert!(toml::from_str::<StudyFile>(&format!("{BASE}\nbogus = 1\n")).is_err());
