@@ -892,7 +892,7 @@ pub fn evaluate_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEval, Stud
         }
     }
     evaluate_validated(run, protocol)?;
-    let out = evaluate_policy(run, which, protocol, ACTIONS_FILE)?;
+    let out = evaluate_policy(run, which, &protocol.policy, protocol, ACTIONS_FILE)?;
     // eval.json last: it marks the job done.
     write_eval(&run.join(EVAL_FILE), &out)?;
     Ok(out)
@@ -916,17 +916,24 @@ pub fn evaluate_validated(
     if protocol.which()? != Which::Final || !run.join(VALIDATED_POLICY_FILE).exists() {
         return Ok(None);
     }
-    let mut out = evaluate_policy(run, Which::Validated, protocol, VALIDATED_ACTIONS_FILE)?;
-    out.policy = "validated".into();
+    let out = evaluate_policy(
+        run,
+        Which::Validated,
+        "validated",
+        protocol,
+        VALIDATED_ACTIONS_FILE,
+    )?;
     write_eval(&run.join(VALIDATED_EVAL_FILE), &out)?;
     Ok(Some(out))
 }
 
-/// Flies the actors `which` of `run` with the protocol (module docs of [`evaluate_run`]) and
-/// writes the deterministic episode to `actions` in the run directory.
+/// Flies the actors `which` of `run` with the protocol (module docs of [`evaluate_run`]),
+/// labelled `policy` in the result, and writes the deterministic episode to `actions` in the
+/// run directory.
 fn evaluate_policy(
     run: &Path,
     which: Which,
+    policy: &str,
     protocol: &EvalProtocol,
     actions: &str,
 ) -> Result<JobEval, StudyError> {
@@ -950,7 +957,7 @@ fn evaluate_policy(
         crate::sim::replay::format_action_file(&flown.deterministic.actions).as_bytes(),
     )?;
     Ok(JobEval {
-        policy: protocol.policy.clone(),
+        policy: policy.to_string(),
         deterministic: MetricSet::of(&flown.deterministic.metrics),
         stochastic: flown.sampled.iter().map(MetricSet::of).collect(),
     })

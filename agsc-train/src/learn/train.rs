@@ -626,6 +626,25 @@ impl Trainer {
         })
     }
 
+    /// [`Self::validate`], and if the score beats every earlier one, records it and returns
+    /// the actors to keep as `validated-policy.bin` (`kept` set accordingly).
+    fn validate_and_select(&mut self) -> Result<(ValidationLog, Option<Snapshot>), TrainError> {
+        let mut v = self.validate()?;
+        v.kept = v.score > self.best_validation;
+        let keep = v.kept.then(|| {
+            self.best_validation = v.score;
+            Snapshot::of(
+                &self.agents,
+                self.total_steps,
+                self.updates,
+                self.rounds,
+                None,
+                Some(v.score),
+            )
+        });
+        Ok((v, keep))
+    }
+
     /// Writes the checkpoint into `dir`.
     ///
     /// # Errors
@@ -704,28 +723,14 @@ impl Trainer {
                     kept,
                 });
             }
-            let validated = match dir {
-                Some(_)
-                    if self.cfg.validate_every > 0
-                        && self.updates.is_multiple_of(self.cfg.validate_every) =>
-                {
-                    let mut v = self.validate()?;
-                    v.kept = v.score > self.best_validation;
-                    let keep = v.kept.then(|| {
-                        self.best_validation = v.score;
-                        Snapshot::of(
-                            &self.agents,
-                            self.total_steps,
-                            self.updates,
-                            self.rounds,
-                            None,
-                            Some(v.score),
-                        )
-                    });
-                    line.validation = Some(v);
-                    keep
-                }
-                _ => None,
+            let due =
+                self.cfg.validate_every > 0 && self.updates.is_multiple_of(self.cfg.validate_every);
+            let validated = if dir.is_some() && due {
+                let (v, keep) = self.validate_and_select()?;
+                line.validation = Some(v);
+                keep
+            } else {
+                None
             };
             if let Some((p, f)) = &mut log {
                 let s = serde_json::to_string(&line).unwrap_or_default();
