@@ -243,6 +243,32 @@ fn plan_local_resume_collect_slurm() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&o.stderr).contains("job 2: AlreadyDone"));
+
+    // A finished run trained with another configuration than its job (here: job 0's
+    // config.toml says another entropy coefficient, as a run restored from before a default
+    // changed would) is not counted as the job: `run` and `collect` refuse it, naming the file
+    // and the field.
+    let j0 = &jobs(&a)[0];
+    let cfg_path = a.join(&j0.run_dir).join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path).unwrap();
+    assert!(text.contains("entropy_coef = 0.001\n"), "{text}");
+    std::fs::write(
+        &cfg_path,
+        text.replace("entropy_coef = 0.001\n", "entropy_coef = 0.01\n"),
+    )
+    .unwrap();
+    for args in [
+        vec!["study", "run", &s(&a), "--index", "0"],
+        vec!["study", "collect", &s(&a), "--bootstrap", "200"],
+    ] {
+        let e = agsc(&args);
+        assert!(!e.status.success(), "{args:?} accepted a mismatched run");
+        let msg = String::from_utf8_lossy(&e.stderr);
+        assert!(
+            msg.contains("entropy_coef = 0.01 (planned: 0.001)") && msg.contains("config.toml"),
+            "{args:?}: {msg}"
+        );
+    }
 }
 
 #[test]

@@ -1194,7 +1194,11 @@ pub fn run_job(
         ),
     })?;
     let run = dir.join(&job.run_dir);
-    if job_state(dir, job) == JobState::Done {
+    let state = job_state(dir, job);
+    if matches!(state, JobState::Done | JobState::Trained) {
+        check_run_config(job, &run)?;
+    }
+    if state == JobState::Done {
         return Ok(JobOutcome::AlreadyDone);
     }
     let _lock = JobLock::acquire(&run, index)?;
@@ -1303,13 +1307,7 @@ impl JobTrainer for edivert::trainer::EDivert {
     ) -> Result<Option<Self>, StudyError> {
         use edivert::trainer as et;
         let (mut cfg, state) = et::read_checkpoint(&run.join(CHECKPOINT_FILE))?;
-        let norm = |c: &EDivertConfig| EDivertConfig {
-            threads: 0,
-            steps: 0,
-            checkpoint_every: 0,
-            ..c.clone()
-        };
-        if norm(&cfg) != norm(config) {
+        if !same_run(&cfg, config) {
             return Ok(None);
         }
         cfg.threads = threads;
@@ -1404,19 +1402,103 @@ pub fn evaluate_edivert_run(run: &Path, protocol: &EvalProtocol) -> Result<JobEv
     Ok(out)
 }
 
-/// Two configurations describe the same run up to what a resume may change (the budget, the
-/// checkpoint period and the worker thread count, as `agsc train --resume`).
-fn same_run(a: &TrainConfig, b: &TrainConfig) -> bool {
-    let norm = |c: &TrainConfig| TrainConfig {
-        threads: 0,
-        steps: 0,
-        checkpoint_every: 1,
-        // Validation reads the actors and never the training streams.
-        validate_every: 0,
-        validation_episodes: 0,
-        ..c.clone()
+/// A run configuration the study runner compares with the one a job plans.
+trait PlannedConfig: Serialize + Clone {
+    /// The configuration with what a resume may change cleared: the budget, the checkpoint
+    /// period and the worker thread count (as `agsc train --resume`), and for the learners the
+    /// validation settings (validation reads the actors and never the training streams).
+    fn resume_invariant(&self) -> Self;
+}
+
+impl PlannedConfig for TrainConfig {
+    fn resume_invariant(&self) -> Self {
+        TrainConfig {
+            threads: 0,
+            steps: 0,
+            checkpoint_every: 1,
+            validate_every: 0,
+            validation_episodes: 0,
+            ..self.clone()
+        }
+    }
+}
+
+impl PlannedConfig for EDivertConfig {
+    fn resume_invariant(&self) -> Self {
+        EDivertConfig {
+            threads: 0,
+            steps: 0,
+            checkpoint_every: 0,
+            ..self.clone()
+        }
+    }
+}
+
+/// The fields in which a run's configuration differs from the planned one beyond what a
+/// resume may change, as `field = run's value (planned: value)`; empty when both describe the
+/// same run.
+fn config_differences<C: PlannedConfig>(run: &C, planned: &C) -> Vec<String> {
+    let table = |c: &C| match toml::Value::try_from(c.resume_invariant()) {
+        Ok(toml::Value::Table(t)) => t,
+        // Every configuration is a struct of scalars and tables: serialisation cannot fail.
+        _ => toml::Table::new(),
     };
-    norm(a) == norm(b)
+    let (a, b) = (table(run), table(planned));
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    let show = |v: Option<&toml::Value>| v.map_or_else(|| "absent".to_owned(), |v| v.to_string());
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| format!("{k} = {} (planned: {})", show(a.get(k)), show(b.get(k))))
+        .collect()
+}
+
+/// Two configurations describe the same run up to what a resume may change.
+fn same_run<C: PlannedConfig>(a: &C, b: &C) -> bool {
+    config_differences(a, b).is_empty()
+}
+
+/// Checks that the finished run whose files are in `run` (a study's run directory, or a
+/// committed copy of one) was trained with the configuration `job` plans, by its
+/// `config.toml`. A run without one (baselines, or a run directory from before config files)
+/// passes: there is nothing to compare.
+///
+/// # Errors
+/// [`StudyError::Job`] listing the fields that differ, so that a run trained with other
+/// settings (e.g. before a default changed) is never counted as the planned job; an unreadable
+/// `config.toml`.
+pub fn check_run_config(job: &Job, run: &Path) -> Result<(), StudyError> {
+    let path = run.join(rundir::CONFIG_FILE);
+    if !path.exists() {
+        return Ok(());
+    }
+    let diffs = if let Some(planned) = &job.config {
+        let cfg = TrainConfig::from_toml_file(&path).map_err(train::TrainError::from)?;
+        config_differences(&cfg, planned)
+    } else if let Some(planned) = &job.edivert {
+        let cfg =
+            EDivertConfig::from_toml_file(&path).map_err(edivert::trainer::EDivertError::from)?;
+        config_differences(&cfg, planned)
+    } else {
+        return Ok(());
+    };
+    if diffs.is_empty() {
+        return Ok(());
+    }
+    Err(StudyError::Job {
+        index: job.index,
+        message: format!(
+            "{} was trained with another configuration than the study plans for {} {} seed {}: \
+             {}; move the run directory away to train the planned run, or set these fields in \
+             the study file",
+            path.display(),
+            job.method,
+            job.campus,
+            job.seed,
+            diffs.join(", ")
+        ),
+    })
 }
 
 /// Counts of job states.
@@ -1831,7 +1913,11 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
     let mut c = Collected::default();
     for j in &jobs {
         let run = dir.join(&j.run_dir);
-        let eval = match job_state(dir, j) {
+        let state = job_state(dir, j);
+        if matches!(state, JobState::Done | JobState::Trained) {
+            check_run_config(j, &run)?;
+        }
+        let eval = match state {
             JobState::Done => read_eval(&run)?,
             JobState::Trained if j.edivert.is_some() => {
                 c.evaluated_now += 1;
