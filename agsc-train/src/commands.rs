@@ -26,6 +26,7 @@ use agsc_train::baselines::edivert;
 use agsc_train::learn::config::TrainConfig;
 use agsc_train::learn::rollout::DetRule;
 use agsc_train::learn::{eval, train};
+use agsc_train::run::Which;
 use agsc_train::sim::replay;
 use agsc_train::{bench, sitl};
 
@@ -196,6 +197,7 @@ fn eval_baseline(algo: AlgoOpt, a: EvalArgs) -> Result<()> {
 /// once.
 fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
     let save_actions = a.save_actions.as_deref();
+    let policy = chosen_policy(run, a.policy);
     let edivert = edivert::trainer::is_run_dir(run)?;
     let r = match a.runtime {
         Runtime::Trainer if edivert => {
@@ -212,7 +214,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
                     run.display()
                 );
             }
-            edivert::eval::eval_run_dir(run, a.policy, a.episodes, save_actions)?
+            edivert::eval::eval_run_dir(run, policy, a.episodes, save_actions)?
         }
         _ if edivert => anyhow::bail!(
             "{}: e-Divert actors have an LSTM, which the onboard runtime and the policy \
@@ -221,7 +223,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
         ),
         Runtime::Trainer => eval::eval_run_dir_with(
             run,
-            a.policy,
+            policy,
             a.episodes,
             save_actions,
             &a.scenario,
@@ -240,7 +242,7 @@ fn eval_run(run: &Path, a: &EvalArgs) -> Result<()> {
             };
             agsc_train::onboard::eval_onboard(
                 run,
-                a.policy,
+                policy,
                 precision,
                 a.episodes,
                 a.sample_seed,
@@ -274,6 +276,20 @@ fn print_eval(r: &eval::EvalReport) {
     }
 }
 
+/// The actors `--policy` names, or without it [`Which::preferred`] for the run, said on stderr
+/// so that the user knows which file flies.
+fn chosen_policy(run: &Path, policy: Option<Which>) -> Which {
+    policy.unwrap_or_else(|| {
+        let which = Which::preferred(run);
+        eprintln!(
+            "actors: {} (no --policy given: the validated actors when the run has them, else \
+             the final ones)",
+            run.join(which.file_name()).display()
+        );
+        which
+    })
+}
+
 /// `agsc export`: a run's actors as policy blobs, one file per agent.
 pub(crate) fn export(a: ExportArgs) -> Result<()> {
     let ExportArgs {
@@ -301,7 +317,7 @@ pub(crate) fn export(a: ExportArgs) -> Result<()> {
         FormatOpt::F32 => (Precision::F32, "f32"),
         FormatOpt::Int8 => (Precision::Int8, "int8"),
     };
-    let loaded = agsc_train::run::load(&run, policy)?;
+    let loaded = agsc_train::run::load(&run, chosen_policy(&run, policy))?;
     let blobs = agsc_train::export::export_run(&loaded, which, precision)?;
     let write = |path: &Path, bytes: &[u8]| -> Result<()> {
         let tmp = path.with_extension("tmp");

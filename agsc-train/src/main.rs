@@ -146,9 +146,10 @@ struct EvalArgs {
     config: Option<PathBuf>,
     /// Which actors: the final ones (final-policy.bin), the best-validated ones
     /// (validated-policy.bin), the best training episode's (best-policy.bin, the reference's
-    /// "best model") or the latest checkpoint's.
-    #[arg(long, value_enum, default_value_t = Which::Final)]
-    policy: Which,
+    /// "best model") or the latest checkpoint's. Default: validated if the run has
+    /// validated-policy.bin, else final.
+    #[arg(long, value_enum)]
+    policy: Option<Which>,
     /// Who flies the episodes: the trainer's networks, or the onboard runtime on the f32 /
     /// int8 blobs `agsc export` writes — then stochastic episode s is drawn by the onboard
     /// sampler with seed s, as `agsc fly --sample-seed s` and the firmware draw.
@@ -184,9 +185,10 @@ struct ExportArgs {
     /// Run directory (from `agsc train`, or a results directory with a policy file).
     #[arg(long)]
     run: PathBuf,
-    /// Which actors (as for `agsc eval`).
-    #[arg(long, value_enum, default_value_t = Which::Final)]
-    policy: Which,
+    /// Which actors (as for `agsc eval`). Default: validated if the run has
+    /// validated-policy.bin, else final.
+    #[arg(long, value_enum)]
+    policy: Option<Which>,
     /// Agent index (0-based, agent order uav1..uavU, ugv1..ugvG) or `all`.
     #[arg(long, default_value = "all")]
     agent: String,

@@ -445,6 +445,68 @@ fn train_resume_eval_and_saved_actions_replay_exactly() {
     std::fs::remove_dir_all(&b).unwrap();
 }
 
+/// Without `--policy`, `eval` and `export` take the validated actors when the run has them
+/// (and say so on stderr), else the final ones: what a user evaluates by default is what they
+/// flash by default.
+#[test]
+fn eval_and_export_default_to_the_validated_actors() {
+    let cfg = tmp_file(
+        "validated.toml",
+        &format!("{SMALL}validate_every = 1\nvalidation_episodes = 1\n"),
+    );
+    let run = tmp_dir("validated");
+    let r = run.to_str().unwrap();
+    let o = agsc(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        r,
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(run.join("validated-policy.bin").is_file());
+    let eval = |policy: Option<&str>| {
+        let mut args = vec!["eval", "--run", r, "--episodes", "1", "--json"];
+        if let Some(p) = policy {
+            args.extend(["--policy", p]);
+        }
+        let o = agsc(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let note = stderr(&o);
+        (String::from_utf8(o.stdout).unwrap(), note)
+    };
+    let export = |policy: Option<&str>, out: &str| {
+        let dir = run.join(out);
+        let mut args = vec!["export", "--run", r, "--format", "f32", "--out"];
+        args.push(dir.to_str().unwrap());
+        if let Some(p) = policy {
+            args.extend(["--policy", p]);
+        }
+        let o = agsc(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        (
+            std::fs::read(dir.join("uav1.f32.blob")).unwrap(),
+            stderr(&o),
+        )
+    };
+    let (default, note) = eval(None);
+    assert_eq!(default, eval(Some("validated")).0);
+    assert!(note.contains("validated-policy.bin"), "{note}");
+    let (blob, note) = export(None, "default");
+    assert_eq!(blob, export(Some("validated"), "validated").0);
+    assert!(note.contains("validated-policy.bin"), "{note}");
+    // An explicit choice is not announced.
+    assert!(!eval(Some("final")).1.contains("actors:"));
+    // A run without validated actors (trained without validation, or before it existed).
+    std::fs::remove_file(run.join("validated-policy.bin")).unwrap();
+    let (default, note) = eval(None);
+    assert_eq!(default, eval(Some("final")).0);
+    assert!(note.contains("final-policy.bin"), "{note}");
+    let (blob, _) = export(None, "default-final");
+    assert_eq!(blob, export(Some("final"), "final").0);
+}
+
 #[test]
 fn train_and_eval_errors_name_the_file() {
     let bad = tmp_file("bad.toml", "envs = 4\nnot_a_key = 1\n");

@@ -4,10 +4,11 @@
 //! holds which actors, and when it is written, is the table of [`crate::run`]; [`Which`] picks
 //! one of them.
 //!
-//! `agsc eval` and `agsc export` take `--policy final|validated|best|checkpoint` (default
-//! `final`, the paper's protocol: the best-episode selection of the reference rewards one lucky
-//! stochastic episode, and in our 1M runs the final actors evaluate as well or better;
-//! `validated` is the checkpoint that validated best during training, `RESULTS.md`).
+//! `agsc eval` and `agsc export` take `--policy final|validated|best|checkpoint`; without it
+//! they take [`Which::preferred`]: `validated` (the actors that validated best during
+//! training) when the run has them, else `final` (the actors after the last update, the
+//! paper's protocol). The best-episode selection of the reference rewards one lucky stochastic
+//! episode; in our 1M runs the final actors evaluate as well or better (`RESULTS.md`).
 //!
 //! # File format
 //! The checkpoint envelope (module [`checkpoint`]) with magic `b"AGSCPLCY"`:
@@ -48,6 +49,17 @@ pub enum Which {
 }
 
 impl Which {
+    /// The actors `agsc eval` and `agsc export` use when `--policy` is not given: the validated
+    /// ones if the run directory `dir` has them (on most runs they fly better than the final
+    /// ones, out of sample: `RESULTS.md`), else the final ones.
+    pub fn preferred(dir: &Path) -> Self {
+        if dir.join(VALIDATED_POLICY_FILE).is_file() {
+            Self::Validated
+        } else {
+            Self::Final
+        }
+    }
+
     /// The file this choice reads inside a run directory.
     pub fn file_name(self) -> &'static str {
         match self {
