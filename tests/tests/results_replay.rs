@@ -85,7 +85,7 @@ fn committed_action_files_reproduce_their_evaluations() {
 fn committed_study_runs_reproduce_their_evaluations() {
     for (study, at_least) in [
         ("learning-quality", 10),
-        ("entropy", 44),
+        ("entropy", 46),
         // Baselines, and hi-madrl seeds 0-1 with their validated episodes (2 files each).
         ("table6", 26),
         ("fig-uv", 84),
