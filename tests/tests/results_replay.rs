@@ -86,8 +86,8 @@ fn committed_study_runs_reproduce_their_evaluations() {
     for (study, at_least) in [
         ("learning-quality", 10),
         ("entropy", 46),
-        // Baselines, and hi-madrl seeds 0-1 with their validated episodes (2 files each).
-        ("table6", 26),
+        // Baselines, and 11 learner runs with their validated episodes (2 files each).
+        ("table6", 40),
         ("fig-uv", 84),
         ("budget", 4),
     ] {
