@@ -1194,11 +1194,7 @@ pub fn run_job(
         ),
     })?;
     let run = dir.join(&job.run_dir);
-    let state = job_state(dir, job);
-    if matches!(state, JobState::Done | JobState::Trained) {
-        check_run_config(job, &run)?;
-    }
-    if state == JobState::Done {
+    if checked_job_state(dir, job)? == JobState::Done {
         return Ok(JobOutcome::AlreadyDone);
     }
     let _lock = JobLock::acquire(&run, index)?;
@@ -1499,6 +1495,20 @@ pub fn check_run_config(job: &Job, run: &Path) -> Result<(), StudyError> {
             diffs.join(", ")
         ),
     })
+}
+
+/// [`job_state`], and for a finished job (trained or evaluated) [`check_run_config`]: what
+/// `study run` and `collect` take as a job's state, so that neither counts a run of another
+/// configuration.
+///
+/// # Errors
+/// Those of [`check_run_config`].
+fn checked_job_state(dir: &Path, job: &Job) -> Result<JobState, StudyError> {
+    let state = job_state(dir, job);
+    if matches!(state, JobState::Done | JobState::Trained) {
+        check_run_config(job, &dir.join(&job.run_dir))?;
+    }
+    Ok(state)
 }
 
 /// Counts of job states.
@@ -1913,11 +1923,7 @@ pub fn gather(dir: &Path) -> Result<(StudyFile, Collected), StudyError> {
     let mut c = Collected::default();
     for j in &jobs {
         let run = dir.join(&j.run_dir);
-        let state = job_state(dir, j);
-        if matches!(state, JobState::Done | JobState::Trained) {
-            check_run_config(j, &run)?;
-        }
-        let eval = match state {
+        let eval = match checked_job_state(dir, j)? {
             JobState::Done => read_eval(&run)?,
             JobState::Trained if j.edivert.is_some() => {
                 c.evaluated_now += 1;
