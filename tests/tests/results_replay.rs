@@ -85,7 +85,7 @@ fn committed_action_files_reproduce_their_evaluations() {
 fn committed_study_runs_reproduce_their_evaluations() {
     for (study, at_least) in [
         ("learning-quality", 10),
-        ("entropy", 46),
+        ("entropy", 56),
         // Baselines, and 11 learner runs with their validated episodes (2 files each).
         ("table6", 40),
         ("fig-uv", 84),
