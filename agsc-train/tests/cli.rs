@@ -203,7 +203,10 @@ fn tmp_dir(name: &str) -> PathBuf {
 }
 
 /// A tiny but complete h/i-MADRL configuration (3 updates of 4 envs × 40 steps).
-const SMALL: &str = "envs = 4\nt_horizon = 160\nsteps = 480\nwidth = 24\nk_epochs = 2\nminibatch = 32\nw_epochs = 1\neoi_width = 16\ncheckpoint_every = 1\n";
+/// A tiny run. Constant learning rates: the resume test continues a run to a larger budget,
+/// which equals a straight run only when no schedule depends on the budget (the default
+/// `linear` one does; `a_linear_schedule_continued_to_a_larger_budget_is_announced`).
+const SMALL: &str = "envs = 4\nt_horizon = 160\nsteps = 480\nwidth = 24\nk_epochs = 2\nminibatch = 32\nw_epochs = 1\neoi_width = 16\ncheckpoint_every = 1\nlr_schedule = \"constant\"\n";
 
 /// A log line without its wall-clock fields.
 fn log_without_timing(dir: &Path) -> Vec<serde_json::Value> {
@@ -219,6 +222,48 @@ fn log_without_timing(dir: &Path) -> Vec<serde_json::Value> {
             v
         })
         .collect()
+}
+
+/// The default learning-rate schedule anneals over the budget, so continuing a finished run to a
+/// larger `--steps` gives another run than training at that budget from the start: `train`
+/// says so on stderr and goes on; with constant rates it stays silent.
+#[test]
+fn a_linear_schedule_continued_to_a_larger_budget_is_announced() {
+    for (schedule, announced) in [("linear", true), ("constant", false)] {
+        let text = SMALL.replace(
+            "lr_schedule = \"constant\"",
+            &format!("lr_schedule = \"{schedule}\""),
+        );
+        let cfg = tmp_file(&format!("small-{schedule}.toml"), &text);
+        let dir = tmp_dir(&format!("extend-{schedule}"));
+        let o = agsc(&[
+            "train",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--steps",
+            "160",
+            "--out",
+            dir.to_str().unwrap(),
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = agsc(&[
+            "train",
+            "--resume",
+            dir.to_str().unwrap(),
+            "--steps",
+            "320",
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let e = stderr(&o);
+        assert_eq!(
+            e.contains("will differ from one trained with --steps 320"),
+            announced,
+            "{e}"
+        );
+        assert_eq!(log_without_timing(&dir).len(), 2);
+    }
 }
 
 #[test]

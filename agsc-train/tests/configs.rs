@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use agsc_train::learn::config::TrainConfig;
+use agsc_train::learn::config::{LrSchedule, TrainConfig};
 
 #[test]
 fn committed_configs_parse_and_validate() {
@@ -37,4 +37,7 @@ fn the_reference_config_undoes_every_listed_default() {
     assert_ne!(r.eoi_reward, d.eoi_reward);
     assert_eq!(r.eoi_coef, 0.003);
     assert!(d.hcopo_phi_deg == 30.0 && r.hcopo_phi_deg == 0.0);
+    assert!(d.entropy_decay == 1.0 && r.entropy_decay == 0.99);
+    assert!(d.actor_lr == 4e-4 && d.critic_lr == 4e-4 && d.lr_schedule == LrSchedule::Linear);
+    assert!(r.actor_lr == 2e-4 && r.critic_lr == 2e-4 && r.lr_schedule == LrSchedule::Constant);
 }

@@ -9,7 +9,7 @@
 
 use agsc_core::{Campus, Profile};
 use agsc_train::learn::checkpoint::{digest, fnv1a};
-use agsc_train::learn::config::{Algo, TrainConfig};
+use agsc_train::learn::config::{Algo, LrSchedule, TrainConfig};
 use agsc_train::learn::kernels::{self, KernelSet};
 use agsc_train::learn::train::Trainer;
 use agsc_train::scenario::load_env;
@@ -33,6 +33,10 @@ fn config(campus: Campus, algo: Algo) -> TrainConfig {
         // The schedule these constants were produced with (the default until 2026-12-22);
         // it touches no kernel, and keeping it keeps the constants comparable across sessions.
         entropy_decay: 0.99,
+        // Likewise the learning rates (2e-4 constant until 2026-12-22).
+        actor_lr: 2e-4,
+        critic_lr: 2e-4,
+        lr_schedule: LrSchedule::Constant,
         ..TrainConfig::default()
     }
 }

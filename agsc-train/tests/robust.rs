@@ -92,8 +92,11 @@ fn a_run_that_turns_non_finite_stops_and_keeps_the_last_good_checkpoint() {
     let ckpt = std::fs::read(dir.join(CHECKPOINT_FILE)).unwrap();
     let log = std::fs::read_to_string(dir.join("log.jsonl")).unwrap();
     assert_eq!(log.lines().count(), 2);
-    // Diverge: an infinite learning rate makes the next update's parameters non-finite.
+    // Diverge: an infinite learning rate makes the next update's parameters non-finite (set in
+    // the configuration too, which a learning-rate schedule reads at every update).
     t.cfg.steps *= 2;
+    t.cfg.actor_lr = f32::INFINITY;
+    t.cfg.critic_lr = f32::INFINITY;
     for a in &mut t.agents {
         a.actor_opt.lr = f32::INFINITY;
         a.critic_opt.lr = f32::INFINITY;

@@ -40,12 +40,16 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+// Constant learning rates: study b below fakes an interruption with a checkpoint of a smaller
+// budget, which equals a real interruption only when no schedule depends on the budget (the
+// default linear one does; a real interruption resumes bit-identically under it, train.rs).
 const STUDY: &str = r#"
 name = "t"
 campuses = ["purdue"]
 seeds = [0, 1]
 steps = 800
 [config]
+lr_schedule = "constant"
 envs = 4
 t_horizon = 160
 width = 16

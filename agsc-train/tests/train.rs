@@ -201,10 +201,17 @@ fn same_seed_same_run_regardless_of_threads() {
 fn resume_from_a_checkpoint_is_bit_identical() {
     let template = env();
     for algo in [Algo::HiMadrl, Algo::Mappo] {
+        // A budget of exactly the 4 updates run, so the default linear learning-rate schedule
+        // is mid-way at the checkpoint (factor 1/2) and still above 0 at the last update.
         let cfg = TrainConfig {
             t_horizon: 4 * 40,
+            steps: 4 * 4 * 40,
             ..small(algo)
         };
+        assert_eq!(
+            cfg.lr_schedule,
+            agsc_train::learn::config::LrSchedule::Linear
+        );
         let mut straight = Trainer::new(cfg.clone(), &template).unwrap();
         let logs: Vec<_> = (0..4)
             .map(|_| strip(&straight.iterate().unwrap()))
@@ -252,11 +259,14 @@ fn validations(dir: &std::path::Path) -> Vec<(u64, f64, bool)> {
 fn validation_keeps_the_best_checkpoint_and_resumes_exactly() {
     use agsc_train::run::snapshot;
     let template = env();
+    // Constant learning rates: the interruption below is faked by a run of half the budget,
+    // which a budget-dependent schedule (the default linear one) would train differently.
     let cfg = TrainConfig {
         steps: 4 * 16 * 6,
         validate_every: 1,
         validation_episodes: 2,
         checkpoint_every: 2,
+        lr_schedule: agsc_train::learn::config::LrSchedule::Constant,
         ..small(Algo::Ippo)
     };
     let base = std::env::temp_dir().join(format!("agsc-validate-{}", std::process::id()));
@@ -317,9 +327,18 @@ fn validation_keeps_the_best_checkpoint_and_resumes_exactly() {
         let (_, state) = checkpoint::read(&c.join("checkpoint.bin")).unwrap();
         let mut t = Trainer::restore(cfg.clone(), state, &template).unwrap();
         t.run(Some(&c), false).unwrap();
+        // The same actors, validation and update; the embedded configuration may differ in
+        // the budget only: when the best validation falls in the first half, the file is the
+        // half run's, written under its smaller `steps` (a real interruption has one budget).
+        let (cfg_c, snap_c) = snapshot::read(&c.join("validated-policy.bin")).unwrap();
+        let (cfg_a, snap_a) = snapshot::read(&file).unwrap();
+        assert!(snap_c == snap_a, "planted {planted}");
         assert_eq!(
-            std::fs::read(c.join("validated-policy.bin")).unwrap(),
-            std::fs::read(&file).unwrap(),
+            cfg_c,
+            TrainConfig {
+                steps: cfg_c.steps,
+                ..cfg_a
+            },
             "planted {planted}"
         );
         if !planted {

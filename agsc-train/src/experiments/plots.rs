@@ -796,7 +796,7 @@ pub fn lcf_figure(run: &Path, path: &Path) -> Result<(), StudyError> {
             log.display()
         )));
     }
-    let cfg = crate::learn::config::TrainConfig::from_toml_file(&run.join("config.toml"))
+    let cfg = crate::learn::config::TrainConfig::from_stored_file(&run.join("config.toml"))
         .map_err(|e| StudyError::Invalid(e.to_string()))?;
     let sc = cfg
         .scenario()

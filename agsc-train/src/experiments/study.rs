@@ -1470,7 +1470,7 @@ pub fn check_run_config(job: &Job, run: &Path) -> Result<(), StudyError> {
         return Ok(());
     }
     let diffs = if let Some(planned) = &job.config {
-        let cfg = TrainConfig::from_toml_file(&path).map_err(train::TrainError::from)?;
+        let cfg = TrainConfig::from_stored_file(&path).map_err(train::TrainError::from)?;
         config_differences(&cfg, planned)
     } else if let Some(planned) = &job.edivert {
         let cfg =

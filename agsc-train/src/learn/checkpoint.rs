@@ -162,9 +162,10 @@ pub(crate) fn decode<'a, T: Deserialize<'a>>(
     })
 }
 
-/// Parses the configuration embedded in a file read from `path`.
+/// Parses the configuration embedded in a file read from `path` (a stored configuration:
+/// [`TrainConfig::from_stored_toml`]).
 pub(crate) fn parse_config(path: &Path, toml_text: &str) -> Result<TrainConfig, CheckpointError> {
-    toml::from_str(toml_text).map_err(|e| CheckpointError::Corrupt {
+    TrainConfig::from_stored_toml(toml_text).map_err(|e| CheckpointError::Corrupt {
         path: path.to_path_buf(),
         reason: format!("embedded configuration: {e}"),
     })

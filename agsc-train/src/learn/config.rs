@@ -122,6 +122,16 @@ pub enum LrSchedule {
     Linear,
 }
 
+/// Fields whose default changed after runs without them had been written, with the value those
+/// runs were trained with (string-valued TOML): what [`TrainConfig::from_stored_toml`] fills in
+/// when a stored configuration lacks one. Every other field added over time defaults to the
+/// behaviour from before it existed, so it needs no entry. A default change of a field that
+/// older run files lack adds its entry here.
+pub const STORED_FIELD_ORIGINS: &[(&str, &str)] = &[
+    // Added 2026-12-17 with "constant" as default; "linear" is the default since 2026-12-22.
+    ("lr_schedule", "constant"),
+];
+
 /// Every knob of a training run. Defaults are the reference code's (docs/algorithms.md §0) unless
 /// noted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -153,13 +163,15 @@ pub struct TrainConfig {
     pub minibatch: usize,
     /// Hidden width of actors and critics (`net_width`). Default 150.
     pub width: usize,
-    /// Actor Adam learning rate (`a_lr`). Default 2e-4.
+    /// Actor Adam learning rate (`a_lr`) at the first update. Default 4e-4, annealed by
+    /// `lr_schedule` (the reference: 2e-4, constant; docs/algorithms.md §15).
     pub actor_lr: f32,
-    /// Critic Adam learning rate (`c_lr`). Default 2e-4.
+    /// Critic Adam learning rate (`c_lr`) at the first update. Default 4e-4, annealed as
+    /// `actor_lr` (the reference: 2e-4, constant).
     pub critic_lr: f32,
     /// Schedule of `actor_lr` and `critic_lr`: `"constant"` (the reference's) or `"linear"`
-    /// (annealed to 0 over the budget). The EOI and LCF rates stay constant. Default
-    /// `"constant"`.
+    /// (annealed to 0 over the budget, so the mean rate of a run is half the initial one). The
+    /// EOI and LCF rates stay constant. Default `"linear"` (docs/algorithms.md §15).
     pub lr_schedule: LrSchedule,
     /// L2 coefficient on critic weight matrices (the reference's `l2_reg` = 1e-3). Default 0:
     /// on this environment's reward scale (≈ 1e-3 per agent and step) the reference's penalty
@@ -200,7 +212,7 @@ pub struct TrainConfig {
     pub eoi_minibatch: usize,
     /// EOI classifier hidden width. Default 128.
     pub eoi_width: usize,
-    /// EOI classifier learning rate (= `a_lr`). Default 2e-4.
+    /// EOI classifier learning rate (the reference uses its `a_lr`, 2e-4), constant. Default 2e-4.
     pub eoi_lr: f32,
     /// LCF meta-gradient epochs per update (`W_epochs`). Default 5.
     pub w_epochs: usize,
@@ -280,9 +292,9 @@ impl Default for TrainConfig {
             k_epochs: 10,
             minibatch: 64,
             width: 150,
-            actor_lr: 2e-4,
-            critic_lr: 2e-4,
-            lr_schedule: LrSchedule::Constant,
+            actor_lr: 4e-4,
+            critic_lr: 4e-4,
+            lr_schedule: LrSchedule::Linear,
             critic_l2: 0.0,
             entropy_coef: 1e-3,
             entropy_decay: 1.0,
@@ -356,6 +368,43 @@ impl TrainConfig {
             message: e.to_string(),
         })?;
         Ok(cfg)
+    }
+
+    /// Reads a configuration a run stored (its `config.toml`, or the copy inside a checkpoint
+    /// or an actor snapshot). Unlike a configuration a user writes, a field missing here means
+    /// the run was written before the field existed, so it gets the value every run had then
+    /// ([`STORED_FIELD_ORIGINS`]), not today's default: a run trained at a constant learning
+    /// rate before `lr_schedule` existed must not resume, or be checked against a study, as
+    /// an annealed one.
+    ///
+    /// # Errors
+    /// The TOML parser's message: malformed text or a value of the wrong type.
+    pub fn from_stored_toml(text: &str) -> Result<Self, toml::de::Error> {
+        let mut table: toml::Table = toml::from_str(text)?;
+        for (key, value) in STORED_FIELD_ORIGINS {
+            if !table.contains_key(*key) {
+                table.insert(
+                    (*key).to_string(),
+                    toml::Value::String((*value).to_string()),
+                );
+            }
+        }
+        toml::Value::Table(table).try_into()
+    }
+
+    /// [`Self::from_stored_toml`] on a file.
+    ///
+    /// # Errors
+    /// [`ConfigError::Io`] / [`ConfigError::Parse`] naming the file.
+    pub fn from_stored_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_stored_toml(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
     }
 
     /// The configuration as TOML (what a run directory's `config.toml` holds).
@@ -599,10 +648,11 @@ mod tests {
     fn lr_schedules() {
         let mut c = TrainConfig {
             steps: 10 * 2048,
+            lr_schedule: LrSchedule::Constant,
             ..TrainConfig::default()
         };
+        assert_eq!(TrainConfig::default().lr_schedule, LrSchedule::Linear);
         assert_eq!(c.total_updates(), 10);
-        assert_eq!(c.lr_schedule, LrSchedule::Constant);
         assert_eq!(c.lr_factor(0), 1.0);
         assert_eq!(c.lr_factor(9), 1.0);
         c.lr_schedule = LrSchedule::Linear;
@@ -614,6 +664,28 @@ mod tests {
         let p: TrainConfig = toml::from_str("lr_schedule = \"linear\"\n").unwrap();
         assert_eq!(p.lr_schedule, LrSchedule::Linear);
         assert!(toml::from_str::<TrainConfig>("lr_schedule = \"cosine\"\n").is_err());
+    }
+
+    /// A run stored before `lr_schedule` existed was trained at constant rates: read back, it
+    /// must say so (and resume so), while a user's file without the key gets today's default.
+    #[test]
+    fn stored_configurations_keep_the_values_of_their_time() {
+        let old = "algo = \"hi-madrl\"\nactor_lr = 2e-4\n";
+        let stored = TrainConfig::from_stored_toml(old).unwrap();
+        assert_eq!(stored.lr_schedule, LrSchedule::Constant);
+        let user: TrainConfig = toml::from_str(old).unwrap();
+        assert_eq!(user.lr_schedule, LrSchedule::Linear);
+        // A stored value wins over the filler, and today's full files read back unchanged.
+        let lin = TrainConfig::from_stored_toml("lr_schedule = \"linear\"\n").unwrap();
+        assert_eq!(lin.lr_schedule, LrSchedule::Linear);
+        let d = TrainConfig::default();
+        assert_eq!(TrainConfig::from_stored_toml(&d.to_toml()).unwrap(), d);
+        // Every filler names a real field and parses.
+        for (key, _) in STORED_FIELD_ORIGINS {
+            assert!(d.to_toml().contains(&format!("{key} = ")), "{key}");
+        }
+        assert!(TrainConfig::from_stored_toml("lr_schedule = 3\n").is_err());
+        assert!(TrainConfig::from_stored_toml("bogus = 1\n").is_err());
     }
 
     #[test]

@@ -1164,6 +1164,18 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
                     cfg.steps, state.total_steps
                 ))));
             }
+            if s > cfg.steps && cfg.lr_schedule == super::config::LrSchedule::Linear {
+                // Not an error: continuing a run is legitimate, but the annealed rates follow
+                // the new budget, so the run is not the one trained at it from the start.
+                eprintln!(
+                    "note: lr_schedule = \"linear\" anneals to 0 over the budget: from update \
+                     {} the rates follow --steps {s} (they were {:.0} % of the initial ones at \
+                     the old budget's end), so this run will differ from one trained with \
+                     --steps {s} from the start",
+                    state.updates,
+                    100.0 * cfg.lr_factor(state.updates),
+                );
+            }
             cfg.steps = s;
         }
         let env = template_env(&cfg)?;
