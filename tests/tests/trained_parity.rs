@@ -174,12 +174,12 @@ fn trained_policies_run_the_same_onboard() {
 }
 
 /// `agsc eval` counts the deterministic slots in which a UAV's heading has no preferred
-/// direction: the Purdue example policy's uav2 has a Beta(1, 1)-like heading in 10 of its 100
-/// slots, uav1 in none (the example of the earlier default, trained with the decaying entropy
-/// bonus, had 83; RESULTS.md, "Where things stand").
+/// direction: the Purdue example policy (the annealed-rate default, seed 1) has a Beta(1, 1)-like
+/// heading in 2 of its 100 slots for each UAV (the constant-rate default's example had 0 and 10,
+/// the decaying entropy bonus's 83 for uav2; RESULTS.md, "Where things stand").
 #[test]
 fn the_example_policys_directionless_headings_are_counted() {
     let r = agsc_train::learn::eval::eval_run_dir(&run_dir(Campus::Purdue), Which::Final, 0, None)
         .unwrap();
-    assert_eq!(r.uniform_heading_slots, Some(vec![0, 10]));
+    assert_eq!(r.uniform_heading_slots, Some(vec![2, 2]));
 }
