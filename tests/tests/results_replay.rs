@@ -87,7 +87,7 @@ fn committed_study_runs_reproduce_their_evaluations() {
         ("learning-quality", 10),
         ("entropy", 56),
         // Baselines, and 11 learner runs with their validated episodes (2 files each).
-        ("table6", 60),
+        ("table6", 64),
         ("fig-uv", 84),
         ("budget", 4),
     ] {
