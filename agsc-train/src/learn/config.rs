@@ -359,15 +359,22 @@ impl TrainConfig {
     /// [`ConfigError::Io`] / [`ConfigError::Parse`] naming the file, or
     /// [`ConfigError::Invalid`] from [`Self::validate`].
     pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
+        Self::parse_file(path, toml::from_str)
+    }
+
+    /// Reads `path` and parses it with `parse`, naming the file in either error.
+    fn parse_file(
+        path: &Path,
+        parse: impl FnOnce(&str) -> Result<Self, toml::de::Error>,
+    ) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        let cfg: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        parse(&text).map_err(|e| ConfigError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),
-        })?;
-        Ok(cfg)
+        })
     }
 
     /// Reads a configuration a run stored (its `config.toml`, or the copy inside a checkpoint
@@ -397,14 +404,7 @@ impl TrainConfig {
     /// # Errors
     /// [`ConfigError::Io`] / [`ConfigError::Parse`] naming the file.
     pub fn from_stored_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_stored_toml(&text).map_err(|e| ConfigError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+        Self::parse_file(path, Self::from_stored_toml)
     }
 
     /// The configuration as TOML (what a run directory's `config.toml` holds).
