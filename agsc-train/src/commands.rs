@@ -320,9 +320,8 @@ pub(crate) fn export(a: ExportArgs) -> Result<()> {
     let loaded = agsc_train::run::load(&run, chosen_policy(&run, policy))?;
     let blobs = agsc_train::export::export_run(&loaded, which, precision)?;
     let write = |path: &Path, bytes: &[u8]| -> Result<()> {
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+        agsc_train::atomic::write(path, bytes)
+            .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {} ({} bytes)", path.display(), bytes.len());
         Ok(())
     };

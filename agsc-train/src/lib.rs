@@ -18,6 +18,7 @@
 //!   plots.
 //! * [`mod@bench`] — throughput measurements.
 //! * [`sitl`] — `agsc sitl`: the simulator exposed as MAVLink systems over UDP / TCP.
+//! * [`atomic`] — the atomic file write every output goes through.
 //!
 //! The `agsc` binary is the command line over these: its grammar and dispatch are
 //! `src/main.rs`, one handler per command `src/commands.rs`.
@@ -25,6 +26,7 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod atomic;
 pub mod baselines;
 pub mod bench;
 pub mod data;

@@ -15,7 +15,7 @@ use agsc_infer::{Action, ActionRule, Policy, Scratch};
 use crate::export::ExportError;
 use crate::learn::eval::{check_episodes, mean_std, write_actions, EvalReport};
 use crate::learn::train::TrainError;
-use crate::run::{TrainedRun, Which};
+use crate::run::{RunError, TrainedRun, Which};
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::Env;
 
@@ -270,7 +270,7 @@ pub fn eval_run(
     let blobs = crate::export::export_run(run, None, precision)?;
     let mut env = run.env.clone();
     let bytes: Vec<Vec<u8>> = blobs.into_iter().map(|b| b.bytes).collect();
-    let mismatch = |e| TrainError::Mismatch(format!("{}: {e}", run.path.display()));
+    let mismatch = |e| RunError::Mismatch(format!("{}: {e}", run.path.display()));
     let mut e = evaluate(&mut env, &bytes, episodes).map_err(mismatch)?;
     if let Some(seed) = sample_seed {
         let policies = load_policies(&env, &bytes).map_err(mismatch)?;

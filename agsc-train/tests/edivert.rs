@@ -220,6 +220,32 @@ fn train_eval_replay_and_resume_on_the_command_line() {
         .lines()
         .count();
     assert!(n > lines.lines().count());
+    // A lower budget is refused, as for the learners, and leaves the run as it was (it used to
+    // be accepted and rewrite `config.toml` to the lower budget).
+    let kept: Vec<Vec<u8>> = ["config.toml", "log.jsonl", "checkpoint.bin"]
+        .iter()
+        .map(|f| std::fs::read(dir.join(f)).unwrap())
+        .collect();
+    let o = agsc(&[
+        "train",
+        "--resume",
+        dir.to_str().unwrap(),
+        "--steps",
+        "200",
+        "--quiet",
+    ]);
+    assert!(
+        !o.status.success()
+            && stderr(&o).contains("--steps 200")
+            && stderr(&o).contains("untouched"),
+        "{}",
+        stderr(&o)
+    );
+    let now: Vec<Vec<u8>> = ["config.toml", "log.jsonl", "checkpoint.bin"]
+        .iter()
+        .map(|f| std::fs::read(dir.join(f)).unwrap())
+        .collect();
+    assert!(kept == now, "a refused resume changed the run");
     let o = agsc(&["train", "--resume", dir.to_str().unwrap(), "--seed", "9"]);
     assert!(
         !o.status.success() && stderr(&o).contains("--seed"),

@@ -9,7 +9,7 @@ use agsc_train::learn::config::{Algo, TrainConfig};
 use agsc_train::learn::eval::{eval_run_dir, evaluate};
 use agsc_train::learn::train::{train_command, TrainError, TrainRequest, Trainer};
 use agsc_train::run::snapshot::{self, Snapshot};
-use agsc_train::run::{prepare_run_dir, RunLock, Which};
+use agsc_train::run::{prepare_run_dir, RunError, RunLock, Which};
 use agsc_train::scenario::load_env;
 
 fn small() -> TrainConfig {
@@ -61,7 +61,10 @@ fn a_second_trainer_on_a_locked_run_directory_is_refused() {
     let held = RunLock::acquire(&out).unwrap();
     let err = train_command(&request(&out, &cfg)).unwrap_err();
     let msg = err.to_string();
-    assert!(matches!(err, TrainError::Locked(_)), "{err:?}");
+    assert!(
+        matches!(err, TrainError::Run(RunError::Locked(_))),
+        "{err:?}"
+    );
     assert!(
         msg.contains(&format!("pid {}", std::process::id())) && msg.contains("in use"),
         "{msg}"
@@ -73,7 +76,10 @@ fn a_second_trainer_on_a_locked_run_directory_is_refused() {
         ..TrainRequest::default()
     })
     .unwrap_err();
-    assert!(matches!(err, TrainError::Locked(_)), "{err:?}");
+    assert!(
+        matches!(err, TrainError::Run(RunError::Locked(_))),
+        "{err:?}"
+    );
     drop(held);
     train_command(&request(&out, &cfg)).unwrap();
     assert!(out.join(CHECKPOINT_FILE).exists());

@@ -29,7 +29,7 @@ use agsc_core::{Campus, Profile};
 
 use crate::learn::eval::EvalReport;
 use crate::scenario::{LoadError, ScenarioOverrides};
-use crate::sim::replay::{format_action_file, ActionFile};
+use crate::sim::replay::{save_action_file, ActionFile};
 use crate::sim::{Env, SimError, StepError};
 use ga::{GaConfig, GaConfigError};
 use shortest_path::{Plan, Tour, TourProgress};
@@ -359,15 +359,10 @@ pub fn eval_baseline(req: &BaselineRequest) -> Result<BaselineReport, BaselineEr
     };
     report.scenario = req.scenario.clone();
     if let Some(p) = &req.save_actions {
-        let io = |problem| BaselineError::Io {
+        save_action_file(p, &file).map_err(|problem| BaselineError::Io {
             path: p.clone(),
             problem,
-        };
-        let mut tmp = p.clone().into_os_string();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
-        std::fs::write(&tmp, format_action_file(&file)).map_err(io)?;
-        std::fs::rename(&tmp, p).map_err(io)?;
+        })?;
     }
     Ok(report)
 }

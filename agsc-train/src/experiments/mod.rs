@@ -89,19 +89,13 @@ pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> S
     }
 }
 
-/// Writes `bytes` to `path` atomically (temporary file in the same directory, then rename),
-/// creating the parent directory.
+/// Writes `bytes` to `path` atomically ([`crate::atomic::write`]), creating the parent
+/// directory.
 pub(crate) fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), StudyError> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io_err(parent))?;
     }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    crate::atomic::write(path, bytes).map_err(io_err(path))
 }
 
 /// The `agsc study` and `agsc plot` command lines (the binary's `main.rs` dispatches here).

@@ -947,10 +947,7 @@ fn evaluate_policy(
             .map(|b| b.bytes)
             .collect();
     let flown = crate::onboard::evaluate(&mut env, &blobs, protocol.episodes).map_err(|e| {
-        StudyError::Train(train::TrainError::Mismatch(format!(
-            "{}: {e}",
-            run.display()
-        )))
+        StudyError::Train(crate::run::RunError::Mismatch(format!("{}: {e}", run.display())).into())
     })?;
     write_atomic(
         &run.join(actions),

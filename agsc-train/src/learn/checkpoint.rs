@@ -8,7 +8,6 @@
 //! configuration as TOML). A checkpoint is written to a temporary file in the same directory,
 //! fsynced and renamed over the old one, so a crash leaves either the old or the new file.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -189,24 +188,7 @@ pub(crate) fn write_envelope(
     bytes.extend_from_slice(&(payload.len() as u64).to_le_bytes());
     bytes.extend_from_slice(&fnv1a(payload).to_le_bytes());
     bytes.extend_from_slice(payload);
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("checkpoint")
-    ));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(&bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
-    }
-    std::fs::rename(&tmp, path).map_err(io)?;
-    if let Ok(d) = std::fs::File::open(dir) {
-        // Persist the rename; not every platform supports fsync on a directory.
-        let _ = d.sync_all();
-    }
-    Ok(())
+    crate::atomic::write(path, &bytes).map_err(io)
 }
 
 /// Reads a file written by [`write_envelope`] and returns its verified payload. `what` names

@@ -11,7 +11,7 @@ use super::agent::{mix_seed, Learner};
 use super::dist::uav_alpha_beta;
 use super::rollout::{actor_outputs, choose, Decision, DetRule, EnvActions};
 use super::train::TrainError;
-use crate::run::{TrainedRun, Which};
+use crate::run::{RunError, TrainedRun, Which};
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::{Env, StepError};
 
@@ -194,7 +194,7 @@ pub fn eval_run_dir(
 /// UAVs and UGVs must stay those the run was trained for: they fix the observation size.
 ///
 /// # Errors
-/// As [`eval_run_dir`], or [`TrainError::Mismatch`] when the overrides change the vehicle
+/// As [`eval_run_dir`], or [`RunError::Mismatch`] when the overrides change the vehicle
 /// counts.
 pub fn eval_run_dir_with(
     dir: &std::path::Path,
@@ -225,12 +225,13 @@ pub fn eval_run_with(
     cfg.scenario = cfg.scenario.merged(overrides);
     let sc = cfg.scenario()?;
     if (sc.num_uav, sc.num_ugv) != (trained.num_uav, trained.num_ugv) {
-        return Err(TrainError::Mismatch(format!(
+        return Err(RunError::Mismatch(format!(
             "{}: the policy was trained for {} UAVs and {} UGVs; --num-uav / --num-ugv cannot change that",
             run.dir.display(),
             trained.num_uav,
             trained.num_ugv
-        )));
+        ))
+        .into());
     }
     let env = crate::run::env_on(&cfg, run.env.campus())?;
     let (report, file) = evaluate_with(&run.agents, &env, episodes, run.cfg.seed, rule)?;
@@ -261,10 +262,5 @@ pub(crate) fn check_episodes(n: usize) -> Result<(), TrainError> {
 
 /// Writes an episode's actions as an action file.
 pub(crate) fn write_actions(p: &std::path::Path, file: &ActionFile) -> Result<(), TrainError> {
-    std::fs::write(p, crate::sim::replay::format_action_file(file)).map_err(|source| {
-        TrainError::Io {
-            path: p.to_path_buf(),
-            source,
-        }
-    })
+    Ok(crate::sim::replay::save_action_file(p, file).map_err(RunError::io(p))?)
 }

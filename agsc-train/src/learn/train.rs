@@ -38,45 +38,29 @@ use super::rollout::{RngState, Rollout, VecEnv};
 use super::LearnError;
 use crate::run::snapshot::{self, Snapshot};
 use crate::run::{
-    prepare_run_dir, template_env, truncate_log, LockError, RunError, RunLock, BEST_POLICY_FILE,
-    FINAL_POLICY_FILE, VALIDATED_POLICY_FILE,
+    claim_existing, claim_new, default_dir, prepare_run_dir, remove_orphan_log, template_env,
+    truncate_log, LockError, RunError, BEST_POLICY_FILE, CONFIG_FILE, FINAL_POLICY_FILE, LOG_FILE,
+    VALIDATED_POLICY_FILE,
 };
 use crate::sim::replay::ActionRow;
 use crate::sim::{Env, SimError, StepError};
 
-/// Errors of training, evaluation and checkpoint handling.
+/// Errors of training, evaluation and checkpoint handling. What concerns the run directory,
+/// its files and the environment they describe is a [`RunError`] (one type for every trainer,
+/// e-Divert's too); this adds what only the learners can fail at.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// Configuration problem.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// Checkpoint problem.
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    /// Building the environment failed.
-    #[error(transparent)]
-    Sim(#[from] SimError),
     /// An environment refused an action.
     #[error(transparent)]
     Step(#[from] StepError),
     /// A learner building block failed.
     #[error(transparent)]
     Learn(#[from] LearnError),
-    /// Writing the run directory failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or directory.
-        path: PathBuf,
-        /// The error.
-        source: std::io::Error,
-    },
-    /// The checkpoint does not fit the environment (e.g. another campus).
-    #[error("{0}")]
-    Mismatch(String),
-    /// The run directory is locked by another trainer.
-    #[error(transparent)]
-    Locked(#[from] LockError),
-    /// The run directory cannot be prepared, or a run's files cannot be loaded.
+    /// The run directory: a file that cannot be read, written or does not fit (checkpoint,
+    /// policy, log), the environment of its configuration, its lock.
     #[error(transparent)]
     Run(#[from] RunError),
     /// A loss or a parameter became NaN or infinite: the run stopped before writing anything
@@ -93,6 +77,24 @@ pub enum TrainError {
         /// Update of the last checkpoint written (0: none).
         kept: u64,
     },
+}
+
+impl From<SimError> for TrainError {
+    fn from(e: SimError) -> Self {
+        TrainError::Run(RunError::Sim(e))
+    }
+}
+
+impl From<CheckpointError> for TrainError {
+    fn from(e: CheckpointError) -> Self {
+        TrainError::Run(RunError::Checkpoint(e))
+    }
+}
+
+impl From<LockError> for TrainError {
+    fn from(e: LockError) -> Self {
+        TrainError::Run(RunError::Locked(e))
+    }
 }
 
 /// Metrics of a finished training episode.
@@ -216,11 +218,12 @@ impl Trainer {
         cfg.validate()?;
         let sc = *template.scenario();
         if sc.campus != cfg.campus()? {
-            return Err(TrainError::Mismatch(format!(
+            return Err(RunError::Mismatch(format!(
                 "configuration is for {}, environment is {}",
                 cfg.campus,
                 sc.campus.name()
-            )));
+            ))
+            .into());
         }
         let d = template.obs_dim();
         let mut agents: Vec<Learner> = Vec::new();
@@ -281,15 +284,15 @@ impl Trainer {
         template: &Env,
     ) -> Result<Self, TrainError> {
         let mut t = Self::new(cfg, template)?;
-        let bad = |m: &str| TrainError::Mismatch(format!("checkpoint does not fit: {m}"));
+        let bad = |m: &str| RunError::Mismatch(format!("checkpoint does not fit: {m}"));
         if state.agents.len() != t.agents.len() || state.envs.len() != t.cfg.envs {
-            return Err(bad("agent or env count"));
+            return Err(bad("agent or env count").into());
         }
         for (a, b) in state.agents.iter().zip(&t.agents) {
             if a.actor.num_params() != b.actor.num_params()
                 || a.critics.num_params() != b.critics.num_params()
             {
-                return Err(bad("network sizes"));
+                return Err(bad("network sizes").into());
             }
         }
         t.agents = state.agents;
@@ -663,15 +666,12 @@ impl Trainer {
         let total = self.cfg.total_updates();
         let mut log = match dir {
             Some(d) => {
-                let p = d.join("log.jsonl");
+                let p = d.join(LOG_FILE);
                 let f = OpenOptions::new()
                     .create(true)
                     .append(true)
                     .open(&p)
-                    .map_err(|source| TrainError::Io {
-                        path: p.clone(),
-                        source,
-                    })?;
+                    .map_err(RunError::io(&p))?;
                 Some((p, f))
             }
             None => None,
@@ -734,10 +734,7 @@ impl Trainer {
             };
             if let Some((p, f)) = &mut log {
                 let s = serde_json::to_string(&line).unwrap_or_default();
-                writeln!(f, "{s}").map_err(|source| TrainError::Io {
-                    path: p.clone(),
-                    source,
-                })?;
+                writeln!(f, "{s}").map_err(RunError::io(&*p))?;
             }
             if let Some(b) = &bar {
                 b.set_position(self.updates * self.cfg.t_horizon as u64);
@@ -1018,17 +1015,6 @@ pub fn reward_streams(
         .collect()
 }
 
-/// Locks an existing run directory (a missing one is named as such).
-fn lock_existing(dir: &Path) -> Result<RunLock, TrainError> {
-    if !dir.is_dir() {
-        return Err(TrainError::Io {
-            path: dir.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such run directory"),
-        });
-    }
-    Ok(RunLock::acquire(dir)?)
-}
-
 /// Result of `agsc bench train`.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct TrainBench {
@@ -1131,57 +1117,39 @@ pub struct TrainRequest {
 pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
     if let Some(dir) = &req.resume {
         // Held until the run returns: a second trainer on this directory is refused.
-        let _lock = lock_existing(dir)?;
+        let _lock = claim_existing(dir)?;
         let (mut cfg, state) = checkpoint::read(&dir.join(CHECKPOINT_FILE))?;
-        let clash = |what: &str| {
-            TrainError::Config(ConfigError::Invalid(format!(
-                "--{what} differs from the resumed run's configuration ({})",
-                dir.join("config.toml").display()
-            )))
-        };
-        if req.campus.as_ref().is_some_and(|c| *c != cfg.campus) {
-            return Err(clash("campus"));
-        }
         if req.algo.is_some_and(|a| a != cfg.algo) {
-            return Err(clash("algo"));
+            return Err(resume_clash(dir, "algo").into());
         }
-        if req.seed.is_some_and(|s| s != cfg.seed) {
-            return Err(clash("seed"));
+        let steps = req.resumed_budget(
+            dir,
+            &ResumedRun {
+                campus: &cfg.campus,
+                seed: cfg.seed,
+                envs: cfg.envs,
+                scenario: &cfg.scenario,
+                steps: cfg.steps,
+                done: state.total_steps,
+            },
+        )?;
+        if steps > cfg.steps && cfg.lr_schedule == super::config::LrSchedule::Linear {
+            // Not an error: continuing a run is legitimate, but the annealed rates follow
+            // the new budget, so the run is not the one trained at it from the start.
+            eprintln!(
+                "note: lr_schedule = \"linear\" anneals to 0 over the budget: from update \
+                 {} the rates follow --steps {steps} (they were {:.0} % of the initial ones at \
+                 the old budget's end), so this run will differ from one trained with \
+                 --steps {steps} from the start",
+                state.updates,
+                100.0 * cfg.lr_factor(state.updates),
+            );
         }
-        if req.envs.is_some_and(|e| e != cfg.envs) {
-            return Err(clash("envs"));
-        }
-        if cfg.scenario.merged(&req.scenario) != cfg.scenario {
-            return Err(clash(
-                "num-uav/num-ugv/num-subchannel/uav-height/sinr-threshold/nei-scale",
-            ));
-        }
-        if let Some(s) = req.steps {
-            if s < cfg.steps {
-                return Err(TrainError::Config(ConfigError::Invalid(format!(
-                    "--steps {s} is below the resumed run's budget of {} ({} transitions done); \
-                     --steps may only raise it; the run is left untouched",
-                    cfg.steps, state.total_steps
-                ))));
-            }
-            if s > cfg.steps && cfg.lr_schedule == super::config::LrSchedule::Linear {
-                // Not an error: continuing a run is legitimate, but the annealed rates follow
-                // the new budget, so the run is not the one trained at it from the start.
-                eprintln!(
-                    "note: lr_schedule = \"linear\" anneals to 0 over the budget: from update \
-                     {} the rates follow --steps {s} (they were {:.0} % of the initial ones at \
-                     the old budget's end), so this run will differ from one trained with \
-                     --steps {s} from the start",
-                    state.updates,
-                    100.0 * cfg.lr_factor(state.updates),
-                );
-            }
-            cfg.steps = s;
-        }
+        cfg.steps = steps;
         let env = template_env(&cfg)?;
         let mut t = Trainer::restore(cfg, state, &env)?;
         prepare_run_dir(dir, &t.cfg)?;
-        truncate_log(&dir.join("log.jsonl"), t.updates)?;
+        truncate_log(&dir.join(LOG_FILE), t.updates)?;
         t.run(Some(dir), req.progress)?;
         return Ok(dir.clone());
     }
@@ -1206,41 +1174,78 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, TrainError> {
     }
     cfg.scenario = cfg.scenario.merged(&req.scenario);
     cfg.validate()?;
-    let dir = req.out.clone().unwrap_or_else(|| {
-        let tag = cfg.scenario.tag();
-        let tag = if tag.is_empty() {
-            tag
-        } else {
-            format!("-{tag}")
-        };
-        PathBuf::from(format!(
-            "runs/{}-{}{tag}-s{}",
-            cfg.algo.name(),
-            cfg.campus,
-            cfg.seed
-        ))
-    });
-    std::fs::create_dir_all(&dir).map_err(|source| TrainError::Io {
-        path: dir.clone(),
-        source,
-    })?;
-    // Taken before the directory is inspected, held until the run returns.
-    let _lock = RunLock::acquire(&dir)?;
-    if dir.join(CHECKPOINT_FILE).exists() {
-        return Err(TrainError::Config(ConfigError::Invalid(format!(
-            "{} already holds a run; use --resume {} or another --out",
-            dir.display(),
-            dir.display()
-        ))));
-    }
+    let dir = req
+        .out
+        .clone()
+        .unwrap_or_else(|| default_dir(cfg.algo.name(), &cfg.campus, &cfg.scenario, cfg.seed));
+    // Held until the run returns.
+    let _lock = claim_new(&dir)?;
     let env = template_env(&cfg)?;
     let mut t = Trainer::new(cfg, &env)?;
     prepare_run_dir(&dir, &t.cfg)?;
-    // A log left by an earlier run that never wrote a checkpoint belongs to nothing.
-    let log = dir.join("log.jsonl");
-    if log.exists() {
-        std::fs::remove_file(&log).map_err(|source| TrainError::Io { path: log, source })?;
-    }
+    remove_orphan_log(&dir)?;
     t.run(Some(&dir), req.progress)?;
     Ok(dir)
+}
+
+/// The settings of a run being resumed that the flags of `agsc train --resume` may repeat but
+/// not change, and its budget, which `--steps` may only raise; for every trainer.
+pub(crate) struct ResumedRun<'a> {
+    /// Campus name.
+    pub campus: &'a str,
+    /// Master seed.
+    pub seed: u64,
+    /// Number of envs (e-Divert: workers).
+    pub envs: usize,
+    /// Scenario overrides.
+    pub scenario: &'a crate::scenario::ScenarioOverrides,
+    /// Transition budget.
+    pub steps: u64,
+    /// Transitions trained so far.
+    pub done: u64,
+}
+
+/// The refusal of a `--resume` flag that contradicts the stored configuration.
+pub(crate) fn resume_clash(dir: &Path, flag: &str) -> RunError {
+    RunError::Mismatch(format!(
+        "--{flag} differs from the resumed run's configuration ({})",
+        dir.join(CONFIG_FILE).display()
+    ))
+}
+
+impl TrainRequest {
+    /// Checks the flags given with `--resume dir` against the run (each must repeat its stored
+    /// setting; `--steps` may only raise the budget, since a lower one would end a run that
+    /// has trained past it) and returns the budget to train to. The run is left untouched when
+    /// a flag is refused.
+    ///
+    /// # Errors
+    /// [`RunError::Mismatch`] naming the flag.
+    pub(crate) fn resumed_budget(&self, dir: &Path, run: &ResumedRun<'_>) -> Result<u64, RunError> {
+        if self.campus.as_deref().is_some_and(|c| c != run.campus) {
+            return Err(resume_clash(dir, "campus"));
+        }
+        if self.seed.is_some_and(|s| s != run.seed) {
+            return Err(resume_clash(dir, "seed"));
+        }
+        if self.envs.is_some_and(|e| e != run.envs) {
+            return Err(resume_clash(dir, "envs"));
+        }
+        if run.scenario.merged(&self.scenario) != *run.scenario {
+            return Err(resume_clash(
+                dir,
+                "num-uav/--num-ugv/--num-subchannel/--uav-height/--sinr-threshold/--nei-scale \
+                 (the scenario)",
+            ));
+        }
+        match self.steps {
+            Some(s) if s < run.steps => Err(RunError::Mismatch(format!(
+                "--steps {s} is below the resumed run's budget of {} ({} transitions done); \
+                 --steps may only raise it; the run is left untouched",
+                run.steps, run.done
+            ))),
+            Some(s) => Ok(s),
+            None => Ok(run.steps),
+        }
+    }
 }

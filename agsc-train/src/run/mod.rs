@@ -21,7 +21,9 @@
 //! # Modules
 //! * [`snapshot`] — the policy files: [`Snapshot`](snapshot::Snapshot), [`Which`].
 //! * [`load()`] — a run's configuration, environment and actors ([`TrainedRun`]), read once.
-//! * [`lock`] — one trainer per directory ([`RunLock`]).
+//! * [`lock`] — one trainer per directory ([`RunLock`]); every trainer claims its directory
+//!   with [`claim_new`] (a fresh run, in [`default_dir`] without `--out`) or [`claim_existing`]
+//!   (`--resume`).
 //!
 //! The environment of a run's configuration is [`template_env`]; a command that needs several
 //! environments of one campus builds the later ones with [`env_on`] on the campus data it has
@@ -32,6 +34,7 @@ use std::sync::Arc;
 
 use crate::learn::config::{ConfigError, TrainConfig};
 use crate::learn::LearnError;
+use crate::scenario::ScenarioOverrides;
 use crate::sim::{CampusData, Env, SimError};
 
 pub mod load;
@@ -76,6 +79,79 @@ pub enum RunError {
     /// run, e.g. an agent it does not have).
     #[error("{0}")]
     Mismatch(String),
+    /// Another trainer holds the run directory.
+    #[error(transparent)]
+    Locked(#[from] LockError),
+}
+
+impl RunError {
+    /// The error of a failed file operation on `path`, for `map_err`.
+    pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> RunError {
+        let path = path.into();
+        move |source| RunError::Io { path, source }
+    }
+}
+
+/// Where `agsc train` puts a run given no `--out`: `runs/<algo>-<campus>[-<scenario tag>]-s<seed>`,
+/// the scenario tag naming the overrides (none for the paper's scenario), so that runs of one
+/// seed in different scenarios never share a directory.
+pub fn default_dir(algo: &str, campus: &str, scenario: &ScenarioOverrides, seed: u64) -> PathBuf {
+    let tag = scenario.tag();
+    let tag = if tag.is_empty() {
+        tag
+    } else {
+        format!("-{tag}")
+    };
+    PathBuf::from(format!("runs/{algo}-{campus}{tag}-s{seed}"))
+}
+
+/// Claims `dir` for a new run, for every trainer: creates it, locks it (the lock lives as long
+/// as the returned guard) and refuses a directory that already holds a run (a checkpoint), so a
+/// fresh start never overwrites one.
+///
+/// # Errors
+/// [`RunError::Io`] naming the directory, [`RunError::Locked`] naming the holder, or
+/// [`RunError::Config`] for a directory that holds a run.
+pub fn claim_new(dir: &Path) -> Result<RunLock, RunError> {
+    std::fs::create_dir_all(dir).map_err(RunError::io(dir))?;
+    // Taken before the directory is inspected.
+    let lock = RunLock::acquire(dir)?;
+    if dir.join(CHECKPOINT_FILE).exists() {
+        return Err(RunError::Config(ConfigError::Invalid(format!(
+            "{} already holds a run; use --resume {} or another --out",
+            dir.display(),
+            dir.display()
+        ))));
+    }
+    Ok(lock)
+}
+
+/// Claims the existing run directory `dir` for `--resume`, for every trainer: locks it (the
+/// lock lives as long as the returned guard); a missing directory is an error, not created.
+///
+/// # Errors
+/// [`RunError::Io`] for a missing directory, [`RunError::Locked`] naming the holder.
+pub fn claim_existing(dir: &Path) -> Result<RunLock, RunError> {
+    if !dir.is_dir() {
+        return Err(RunError::Io {
+            path: dir.to_path_buf(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such run directory"),
+        });
+    }
+    Ok(RunLock::acquire(dir)?)
+}
+
+/// Removes the log of an earlier start in `dir` that never wrote a checkpoint (it belongs to no
+/// run); called by a fresh run once [`claim_new`] has found no checkpoint.
+///
+/// # Errors
+/// [`RunError::Io`] naming the log.
+pub fn remove_orphan_log(dir: &Path) -> Result<(), RunError> {
+    let log = dir.join(LOG_FILE);
+    match std::fs::remove_file(&log) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(RunError::io(log)(e)),
+        _ => Ok(()),
+    }
 }
 
 /// The campus data of a configuration's scenario: the built-in copy of its campus, with the
@@ -127,12 +203,9 @@ pub fn prepare_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<(), RunError> {
 /// # Errors
 /// [`RunError::Io`] naming the path.
 pub fn write_run_config(dir: &Path, toml: &str) -> Result<(), RunError> {
-    std::fs::create_dir_all(dir).map_err(|source| RunError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    std::fs::create_dir_all(dir).map_err(RunError::io(dir))?;
     let p = dir.join(CONFIG_FILE);
-    std::fs::write(&p, toml).map_err(|source| RunError::Io { path: p, source })
+    std::fs::write(&p, toml).map_err(RunError::io(p))
 }
 
 /// Drops the lines of `log.jsonl` written after the checkpoint a run resumes from (updates
@@ -142,16 +215,13 @@ pub fn write_run_config(dir: &Path, toml: &str) -> Result<(), RunError> {
 /// # Errors
 /// [`RunError::Io`] naming the log.
 pub fn truncate_log(path: &Path, updates: u64) -> Result<(), RunError> {
-    truncate_jsonl(path, "update", updates).map_err(|source| RunError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    truncate_jsonl(path, "update", updates).map_err(RunError::io(path))
 }
 
 /// Drops the lines of a JSON-lines log whose counter `key` is above `last` (written after the
 /// checkpoint a run resumes from, about to be redone), so a resumed log reads like an
 /// uninterrupted one; lines without the counter go too. A missing file is fine; the rewrite is
-/// atomic (temporary file, then rename). Shared by the learners (`update`) and e-Divert
+/// atomic ([`crate::atomic::write`]). Shared by the learners (`update`) and e-Divert
 /// (`iteration`).
 ///
 /// # Errors
@@ -174,11 +244,73 @@ pub fn truncate_jsonl(path: &Path, key: &str, last: u64) -> std::io::Result<()> 
     if keep.len() == text.lines().count() {
         return Ok(());
     }
-    let tmp = path.with_extension("jsonl.tmp");
     let mut body = keep.join("\n");
     if !body.is_empty() {
         body.push('\n');
     }
-    std::fs::write(&tmp, body)?;
-    std::fs::rename(&tmp, path)
+    crate::atomic::write(path, body.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("agsc-run-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn the_default_directory_names_algo_campus_scenario_and_seed() {
+        let paper = ScenarioOverrides::default();
+        assert_eq!(
+            default_dir("e-divert", "ncsu", &paper, 3),
+            PathBuf::from("runs/e-divert-ncsu-s3")
+        );
+        let three = ScenarioOverrides {
+            num_uav: Some(3),
+            ..ScenarioOverrides::default()
+        };
+        assert_eq!(
+            default_dir("hi-madrl", "purdue", &three, 0),
+            PathBuf::from("runs/hi-madrl-purdue-u3-s0")
+        );
+    }
+
+    #[test]
+    fn a_new_run_never_takes_a_directory_that_holds_one() {
+        let d = tmp("claim");
+        {
+            let _lock = claim_new(&d).unwrap();
+            // Held: a second claim is refused while the first lives.
+            assert!(matches!(claim_new(&d), Err(RunError::Locked(_))));
+        }
+        std::fs::write(d.join(CHECKPOINT_FILE), b"a run").unwrap();
+        std::fs::write(d.join(LOG_FILE), b"{}\n").unwrap();
+        let e = claim_new(&d).unwrap_err().to_string();
+        assert!(
+            e.contains("already holds a run") && e.contains("--resume"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(d.join(CHECKPOINT_FILE)).unwrap(), b"a run");
+        assert!(d.join(LOG_FILE).exists());
+        // Resuming it is fine; an orphan log goes only when asked.
+        drop(claim_existing(&d).unwrap());
+        remove_orphan_log(&d).unwrap();
+        assert!(!d.join(LOG_FILE).exists());
+        remove_orphan_log(&d).unwrap();
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn resuming_a_missing_directory_names_it_and_creates_nothing() {
+        let d = tmp("missing");
+        let e = claim_existing(&d).unwrap_err().to_string();
+        assert!(
+            e.contains(&d.display().to_string()) && e.contains("no such run directory"),
+            "{e}"
+        );
+        assert!(!d.exists());
+    }
 }

@@ -262,6 +262,15 @@ impl RowParser<'_> {
     }
 }
 
+/// Saves an action file to `path` atomically ([`format_action_file`], then
+/// [`crate::atomic::write`]): the one writer of `--save-actions` for learners and baselines.
+///
+/// # Errors
+/// The file cannot be written (the caller names `path`).
+pub fn save_action_file(path: &std::path::Path, file: &ActionFile) -> std::io::Result<()> {
+    crate::atomic::write(path, format_action_file(file).as_bytes())
+}
+
 /// Writes an action file (header + rows) with round-trip-exact floats.
 pub fn format_action_file(file: &ActionFile) -> String {
     let mut s = header(file.num_uav, file.num_ugv).join(",");

@@ -18,7 +18,7 @@ use super::trainer::{
 };
 use crate::learn::agent::mix_seed;
 use crate::learn::eval::EvalReport;
-use crate::run::Which;
+use crate::run::{RunError, Which};
 use crate::sim::replay::{ActionFile, ActionRow};
 use crate::sim::{Env, StepError};
 use agsc_core::metrics::Metrics;
@@ -54,21 +54,23 @@ pub struct Actors {
 pub fn load(dir: &Path, which: Which) -> Result<Actors, EDivertError> {
     let path = dir.join(which.file_name());
     if which == Which::Validated {
-        return Err(EDivertError::Mismatch(format!(
+        return Err(RunError::Mismatch(format!(
             "{}: e-Divert runs are not validated during training; use --policy final, best or \
              checkpoint",
             dir.display()
-        )));
+        ))
+        .into());
     }
     if which != Which::Checkpoint
         && !path.exists()
         && dir.join(Which::Checkpoint.file_name()).exists()
     {
-        return Err(EDivertError::Mismatch(format!(
+        return Err(RunError::Mismatch(format!(
             "{}: no such file (the run has not written it yet); use --policy checkpoint for the \
              actors of its checkpoint",
             path.display()
-        )));
+        ))
+        .into());
     }
     let dev = Cpu::default();
     let (cfg, data) = match which {
@@ -83,7 +85,8 @@ pub fn load(dir: &Path, which: Which) -> Result<Actors, EDivertError> {
         }
     };
     let env = template_env(&cfg)?;
-    let bad = |m: String| EDivertError::Mismatch(format!("{}: {m}", path.display()));
+    let bad =
+        |m: String| EDivertError::from(RunError::Mismatch(format!("{}: {m}", path.display())));
     if data.len() != env.scenario().num_agents() {
         return Err(bad(format!(
             "{} actors for {} vehicles",
@@ -242,15 +245,7 @@ pub fn eval_run_dir(
     let env = template_env(&actors.cfg)?;
     let (report, file) = actors.evaluate(&env, episodes)?;
     if let Some(p) = save_actions {
-        let io = |source| EDivertError::Io {
-            path: p.to_path_buf(),
-            source,
-        };
-        let mut tmp = p.as_os_str().to_owned();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
-        std::fs::write(&tmp, crate::sim::replay::format_action_file(&file)).map_err(io)?;
-        std::fs::rename(&tmp, p).map_err(io)?;
+        crate::sim::replay::save_action_file(p, &file).map_err(RunError::io(p))?;
     }
     Ok(report)
 }

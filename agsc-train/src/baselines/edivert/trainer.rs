@@ -46,7 +46,8 @@ use super::tensor::{fan, Batch};
 use crate::learn::agent::mix_seed;
 use crate::learn::checkpoint::{self, CheckpointError};
 use crate::learn::rollout::RngState;
-use crate::learn::train::{process_cpu_seconds, EpisodeLog, TrainBench, TrainRequest};
+use crate::learn::train::{process_cpu_seconds, EpisodeLog, ResumedRun, TrainBench, TrainRequest};
+use crate::run::{claim_existing, claim_new, default_dir, remove_orphan_log, RunError, LOG_FILE};
 use crate::sim::replay::ActionRow;
 use crate::sim::{Env, SimError, StepError};
 
@@ -59,38 +60,38 @@ pub use crate::run::CHECKPOINT_FILE;
 /// Best-episode and final policy files (the learners' names, [`crate::run`]).
 pub use crate::run::{BEST_POLICY_FILE, FINAL_POLICY_FILE};
 
-/// Why e-Divert training failed.
+/// Why e-Divert training failed. What concerns the run directory, its files and the
+/// environment they describe is a [`RunError`], as for the learners.
 #[derive(Debug, thiserror::Error)]
 pub enum EDivertError {
     /// A configuration problem.
     #[error(transparent)]
     Config(#[from] EDivertConfigError),
-    /// A checkpoint or policy file problem.
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    /// Building the environment failed.
-    #[error(transparent)]
-    Sim(#[from] SimError),
     /// The environment refused an action.
     #[error(transparent)]
     Step(#[from] StepError),
-    /// Writing the run directory failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or directory.
-        path: PathBuf,
-        /// The error.
-        source: std::io::Error,
-    },
-    /// A file does not fit the scenario or the configuration.
-    #[error("{0}")]
-    Mismatch(String),
-    /// The run directory could not be written.
+    /// The run directory: a file that cannot be read, written or does not fit (checkpoint,
+    /// policy, log), the environment of its configuration, its lock.
     #[error(transparent)]
-    Run(#[from] crate::run::RunError),
-    /// Another process trains in the same run directory.
-    #[error(transparent)]
-    Lock(#[from] crate::run::LockError),
+    Run(#[from] RunError),
+}
+
+impl From<SimError> for EDivertError {
+    fn from(e: SimError) -> Self {
+        EDivertError::Run(RunError::Sim(e))
+    }
+}
+
+impl From<CheckpointError> for EDivertError {
+    fn from(e: CheckpointError) -> Self {
+        EDivertError::Run(RunError::Checkpoint(e))
+    }
+}
+
+impl From<crate::run::LockError> for EDivertError {
+    fn from(e: crate::run::LockError) -> Self {
+        EDivertError::Run(RunError::Locked(e))
+    }
 }
 
 /// One agent's networks and optimisers.
@@ -506,11 +507,12 @@ impl EDivert {
     pub fn new(cfg: EDivertConfig, template: &Env) -> Result<Self, EDivertError> {
         cfg.validate()?;
         if template.scenario().campus != cfg.campus()? {
-            return Err(EDivertError::Mismatch(format!(
+            return Err(RunError::Mismatch(format!(
                 "configuration is for {}, environment is {}",
                 cfg.campus,
                 template.scenario().campus.name()
-            )));
+            ))
+            .into());
         }
         let dev = Cpu::default();
         let mut store = Store::new(template, cfg.buffer, cfg.per_alpha, cfg.per_eps);
@@ -524,10 +526,10 @@ impl EDivert {
                 // Targets start as copies (fresh tensors, so their ids never meet the live ones).
                 let actor_t = NetData::of(&actor)
                     .build(&dev)
-                    .map_err(EDivertError::Mismatch)?;
+                    .map_err(RunError::Mismatch)?;
                 let critic_t = NetData::of(&critic)
                     .build(&dev)
-                    .map_err(EDivertError::Mismatch)?;
+                    .map_err(RunError::Mismatch)?;
                 Ok(Learner {
                     kind,
                     opt_actor: FlatAdam::new(&actor, cfg.lr),
@@ -600,17 +602,17 @@ impl EDivert {
         template: &Env,
     ) -> Result<Self, EDivertError> {
         let mut t = Self::new(cfg, template)?;
-        let bad = |m: &str| EDivertError::Mismatch(format!("checkpoint does not fit: {m}"));
+        let bad = |m: &str| RunError::Mismatch(format!("checkpoint does not fit: {m}"));
         if state.learners.len() != t.learners.len()
             || state.per.len() != t.learners.len()
             || state.workers.len() != t.workers.len()
             || state.update_rngs.len() != t.learners.len()
         {
-            return Err(bad("agent or worker count"));
+            return Err(bad("agent or worker count").into());
         }
         for (d, l) in state.learners.iter().zip(&t.learners) {
             if d.actor.shape != l.actor.shape || d.critic.shape != l.critic.shape {
-                return Err(bad("network sizes"));
+                return Err(bad("network sizes").into());
             }
         }
         t.learners = state
@@ -632,7 +634,7 @@ impl EDivert {
         }
         for (w, d) in t.workers.iter_mut().zip(&state.workers) {
             if !t.store.episodes.contains_key(&d.episode) {
-                return Err(bad("a worker's episode is missing"));
+                return Err(bad("a worker's episode is missing").into());
             }
             w.rng = d.rng.restore();
             w.episode = d.episode;
@@ -647,7 +649,7 @@ impl EDivert {
         t.best_return = state.best_return;
         t.best_lambda = state.best_lambda;
         if state.diagnostics.1.len() != t.learners.len() {
-            return Err(bad("diagnostics"));
+            return Err(bad("diagnostics").into());
         }
         t.acc.n = state.diagnostics.0;
         t.acc.sums = state.diagnostics.1;
@@ -1086,15 +1088,12 @@ impl EDivert {
         let total = self.cfg.total_rounds();
         let mut log = match dir {
             Some(d) => {
-                let p = d.join("log.jsonl");
+                let p = d.join(LOG_FILE);
                 let f = OpenOptions::new()
                     .create(true)
                     .append(true)
                     .open(&p)
-                    .map_err(|source| EDivertError::Io {
-                        path: p.clone(),
-                        source,
-                    })?;
+                    .map_err(RunError::io(&p))?;
                 Some((p, f))
             }
             None => None,
@@ -1117,10 +1116,7 @@ impl EDivert {
             let line = self.iterate()?;
             if let (Some(line), Some((p, f))) = (&line, &mut log) {
                 let s = serde_json::to_string(line).unwrap_or_default();
-                writeln!(f, "{s}").map_err(|source| EDivertError::Io {
-                    path: p.clone(),
-                    source,
-                })?;
+                writeln!(f, "{s}").map_err(RunError::io(&*p))?;
             }
             if let (Some(b), Some(line)) = (&bar, &line) {
                 b.set_message(format!(
@@ -1298,7 +1294,7 @@ fn update_agent(
 /// Creates (if needed) a run directory and writes its `config.toml`.
 ///
 /// # Errors
-/// [`EDivertError::Io`] naming the path.
+/// [`RunError::Io`] naming the path.
 pub fn prepare_run_dir(dir: &Path, cfg: &EDivertConfig) -> Result<(), EDivertError> {
     Ok(crate::run::write_run_config(dir, &cfg.to_toml())?)
 }
@@ -1306,10 +1302,7 @@ pub fn prepare_run_dir(dir: &Path, cfg: &EDivertConfig) -> Result<(), EDivertErr
 /// Drops the log lines written after the checkpoint a run resumes from (iteration greater
 /// than `iterations`); atomic; a missing log is fine.
 pub(crate) fn truncate_log(path: &Path, iterations: u64) -> Result<(), EDivertError> {
-    crate::run::truncate_jsonl(path, "iteration", iterations).map_err(|source| EDivertError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    Ok(crate::run::truncate_jsonl(path, "iteration", iterations).map_err(RunError::io(path))?)
 }
 
 /// The environment of a configuration's campus (reference profile, built-in data).
@@ -1328,7 +1321,7 @@ pub fn template_env(cfg: &EDivertConfig) -> Result<Env, EDivertError> {
         LoadError::Override(o) => {
             EDivertError::Config(EDivertConfigError::Invalid(format!("[scenario] {o}")))
         }
-        LoadError::Sim(s) => EDivertError::Sim(s),
+        LoadError::Sim(s) => s.into(),
     })
 }
 
@@ -1351,35 +1344,25 @@ pub fn is_run_dir(dir: &Path) -> Result<bool, EDivertConfigError> {
 /// A bad configuration (naming the file and key), flags that contradict a resumed run, or any
 /// training error.
 pub fn train_command(req: &TrainRequest) -> Result<PathBuf, EDivertError> {
-    let clash = |what: &str, dir: &Path| {
-        EDivertError::Config(EDivertConfigError::Invalid(format!(
-            "--{what} differs from the resumed run's configuration ({})",
-            dir.join("config.toml").display()
-        )))
-    };
     if let Some(dir) = &req.resume {
         // Held until the run returns, as for the learners: two trainers never share a run.
-        let _lock = crate::run::RunLock::acquire(dir)?;
+        let _lock = claim_existing(dir)?;
         let (mut cfg, state) = read_checkpoint(&dir.join(CHECKPOINT_FILE))?;
-        if req.campus.as_ref().is_some_and(|c| *c != cfg.campus) {
-            return Err(clash("campus", dir));
-        }
-        if req.seed.is_some_and(|s| s != cfg.seed) {
-            return Err(clash("seed", dir));
-        }
-        if req.envs.is_some_and(|e| e != cfg.workers) {
-            return Err(clash("envs", dir));
-        }
-        if cfg.scenario.merged(&req.scenario) != cfg.scenario {
-            return Err(clash("num-uav / --num-ugv / … (scenario)", dir));
-        }
-        if let Some(s) = req.steps {
-            cfg.steps = s;
-        }
+        cfg.steps = req.resumed_budget(
+            dir,
+            &ResumedRun {
+                campus: &cfg.campus,
+                seed: cfg.seed,
+                envs: cfg.workers,
+                scenario: &cfg.scenario,
+                steps: cfg.steps,
+                done: state.total_steps,
+            },
+        )?;
         let env = template_env(&cfg)?;
         let mut t = EDivert::restore(cfg, state, &env)?;
         prepare_run_dir(dir, &t.cfg)?;
-        truncate_log(&dir.join("log.jsonl"), t.iterations)?;
+        truncate_log(&dir.join(LOG_FILE), t.iterations)?;
         t.run(Some(dir), req.progress)?;
         return Ok(dir.clone());
     }
@@ -1401,30 +1384,20 @@ pub fn train_command(req: &TrainRequest) -> Result<PathBuf, EDivertError> {
     }
     cfg.scenario = cfg.scenario.merged(&req.scenario);
     cfg.validate()?;
-    let dir = req
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/e-divert-{}-s{}", cfg.campus, cfg.seed)));
-    std::fs::create_dir_all(&dir).map_err(|source| EDivertError::Io {
-        path: dir.clone(),
-        source,
-    })?;
-    // Taken before the directory is inspected, held until the run returns.
-    let _lock = crate::run::RunLock::acquire(&dir)?;
-    if dir.join(CHECKPOINT_FILE).exists() {
-        return Err(EDivertError::Config(EDivertConfigError::Invalid(format!(
-            "{} already holds a run; use --resume {} or another --out",
-            dir.display(),
-            dir.display()
-        ))));
-    }
+    let dir = req.out.clone().unwrap_or_else(|| {
+        default_dir(
+            super::config::ALGO_NAME,
+            &cfg.campus,
+            &cfg.scenario,
+            cfg.seed,
+        )
+    });
+    // Held until the run returns.
+    let _lock = claim_new(&dir)?;
     let env = template_env(&cfg)?;
     let mut t = EDivert::new(cfg, &env)?;
     prepare_run_dir(&dir, &t.cfg)?;
-    let log = dir.join("log.jsonl");
-    if log.exists() {
-        std::fs::remove_file(&log).map_err(|source| EDivertError::Io { path: log, source })?;
-    }
+    remove_orphan_log(&dir)?;
     t.run(Some(&dir), req.progress)?;
     Ok(dir)
 }
