@@ -478,6 +478,99 @@ config = { population = 30, elites = 4, max_generations = 40 }
     }
 }
 
+/// `agsc study compare` takes one method of each of two studies: the point probability of
+/// improvement is the one `collect` writes for the same pair within a study, identical runs
+/// on both sides give exactly ½, and the errors name what is wrong.
+#[test]
+fn compare_pits_methods_of_two_studies_against_each_other() {
+    let d = tmp("compare");
+    let body = |name: &str| {
+        format!(
+            r#"
+name = "{name}"
+campuses = ["purdue", "ncsu"]
+seeds = [0, 1, 2]
+steps = 320
+[eval]
+episodes = 2
+[[method]]
+name = "random"
+algo = "random"
+[[method]]
+name = "sp"
+algo = "shortest-path"
+config = {{ population = 20, elites = 4, max_generations = 10 }}
+"#
+        )
+    };
+    let (a, b) = (d.join("a"), d.join("b"));
+    for (name, dir) in [("first", &a), ("second", &b)] {
+        let file = d.join(format!("{name}.toml"));
+        std::fs::write(&file, body(name)).unwrap();
+        ok(agsc(&["study", "plan", &s(&file), "--out", &s(dir)]));
+        ok(agsc(&["study", "collect", &s(dir), "--bootstrap", "200"]));
+    }
+    let side = |dir: &Path, m: &str| format!("{}:{m}", s(dir));
+    let c = json_stdout(agsc(&[
+        "study",
+        "compare",
+        &side(&a, "sp"),
+        &side(&a, "random"),
+        "--bootstrap",
+        "200",
+        "--json",
+    ]));
+    assert_eq!(c["x"], "first/sp");
+    assert_eq!(c["y"], "first/random");
+    // 2 campuses x 2 methods x 2 protocols; pooled and per campus on both protocols.
+    assert_eq!(c["cells"].as_array().unwrap().len(), 8);
+    let imp = c["improvements"].as_array().unwrap();
+    assert_eq!(imp.len(), 6);
+    let pooled = imp
+        .iter()
+        .find(|i| i["protocol"] == "stochastic" && i["task"].is_null())
+        .unwrap();
+    let csv = std::fs::read_to_string(a.join("results/improvements.csv")).unwrap();
+    let row = csv
+        .lines()
+        .find(|l| l.starts_with("sp,random,lambda,stochastic,all,"))
+        .unwrap();
+    let p: f64 = row.split(',').nth(6).unwrap().parse().unwrap();
+    assert_eq!(pooled["p"].as_f64().unwrap(), p, "{row}");
+    // The same runs in two studies: exactly one half, on every scope.
+    let same = json_stdout(agsc(&[
+        "study",
+        "compare",
+        &side(&a, "random"),
+        &side(&b, "random"),
+        "--json",
+    ]));
+    for i in same["improvements"].as_array().unwrap() {
+        assert_eq!(i["p"].as_f64().unwrap(), 0.5, "{i}");
+    }
+    let md = ok(agsc(&[
+        "study",
+        "compare",
+        &side(&a, "sp"),
+        &side(&b, "random"),
+    ]));
+    assert!(md.contains("P(first/sp > second/random)"), "{md}");
+    // Errors: a method without runs (naming the finished ones), the same side twice, no colon.
+    let o = agsc(&["study", "compare", &side(&a, "ippo"), &side(&b, "random")]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("`ippo`") && e.contains("random, sp"),
+        "{e}"
+    );
+    let o = agsc(&["study", "compare", &side(&a, "sp"), &side(&a, "sp")]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("both sides"), "{e}");
+    let o = agsc(&["study", "compare", &s(&a), &side(&b, "sp")]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("STUDY_DIR:METHOD"), "{e}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
 /// e-Divert jobs train with their own configuration (the method's keys; the learners'
 /// `[config]` does not apply), under the study's `[scenario]`, evaluate with the learners'
 /// protocol, resume after an interruption to the uninterrupted result, and aggregate beside the

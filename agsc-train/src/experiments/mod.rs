@@ -5,6 +5,7 @@
 //! | module | contents |
 //! |---|---|
 //! | [`study`] | study files, `agsc study plan / run / local / slurm / collect` |
+//! | [`compare`] | `agsc study compare`: one method of a study against one of another study |
 //! | [`stats`] | mean ± std, IQM, stratified-bootstrap confidence intervals, probability of improvement, sample-efficiency curves; marl-eval JSON, CSV and Markdown output |
 //! | [`plots`] | learning curves, sweep figures, trajectory maps, LCF angles (SVG and PNG) |
 //!
@@ -23,6 +24,7 @@
 //! checkpoint, and `collect` recomputes the same numbers from the same runs (its bootstrap is
 //! seeded).
 
+pub mod compare;
 pub mod plots;
 pub mod stats;
 pub mod study;
@@ -185,6 +187,24 @@ pub mod cli {
             #[arg(long, default_value_t = 0)]
             seed: u64,
         },
+        /// Compare one method of a study with one of another (or the same) study: each side's
+        /// λ IQM with its interval per campus, and P(X > Y) on both protocols, pooled and per
+        /// campus — e.g. a setting at 2M transitions against the same setting at 1M.
+        Compare {
+            /// X: STUDY_DIR:METHOD (`<method>-validated` for its validated policies).
+            x: String,
+            /// Y: STUDY_DIR:METHOD.
+            y: String,
+            /// Bootstrap resamples.
+            #[arg(long, default_value_t = 2000)]
+            bootstrap: usize,
+            /// Seed of the bootstrap.
+            #[arg(long, default_value_t = 0)]
+            seed: u64,
+            /// Print JSON instead of Markdown.
+            #[arg(long)]
+            json: bool,
+        },
         /// Print the state of every job.
         Status {
             /// Study directory.
@@ -318,6 +338,37 @@ pub mod cli {
                 };
                 collect_command(&dir, &opt)?;
             }
+            StudyCmd::Compare {
+                x,
+                y,
+                bootstrap,
+                seed,
+                json,
+            } => {
+                let opt = stats::StatsOptions {
+                    reps: bootstrap,
+                    seed,
+                    conf: 0.95,
+                };
+                let (xd, xm) = split_side(&x)?;
+                let (yd, ym) = split_side(&y)?;
+                let c = super::compare::compare(
+                    super::compare::Side {
+                        dir: &xd,
+                        method: xm,
+                    },
+                    super::compare::Side {
+                        dir: &yd,
+                        method: ym,
+                    },
+                    &opt,
+                )?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&c).unwrap_or_default());
+                } else {
+                    print!("{}", super::compare::markdown(&c));
+                }
+            }
             StudyCmd::Status { dir } => status_command(&dir)?,
         }
         Ok(())
@@ -388,6 +439,16 @@ pub mod cli {
             eprintln!("  not finished: job {i} ({d})");
         }
         Ok(())
+    }
+
+    /// `STUDY_DIR:METHOD` → (directory, method); the method is what follows the last colon.
+    fn split_side(s: &str) -> Result<(PathBuf, &str), StudyError> {
+        match s.rsplit_once(':') {
+            Some((d, m)) if !d.is_empty() && !m.is_empty() => Ok((PathBuf::from(d), m)),
+            _ => Err(StudyError::Invalid(format!(
+                "{s}: expected STUDY_DIR:METHOD, e.g. studies/budget:hi-madrl-2m-linear"
+            ))),
+        }
     }
 
     /// `agsc study status`: every job's state, then the counts.
