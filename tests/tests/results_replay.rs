@@ -89,7 +89,7 @@ fn committed_study_runs_reproduce_their_evaluations() {
         // Baselines, and 11 learner runs with their validated episodes (2 files each).
         ("table6", 64),
         ("fig-uv", 84),
-        ("budget", 10),
+        ("budget", 12),
     ] {
         let checked = replay_study_runs(&results_dir().join(study));
         assert!(
